@@ -1,0 +1,34 @@
+# Two commands do all set-up on a fresh Debian machine:
+#   make demo   builds the bundled example capture into out/example
+#   make test   runs the test suite
+VENV ?= .venv
+PY := $(VENV)/bin/python
+DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1
+export MUJOCO_GL ?= osmesa
+export PYOPENGL_PLATFORM ?= osmesa
+
+.PHONY: setup demo test bench clean
+
+$(VENV)/.installed: pyproject.toml
+	@missing=""; for p in $(DEBIAN_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+	if [ -n "$$missing" ]; then echo "installing Debian packages:$$missing"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; fi
+	test -x $(PY) || python3 -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[test]"
+	touch $@
+
+setup: $(VENV)/.installed
+
+demo: setup
+	$(VENV)/bin/real2sim build examples/tabletop_capture --format mjcf,usd --out out/example
+
+test: setup
+	$(PY) -m pytest -q
+
+bench: setup
+	$(PY) benchmarks/bench_build.py
+
+clean:
+	rm -rf out .pytest_cache

@@ -1,0 +1,1 @@
+"""Simulation assets: watertight meshes, textures, collision hulls, mass properties."""

@@ -1,0 +1,27 @@
+"""Child-process entry point for CoACD: `python -m real2sim.assets.coacd_worker IN.npz OUT.npz PARAMS_JSON`.
+
+Kept separate so that a crash inside the native library cannot take the build down.
+"""
+
+import json
+import sys
+
+import numpy as np
+
+
+def main() -> None:
+    src, dst, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+    import coacd
+
+    coacd.set_log_level("error")
+    data = np.load(src)
+    parts = coacd.run_coacd(coacd.Mesh(data["vertices"], data["faces"]), **params)
+    arrays = {"count": np.array(len(parts))}
+    for i, (v, f) in enumerate(parts):
+        arrays[f"v{i}"] = np.asarray(v, dtype=np.float64)
+        arrays[f"f{i}"] = np.asarray(f, dtype=np.int64)
+    np.savez(dst, **arrays)
+
+
+if __name__ == "__main__":
+    main()

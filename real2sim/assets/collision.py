@@ -1,0 +1,113 @@
+"""Convex collision geometry: CoACD run in a child process (crash-isolated, with a timeout),
+cached by a hash of the normalised mesh and the parameters; collision fidelity measured."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from real2sim.assets.cache import Cache, digest
+
+
+@dataclasses.dataclass
+class CollisionResult:
+    """Convex hulls of one mesh.
+
+    Attributes:
+        hulls: list of convex trimesh pieces, same frame as the input mesh.
+        fidelity: volume IoU of the hull union against the mesh (1 = exact).
+        method: 'coacd', 'coacd-cached' or 'convex_hull' (fallback).
+        message: why the fallback was used, else ''.
+    """
+
+    hulls: list[trimesh.Trimesh]
+    fidelity: float
+    method: str
+    message: str = ""
+
+
+def _normalise(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, float]:
+    """Vertices centred and scaled into the unit cube (the cache key is scale-free)."""
+    lo, hi = mesh.bounds
+    centre = (lo + hi) / 2.0
+    scale = float(np.max(hi - lo))
+    return (mesh.vertices - centre) / scale, centre, scale
+
+
+def run_coacd_isolated(vertices: np.ndarray, faces: np.ndarray, params: dict, timeout: float) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Run CoACD in a child Python process.
+
+    Raises:
+        RuntimeError: on crash, timeout or empty output (message says which).
+    """
+    with tempfile.TemporaryDirectory(prefix="real2sim-coacd-") as tmp:
+        src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
+        np.savez(src, vertices=vertices, faces=faces)
+        cmd = [sys.executable, "-m", "real2sim.assets.coacd_worker", str(src), str(dst), json.dumps(params)]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"CoACD timed out after {timeout:.0f} s") from None
+        if proc.returncode != 0 or not dst.exists():
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or [f"exit code {proc.returncode}"]
+            raise RuntimeError(f"CoACD failed ({tail[0]})")
+        data = np.load(dst)
+        count = int(data["count"])
+        parts = [(data[f"v{i}"], data[f"f{i}"]) for i in range(count)]
+    if not parts:
+        raise RuntimeError("CoACD returned no hulls")
+    return parts
+
+
+def collision_fidelity(mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh]) -> float:
+    """Volume IoU of the union of hulls and the mesh (manifold3d booleans)."""
+    import manifold3d
+
+    from real2sim.assets.watertight import to_manifold
+
+    target = to_manifold(mesh)
+    pieces = [manifold3d.Manifold.hull_points(np.asarray(h.vertices, dtype=np.float32)) for h in hulls]
+    if target is None or not pieces:
+        return 0.0
+    union = manifold3d.Manifold.batch_boolean(pieces, manifold3d.OpType.Add)
+    inter = (union ^ target).volume()
+    both = (union + target).volume()
+    return float(inter / both) if both > 0 else 0.0
+
+
+def decompose(mesh: trimesh.Trimesh, threshold: float, max_hulls: int, timeout: float, cache: Cache) -> CollisionResult:
+    """Convex decomposition of a watertight mesh, with fallback to its convex hull."""
+    unit, centre, scale = _normalise(mesh)
+    params = {
+        "threshold": threshold,
+        "max_convex_hull": max_hulls,
+        "preprocess_mode": "off",
+        "resolution": 1000,
+        "mcts_iterations": 60,
+        "mcts_max_depth": 2,
+        "mcts_nodes": 12,
+        "seed": 0,
+    }
+    key = digest(np.round(unit, 5), mesh.faces, json.dumps(params, sort_keys=True))
+    cached = cache.get("coacd", key)
+    method, message = "coacd-cached", ""
+    if cached is None:
+        try:
+            cached = run_coacd_isolated(unit, np.asarray(mesh.faces), params, timeout)
+            cache.put("coacd", key, cached)
+            method = "coacd"
+        except RuntimeError as exc:
+            cached, method, message = None, "convex_hull", str(exc)
+    if cached is None:
+        hulls = [mesh.convex_hull]
+    else:
+        hulls = [trimesh.Trimesh(v * scale + centre, f, process=True) for v, f in cached]
+        hulls = [h.convex_hull for h in hulls if len(h.faces) >= 4]
+    return CollisionResult(hulls, collision_fidelity(mesh, hulls), method, message)

@@ -1,0 +1,157 @@
+"""UV unwrapping (xatlas) and texture baking from the RGB views.
+
+Each texel is placed on the surface, projected into every view and coloured from the view that
+sees it most frontally (depth test against the measured depth, inside the object's mask).
+Unseen texels take the colour of the nearest seen surface point.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import trimesh
+
+from real2sim.geometry.pointmap import project
+from real2sim.geometry.sim3 import transform_points
+from real2sim.recon.base import Observation
+
+
+@dataclasses.dataclass
+class TexturedMesh:
+    """A watertight mesh with UVs.
+
+    Attributes:
+        vertices: (V, 3) positions [m], body frame.
+        faces: (F, 3) position indices.
+        uvs: (U, 2) texture coordinates (OBJ / USD convention, v up).
+        uv_faces: (F, 3) indices into uvs.
+        texture: (S, S, 3) uint8 image.
+        seen_fraction: fraction of texels coloured directly from a view.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray
+    uv_faces: np.ndarray
+    texture: np.ndarray
+    seen_fraction: float
+
+
+def _rasterise_uv(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> np.ndarray:
+    """(size, size) int32 image of the face index covering each texel (-1 = none)."""
+    import cv2
+
+    ids = np.full((size, size), -1, dtype=np.int32)
+    px = np.empty_like(uvs)
+    px[:, 0] = uvs[:, 0] * size - 0.5
+    px[:, 1] = (1.0 - uvs[:, 1]) * size - 0.5
+    tri = np.round(px[uv_faces] * 16).astype(np.int32)  # 4 fractional bits
+    for i, poly in enumerate(tri):
+        cv2.fillConvexPoly(ids, poly, int(i), lineType=cv2.LINE_8, shift=4)
+    return ids
+
+
+def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observations: list[Observation],
+                 size: int = 512) -> TexturedMesh:
+    """Unwrap mesh_world and bake a texture from the observations.
+
+    Args:
+        mesh_world: watertight mesh in the world frame.
+        T_body_world: (4, 4) world → body transform applied to the returned vertices.
+        observations: the object's views (world-frame extrinsics).
+        size: texture side [px].
+    """
+    import xatlas
+    from scipy import ndimage
+    from scipy.spatial import cKDTree
+
+    vertices = np.asarray(mesh_world.vertices, dtype=np.float32)
+    faces = np.asarray(mesh_world.faces, dtype=np.uint32)
+    atlas = xatlas.Atlas()
+    atlas.add_mesh(vertices, faces)
+    pack = xatlas.PackOptions()
+    pack.padding = 2
+    pack.resolution = size
+    atlas.generate(pack_options=pack)
+    vmapping, uv_faces, uvs = atlas[0]
+    ids = _rasterise_uv(uvs, uv_faces, size)
+    rows, cols = np.nonzero(ids >= 0)
+    face = ids[rows, cols]
+    # Barycentric coordinates of texel centres in their UV triangle.
+    p = np.stack([(cols + 0.5) / size, 1.0 - (rows + 0.5) / size], axis=1)
+    a, b, c = (uvs[uv_faces[face, k]] for k in range(3))
+    v0, v1, v2 = b - a, c - a, p - a
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    den = np.where(np.abs(den) < 1e-12, 1e-12, den)
+    w1 = (v2[:, 0] * v1[:, 1] - v1[:, 0] * v2[:, 1]) / den
+    w2 = (v0[:, 0] * v2[:, 1] - v2[:, 0] * v0[:, 1]) / den
+    bary = np.clip(np.stack([1 - w1 - w2, w1, w2], axis=1), 0, 1)
+    bary /= bary.sum(axis=1, keepdims=True)
+    corners = vertices[vmapping[uv_faces[face]]]  # (T, 3, 3)
+    points = np.einsum("tk,tkd->td", bary, corners)
+    normals = np.asarray(mesh_world.face_normals)[face]
+
+    colour = np.zeros((len(points), 3), dtype=np.float32)
+    best = np.full(len(points), -np.inf)
+    for obs in observations:
+        T_cam_world = np.linalg.inv(obs.T_world_cam)
+        cam = transform_points(T_cam_world, points)
+        uv, z = project(cam, obs.K)
+        h, w = obs.depth.shape
+        u = np.round(uv[:, 0]).astype(int)
+        v = np.round(uv[:, 1]).astype(int)
+        inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        uu, vv = np.where(inside, u, 0), np.where(inside, v, 0)
+        to_cam = obs.T_world_cam[:3, 3] - points
+        facing = np.einsum("td,td->t", normals, to_cam) / (np.linalg.norm(to_cam, axis=1) + 1e-12)
+        measured = obs.depth[vv, uu]
+        visible = inside & obs.mask[vv, uu] & (facing > 0.1) & ((measured <= 0) | (np.abs(measured - z) < 0.015))
+        better = visible & (facing > best)
+        colour[better] = obs.rgb[vv[better], uu[better]]
+        best[better] = facing[better]
+    seen = np.isfinite(best)
+    if seen.any() and (~seen).any():
+        # Unseen surface: colour of the nearest seen surface point (mirror side for a symmetric object).
+        # (A few thousand seen samples suffice; far queries into a full tree are slow.)
+        seen_idx = np.nonzero(seen)[0]
+        if len(seen_idx) > 4000:
+            seen_idx = seen_idx[np.random.default_rng(0).choice(len(seen_idx), 4000, replace=False)]
+        _, nearest = cKDTree(points[seen_idx]).query(points[~seen], workers=-1)
+        colour[~seen] = colour[seen_idx][nearest]
+    elif not seen.any():
+        colour[:] = 160.0
+    texture = np.zeros((size, size, 3), dtype=np.float32)
+    texture[rows, cols] = colour
+    # Fill the gutter between charts with the nearest chart texel (no dark seams when mip-mapped).
+    empty = ids < 0
+    if empty.any() and (~empty).any():
+        _, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
+        texture = texture[ri, ci]
+    tex_uvs = np.asarray(uvs, dtype=np.float64)
+    body_vertices = transform_points(T_body_world, vertices.astype(np.float64))
+    return TexturedMesh(
+        vertices=body_vertices,
+        faces=np.asarray(vmapping[uv_faces], dtype=np.int64),
+        uvs=tex_uvs,
+        uv_faces=np.asarray(uv_faces, dtype=np.int64),
+        texture=np.clip(texture, 0, 255).astype(np.uint8),
+        seen_fraction=float(seen.mean()) if len(seen) else 0.0,
+    )
+
+
+def write_obj(path, textured: TexturedMesh, material_name: str, texture_file: str) -> None:
+    """OBJ with shared positions (stays watertight) and separate UV indices, plus its MTL."""
+    from pathlib import Path
+
+    path = Path(path)
+    mtl = path.with_suffix(".mtl")
+    mtl.write_text(
+        f"newmtl {material_name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {texture_file}\n"
+    )
+    lines = [f"mtllib {mtl.name}", f"usemtl {material_name}"]
+    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in textured.vertices]
+    lines += [f"vt {u:.6f} {v:.6f}" for u, v in textured.uvs]
+    f, t = textured.faces + 1, textured.uv_faces + 1
+    lines += [f"f {a}/{ta} {b}/{tb} {c}/{tc}" for (a, b, c), (ta, tb, tc) in zip(f, t)]
+    path.write_text("\n".join(lines) + "\n")

@@ -1,0 +1,84 @@
+"""Closed, consistently wound, positive-volume meshes (manifold3d), simplified to a face budget."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from real2sim.errors import AssetError
+
+
+def to_manifold(mesh: trimesh.Trimesh):
+    import manifold3d
+
+    m = manifold3d.Manifold(
+        manifold3d.Mesh(
+            vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+            tri_verts=np.asarray(mesh.faces, dtype=np.uint32),
+        )
+    )
+    if m.status() != manifold3d.Error.NoError or m.is_empty():
+        return None
+    return m
+
+
+def from_manifold(m) -> trimesh.Trimesh:
+    out = m.to_mesh()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=False)
+
+
+def _voxel_remesh(mesh: trimesh.Trimesh, cells: int = 64) -> trimesh.Trimesh:
+    """Last resort for broken input: solid voxelisation, then marching cubes."""
+    from skimage.measure import marching_cubes
+
+    pitch = float(mesh.extents.max()) / cells
+    vox = mesh.voxelized(pitch).fill()
+    grid = np.pad(vox.matrix.astype(np.float32), 2)
+    verts, faces, _, _ = marching_cubes(grid, level=0.5)
+    verts = (verts - 2) @ vox.transform[:3, :3].T + vox.transform[:3, 3]
+    out = trimesh.Trimesh(verts, faces[:, ::-1], process=True)
+    if out.volume < 0:
+        out.invert()
+    return out
+
+
+def make_watertight(mesh: trimesh.Trimesh, target_faces: int = 6000) -> trimesh.Trimesh:
+    """Smooth lightly, simplify to about target_faces, and return a mesh with is_volume True.
+
+    Raises:
+        AssetError: when no closed mesh can be produced.
+    """
+    work = mesh.copy()
+    work.merge_vertices()
+    trimesh.repair.fix_normals(work)
+    if len(work.faces) > 200:
+        trimesh.smoothing.filter_taubin(work, iterations=6)
+    candidates = []
+    if len(work.faces) > target_faces:
+        candidates.append(_decimate(work, target_faces))
+    candidates += [work, _voxel_remesh(mesh)]
+    for cand in candidates:
+        if cand is None:
+            continue
+        m = to_manifold(cand)
+        if m is None:
+            continue
+        out = from_manifold(m)
+        if out.is_volume:
+            return out
+    raise AssetError("could not make a closed 2-manifold mesh")
+
+
+def _decimate(mesh: trimesh.Trimesh, target_faces: int) -> trimesh.Trimesh | None:
+    import open3d as o3d
+
+    o3 = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(np.asarray(mesh.vertices, dtype=np.float64)),
+        o3d.utility.Vector3iVector(np.asarray(mesh.faces, dtype=np.int32)),
+    )
+    o3 = o3.simplify_quadric_decimation(target_number_of_triangles=int(target_faces))
+    o3.remove_degenerate_triangles()
+    o3.remove_duplicated_triangles()
+    o3.remove_unreferenced_vertices()
+    out = trimesh.Trimesh(np.asarray(o3.vertices), np.asarray(o3.triangles), process=True)
+    return out if len(out.faces) >= 4 else None

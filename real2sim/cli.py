@@ -1,0 +1,122 @@
+"""Command line: thin; parses frozen configs, calls the library, maps errors to exit codes.
+
+Exit codes: 0 ok, 1 build failed or (--strict) unstable, 2 bad input.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from real2sim.config import BuildConfig
+from real2sim.errors import BuildError, CaptureError, Real2SimError
+
+
+class RichProgress:
+    """Per-object stage display on the terminal (rich)."""
+
+    def __init__(self, console):
+        from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+        self.console = console
+        self.queue = None
+        self.progress = Progress(SpinnerColumn(), TextColumn("{task.description:<28}"), BarColumn(bar_width=20),
+                                 TextColumn("{task.fields[stage]}"), TimeElapsedColumn(), console=console,
+                                 transient=False)
+        self.tasks: dict[str, int] = {}
+        self.stages = ["reconstruct", "watertight", "texture", "collision", "physics", "done"]
+
+    def __enter__(self):
+        self.progress.start()
+        self.scene_task = self.progress.add_task("scene", total=None, stage="")
+        return self
+
+    def __exit__(self, *exc):
+        self.progress.stop()
+
+    def stage(self, text: str) -> None:
+        self.progress.update(self.scene_task, stage=text)
+
+    def start(self, key: str, name: str) -> None:
+        self.tasks[key] = self.progress.add_task(name, total=len(self.stages) - 1, stage="queued")
+
+    def _event(self, key: str, stage: str) -> None:
+        if key in self.tasks:
+            done = self.stages.index(stage) if stage in self.stages else 0
+            self.progress.update(self.tasks[key], completed=done, stage=stage)
+
+    def drain(self, queue) -> None:
+        while queue is not None and not queue.empty():
+            self._event(*queue.get_nowait())
+
+    def finish(self, key: str, result) -> None:
+        if key in self.tasks:
+            stage = "[green]done" if result.ok else f"[red]failed: {result.error[:60]}"
+            self.progress.update(self.tasks[key], completed=len(self.stages) - 1, stage=stage)
+
+
+def _summary(console, report: dict, strict: bool) -> int:
+    from rich.table import Table
+
+    table = Table(title=f"real2sim build → {report['out']}")
+    for col in ("object", "status", "drift [mm]", "rotation [°]", "time [s]"):
+        table.add_column(col)
+    for name, o in report["objects"].items():
+        if not o.get("built"):
+            table.add_row(name, f"[red]failed: {o.get('error', '')}", "-", "-", "-")
+            continue
+        status = "[green]stable" if o.get("stable") else "[yellow]unstable"
+        table.add_row(name, status, f"{1000 * o['drift']:.1f}", f"{o['rotation_deg']:.2f}",
+                      f"{sum(o['timings'].values()):.1f}")
+    console.print(table)
+    if report["warnings"]:
+        console.print(f"[yellow]MuJoCo warnings: {report['warnings']}")
+    if report["usd_validation"]:
+        console.print(f"[yellow]USD validation: {len(report['usd_validation'])} issue(s), see report.json")
+    console.print(f"total {report['timings']['total']:.1f} s; scene {'stable' if report['stable'] else 'NOT stable'}")
+    if strict and (not report["stable"] or report["failed"]):
+        return 1
+    return 0
+
+
+def build_main(config: BuildConfig) -> int:
+    from rich.console import Console
+
+    from real2sim.pipeline import build
+
+    console = Console(stderr=True)
+    try:
+        config.formats()
+        with RichProgress(console) as progress:
+            report = build(config, progress)
+    except CaptureError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except BuildError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    except Real2SimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return _summary(console, report, config.strict)
+
+
+def main(argv: list[str] | None = None) -> int:
+    import tyro
+
+    argv = sys.argv[1:] if argv is None else argv
+    commands = {"build": "Build a MuJoCo / USD digital twin from an RGB-D capture."}
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in commands:
+        print("usage: real2sim {build} ...\n\n" + "\n".join(f"  {k:8s}{v}" for k, v in commands.items()),
+              file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
+        return 0 if argv and argv[0] in ("-h", "--help") else 2
+    config = tyro.cli(BuildConfig, args=argv[1:], prog=f"real2sim {argv[0]}", description=commands[argv[0]])
+    return build_main(config)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+def entry_point() -> None:
+    sys.exit(main())

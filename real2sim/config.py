@@ -1,0 +1,115 @@
+"""Frozen configuration dataclasses, one per stage, nested in BuildConfig (the CLI's flags)."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Literal
+
+import tyro
+
+
+@dataclasses.dataclass(frozen=True)
+class CaptureConfig:
+    max_depth: float = 5.0
+    """Depths beyond this are treated as no measurement [m]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SupportConfig:
+    ransac_threshold: float = 0.008
+    """Inlier distance of the support-plane RANSAC [m]."""
+    ransac_iterations: int = 400
+    """RANSAC hypotheses per plane."""
+    margin: float = 0.10
+    """The support box extends this far beyond the observed support points and the objects [m]."""
+    thickness: float = 0.04
+    """Thickness of the static support box [m]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconConfig:
+    erosion: int = 3
+    """Side of the square structuring element eroding each mask [px]."""
+    grid_cells: int = 56
+    """Voxel cells along the longest side of an object's working volume."""
+    free_space_tolerance: float = 0.008
+    """A completed point counts as seen-through only this far in front of the measured depth [m]."""
+    free_space_weight: float = 0.1
+    """Weight of the free-space-violation fraction (× object size) in the hypothesis score."""
+    completeness_weight: float = 0.04
+    """Weight of the thin-shape penalty (× object size) in the hypothesis score."""
+    trim: float = 0.1
+    """Fraction of largest pointmap→mesh distances dropped by the alignment score."""
+
+
+@dataclasses.dataclass(frozen=True)
+class AssetConfig:
+    density: float = 500.0
+    """Default density when capture.json gives none [kg/m^3]."""
+    friction: float = 0.8
+    """Default sliding friction coefficient."""
+    target_faces: int = 6000
+    """Visual mesh face budget."""
+    texture_size: int = 512
+    """Baked texture side [px]."""
+    coacd_threshold: float = 0.08
+    """CoACD concavity threshold (lower = more hulls, finer collision)."""
+    coacd_max_hulls: int = 12
+    """Upper bound on hulls per object."""
+    coacd_timeout: float = 60.0
+    """Seconds before a CoACD run is killed and the convex hull used instead [s]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class VerifyConfig:
+    duration: float = 2.0
+    """Simulated time [s]."""
+    max_drift: float = 0.01
+    """Stable when no free body moves more than this [m]."""
+    max_rotation_deg: float = 5.0
+    """... and none turns more than this [deg]."""
+    max_penetration: float = 0.001
+    """Allowed initial interpenetration between any two bodies [m]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class BuildConfig:
+    """Build a simulation-ready digital twin from an RGB-D capture."""
+
+    capture: tyro.conf.Positional[Path]
+    """Capture directory (a BOP scene folder, or rgb/ depth/ labels/ with scene_camera.json)."""
+    format: str = "mjcf"
+    """Comma-separated outputs: mjcf, usd (e.g. mjcf,usd)."""
+    out: Path | None = None
+    """Output directory (default: out/<capture name>)."""
+    reconstructor: Literal["geometric", "naive"] = "geometric"
+    """Reconstruction backend: geometric (CPU amodal completion) or naive (convex hull of the visible points)."""
+    strict: bool = False
+    """Exit non-zero when any object is unstable or failed."""
+    workers: int = 2
+    """Objects processed in parallel."""
+    cache_dir: Path | None = None
+    """Cache for reconstructions and CoACD hulls (default: $REAL2SIM_CACHE or ~/.cache/real2sim)."""
+    no_cache: bool = False
+    """Ignore and do not write the cache."""
+    preview_image: bool = True
+    """Render preview.png (MuJoCo offscreen)."""
+    capture_options: CaptureConfig = CaptureConfig()
+    support: SupportConfig = SupportConfig()
+    recon: ReconConfig = ReconConfig()
+    assets: AssetConfig = AssetConfig()
+    verify: VerifyConfig = VerifyConfig()
+
+    def formats(self) -> tuple[str, ...]:
+        names = tuple(f.strip().lower() for f in self.format.split(",") if f.strip())
+        for name in names:
+            if name not in ("mjcf", "usd"):
+                from real2sim.errors import Real2SimError
+
+                raise Real2SimError(f"--format: unknown format {name!r} (valid: mjcf, usd)")
+        if not names:
+            from real2sim.errors import Real2SimError
+
+            raise Real2SimError("--format: empty (valid: mjcf, usd)")
+        return names

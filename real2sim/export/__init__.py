@@ -1,0 +1,1 @@
+"""Exporters: MJCF and USD, both written from one Scene."""

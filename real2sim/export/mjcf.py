@@ -1,0 +1,97 @@
+"""MJCF export in MuJoCo Menagerie style: scene.xml includes objects/<name>.xml."""
+
+from __future__ import annotations
+
+import string
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from real2sim.assets.texture import write_obj
+from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+from real2sim.scene import Scene, SceneObject, template_path
+
+
+def _f(values) -> str:
+    return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
+
+
+def write_object_assets(out: Path, obj: SceneObject) -> None:
+    """assets/<name>/: textured OBJ + MTL + PNG, and <name>_collision_<i>.obj hulls (body frame)."""
+    folder = out / "assets" / obj.name
+    folder.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(obj.visual.texture).save(folder / f"{obj.name}.png")
+    write_obj(folder / f"{obj.name}.obj", obj.visual, f"{obj.name}_material", f"{obj.name}.png")
+    for i, hull in enumerate(obj.hulls):
+        hull.export(folder / f"{obj.name}_collision_{i}.obj")
+
+
+def camera_xml(scene: Scene) -> str:
+    """One fixed MuJoCo camera per capture view (MuJoCo cameras look along -z, y up)."""
+    lines = []
+    flip = np.diag([1.0, -1.0, -1.0])
+    for cam in scene.cameras:
+        R = cam.T_world_cam[:3, :3] @ flip
+        fovy = np.degrees(2 * np.arctan(cam.height / 2 / cam.K[1, 1]))
+        lines.append(
+            f'    <camera name="view_{cam.im_id}" pos="{_f(cam.T_world_cam[:3, 3])}" '
+            f'quat="{_f(matrix_to_quat_wxyz(R))}" fovy="{fovy:.4g}"/>'
+        )
+    return "".join(line + "\n" for line in lines)
+
+
+def object_xml(obj: SceneObject) -> str:
+    n = obj.name
+    pos = obj.T_world_body[:3, 3]
+    quat = matrix_to_quat_wxyz(obj.T_world_body[:3, :3])
+    I = obj.mass.inertia
+    full = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+    fr = obj.mass.friction
+    assets = [
+        f'    <texture name="{n}" type="2d" file="{n}/{n}.png"/>',
+        f'    <material name="{n}" texture="{n}" specular="0.2" shininess="0.2"/>',
+        f'    <mesh name="{n}_visual" file="{n}/{n}.obj"/>',
+    ]
+    geoms = [f'      <geom name="{n}_visual" class="visual" mesh="{n}_visual" material="{n}"/>']
+    for i in range(len(obj.hulls)):
+        assets.append(f'    <mesh name="{n}_collision_{i}" file="{n}/{n}_collision_{i}.obj"/>')
+        geoms.append(
+            f'      <geom name="{n}_collision_{i}" class="collision" mesh="{n}_collision_{i}" '
+            f'friction="{fr:.4g} 0.005 0.0001"/>'
+        )
+    joint = [] if obj.static else [f'      <freejoint name="{n}_free"/>']
+    body = [
+        f'    <body name="{n}" pos="{_f(pos)}" quat="{_f(quat)}">',
+        *joint,
+        f'      <inertial pos="{_f(obj.mass.com)}" mass="{obj.mass.mass:.6g}" fullinertia="{_f(full)}"/>',
+        *geoms,
+        "    </body>",
+    ]
+    return "\n".join(
+        [f'<mujoco model="{n}">', "  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>", "</mujoco>", ""]
+    )
+
+
+def scene_xml(scene: Scene) -> str:
+    centre, half = scene.support_box()
+    includes = "".join(f'  <include file="objects/{o.name}.xml"/>\n' for o in scene.objects)
+    template = string.Template(template_path("mjcf", "scene.xml").read_text())
+    return template.substitute(
+        model=scene.name,
+        support_pos=_f(centre),
+        support_size=_f(half),
+        support_friction=f"{scene.support_friction:.4g}",
+        cameras=camera_xml(scene),
+        includes=includes,
+    )
+
+
+def write_mjcf(out: Path, scene: Scene) -> Path:
+    """Write scene.xml and objects/*.xml (assets must already be in out/assets). Returns scene.xml."""
+    (out / "objects").mkdir(parents=True, exist_ok=True)
+    for obj in scene.objects:
+        (out / "objects" / f"{obj.name}.xml").write_text(object_xml(obj))
+    path = out / "scene.xml"
+    path.write_text(scene_xml(scene))
+    return path

@@ -1,0 +1,135 @@
+"""USD export: UsdPhysics rigid bodies, convex-hull colliders, mass, materials (metersPerUnit 1, Z up)."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from real2sim.scene import Scene, SceneObject, template_path
+
+
+def _matrix(T: np.ndarray):
+    from pxr import Gf
+
+    return Gf.Matrix4d(np.asarray(T, dtype=float).T.tolist())  # USD uses row vectors
+
+
+def _mesh(stage, path: str, vertices: np.ndarray, faces: np.ndarray):
+    from pxr import UsdGeom, Vt
+
+    mesh = UsdGeom.Mesh.Define(stage, path)
+    mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(vertices, dtype=np.float32)))
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(faces), 3, dtype=np.int32)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(faces, dtype=np.int32).ravel()))
+    mesh.CreateSubdivisionSchemeAttr("none")
+    lo, hi = np.min(vertices, axis=0), np.max(vertices, axis=0)
+    mesh.CreateExtentAttr([tuple(map(float, lo)), tuple(map(float, hi))])
+    return mesh
+
+
+def _visual_material(stage, obj: SceneObject, looks: str):
+    from pxr import Sdf, UsdShade
+
+    mat = UsdShade.Material.Define(stage, f"{looks}/{obj.name}")
+    shader = UsdShade.Shader.Define(stage, f"{looks}/{obj.name}/PreviewSurface")
+    shader.CreateIdAttr("UsdPreviewSurface")
+    shader.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.6)
+    shader.CreateInput("metallic", Sdf.ValueTypeNames.Float).Set(0.0)
+    reader = UsdShade.Shader.Define(stage, f"{looks}/{obj.name}/StReader")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.String).Set("st")
+    tex = UsdShade.Shader.Define(stage, f"{looks}/{obj.name}/Texture")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(f"./assets/{obj.name}/{obj.name}.png")
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("sRGB")
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(reader.ConnectableAPI(), "result")
+    tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    shader.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(tex.ConnectableAPI(), "rgb")
+    mat.CreateSurfaceOutput().ConnectToSource(shader.ConnectableAPI(), "surface")
+    return mat
+
+
+def _physics_material(stage, path: str, friction: float):
+    from pxr import UsdPhysics, UsdShade
+
+    mat = UsdShade.Material.Define(stage, path)
+    api = UsdPhysics.MaterialAPI.Apply(mat.GetPrim())
+    api.CreateStaticFrictionAttr(float(friction))
+    api.CreateDynamicFrictionAttr(float(friction))
+    api.CreateRestitutionAttr(0.0)
+    return mat
+
+
+def write_usd(out: Path, scene: Scene) -> Path:
+    """Write scene.usda (assets must already be in out/assets). Returns its path."""
+    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+
+    path = out / "scene.usda"
+    shutil.copyfile(template_path("usd", "scene.usda"), path)
+    stage = Usd.Stage.Open(str(path))
+    looks = "/World/Looks"
+    UsdGeom.Scope.Define(stage, looks)
+
+    centre, half = scene.support_box()
+    support = UsdGeom.Cube.Define(stage, "/World/Support")
+    support.CreateSizeAttr(2.0)
+    support.CreateExtentAttr([(-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)])
+    support.AddTranslateOp().Set(Gf.Vec3d(*map(float, centre)))
+    support.AddScaleOp().Set(Gf.Vec3f(*map(float, half)))
+    support.CreateDisplayColorAttr([(0.42, 0.39, 0.35)])
+    UsdPhysics.CollisionAPI.Apply(support.GetPrim())
+    support_phys = _physics_material(stage, f"{looks}/SupportPhysics", scene.support_friction)
+    UsdShade.MaterialBindingAPI.Apply(support.GetPrim()).Bind(
+        support_phys, UsdShade.Tokens.weakerThanDescendants, "physics"
+    )
+
+    UsdGeom.Scope.Define(stage, "/World/Objects")
+    for obj in scene.objects:
+        root = f"/World/Objects/{obj.name}"
+        xform = UsdGeom.Xform.Define(stage, root)
+        xform.AddTransformOp().Set(_matrix(obj.T_world_body))
+        prim = xform.GetPrim()
+        if not obj.static:
+            UsdPhysics.RigidBodyAPI.Apply(prim)
+        mass = UsdPhysics.MassAPI.Apply(prim)
+        mass.CreateMassAttr(float(obj.mass.mass))
+        mass.CreateCenterOfMassAttr(Gf.Vec3f(*map(float, obj.mass.com)))
+        moments, axes = obj.mass.principal()
+        mass.CreateDiagonalInertiaAttr(Gf.Vec3f(*map(float, moments)))
+        from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+
+        q = matrix_to_quat_wxyz(axes)
+        mass.CreatePrincipalAxesAttr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+
+        vis = obj.visual
+        visual = _mesh(stage, f"{root}/visual", vis.vertices, vis.faces)
+        st = UsdGeom.PrimvarsAPI(visual).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        st.Set(Vt.Vec2fArray.FromNumpy(np.asarray(vis.uvs, dtype=np.float32)))
+        st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(vis.uv_faces, dtype=np.int32).ravel()))
+        UsdShade.MaterialBindingAPI.Apply(visual.GetPrim()).Bind(_visual_material(stage, obj, looks))
+
+        phys_mat = _physics_material(stage, f"{looks}/{obj.name}_physics", obj.mass.friction)
+        UsdGeom.Scope.Define(stage, f"{root}/collision")
+        for i, hull in enumerate(obj.hulls):
+            mesh = _mesh(stage, f"{root}/collision/hull_{i}", hull.vertices, hull.faces)
+            mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
+            UsdPhysics.CollisionAPI.Apply(mesh.GetPrim())
+            UsdPhysics.MeshCollisionAPI.Apply(mesh.GetPrim()).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
+            UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(
+                phys_mat, UsdShade.Tokens.weakerThanDescendants, "physics"
+            )
+    stage.GetRootLayer().Save()
+    return path
+
+
+def validate_usd(path: Path) -> list[str]:
+    """Messages of every registered usd-core validator (UsdPhysics checkers included); [] = clean."""
+    from pxr import Usd, UsdValidation
+
+    stage = Usd.Stage.Open(str(path))
+    registry = UsdValidation.ValidationRegistry()
+    context = UsdValidation.ValidationContext(registry.GetOrLoadAllValidators())
+    errors = context.Validate(stage)
+    return [f"{e.GetName()}: {e.GetMessage()}" for e in errors]

@@ -1,0 +1,1 @@
+"""Geometry: the Sim(3) type, pointmaps, the support plane and world frame."""

@@ -1,0 +1,409 @@
+"""The only orchestrator: per object and part, caching, parallelism, failure isolation, atomic output."""
+
+from __future__ import annotations
+
+import concurrent.futures as futures
+import dataclasses
+import json
+import multiprocessing
+import os
+import shutil
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+import numpy as np
+
+from real2sim.assets.cache import Cache, default_cache_dir, digest
+from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
+from real2sim.config import BuildConfig
+from real2sim.errors import BuildError, Real2SimError
+from real2sim.recon.base import Observation
+from real2sim.scene import CameraView, Scene, SceneObject
+
+RECON_CACHE_VERSION = "recon-v1"
+
+
+@dataclasses.dataclass
+class ObjectResult:
+    key: str
+    ok: bool
+    error: str = ""
+    obj: SceneObject | None = None
+    timings: dict = dataclasses.field(default_factory=dict)
+
+
+def observations_for(capture: Capture, key: str, T_world_capture: np.ndarray) -> list[Observation]:
+    """The views in which object `key` is visible, with world-frame extrinsics."""
+    obs = []
+    for view in capture.views:
+        mask = view.masks.get(key)
+        if mask is None or not (mask & (view.depth > 0)).any():
+            continue
+        occluders = np.zeros_like(mask)
+        for other, m in view.masks.items():
+            if other != key:
+                occluders |= m
+        T_capture_cam = view.T_world_cam if view.T_world_cam is not None else np.eye(4)
+        obs.append(Observation(view.im_id, view.rgb, view.depth, view.K, T_world_capture @ T_capture_cam, mask, occluders))
+    return obs
+
+
+def _obs_digest(observations: list[Observation]) -> str:
+    parts = []
+    for o in observations:
+        parts += [o.im_id, o.rgb, o.depth, o.K, np.round(o.T_world_cam, 9), o.mask]
+    return digest(*parts)
+
+
+def build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,
+                 cache_root: str | None, events=None) -> ObjectResult:
+    """Reconstruct → watertight → texture → CoACD → mass for one object. Never raises."""
+    from real2sim.assets.collision import decompose
+    from real2sim.assets.physics import mass_properties
+    from real2sim.assets.texture import bake_texture
+    from real2sim.assets.watertight import make_watertight
+    from real2sim.recon import get_reconstructor
+
+    timings: dict[str, float] = {}
+    cache = Cache(Path(cache_root) if cache_root else None)
+
+    def stage(name: str):
+        if events is not None:
+            events.put((key, name))
+        return time.perf_counter()
+
+    try:
+        t = stage("reconstruct")
+        recon_key = digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor,
+                           dataclasses.asdict(config.recon), dataclasses.asdict(config.assets))
+        cached = cache.get("object", recon_key)
+        if cached is not None:
+            recon, textured = cached
+            timings["reconstruct"] = time.perf_counter() - t
+        else:
+            recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations)
+            timings["reconstruct"] = time.perf_counter() - t
+            t = stage("watertight")
+            T_world_body = np.eye(4)
+            T_world_body[:3, :3] = recon.T_world_obj.R
+            T_world_body[:3, 3] = recon.T_world_obj.t
+            world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
+            timings["watertight"] = time.perf_counter() - t
+            t = stage("texture")
+            textured = bake_texture(world_mesh, np.linalg.inv(T_world_body), observations, config.assets.texture_size)
+            timings["texture"] = time.perf_counter() - t
+            cache.put("object", recon_key, (recon, textured))
+        import trimesh
+
+        body_mesh = trimesh.Trimesh(textured.vertices, textured.faces, process=False)
+        t = stage("collision")
+        collision = decompose(body_mesh, config.assets.coacd_threshold, config.assets.coacd_max_hulls,
+                              config.assets.coacd_timeout, cache)
+        timings["collision"] = time.perf_counter() - t
+        t = stage("physics")
+        density = info.density or config.assets.density
+        friction = info.friction or config.assets.friction
+        mass = mass_properties(body_mesh, density, friction)
+        timings["physics"] = time.perf_counter() - t
+        T_world_body = np.eye(4)
+        T_world_body[:3, :3] = recon.T_world_obj.R
+        T_world_body[:3, 3] = recon.T_world_obj.t
+        obj = SceneObject(
+            key=key,
+            id=info.id,
+            name=sanitize_name(info.name),
+            display_name=info.name,
+            parent=info.parent,
+            static=info.static,
+            T_world_body=T_world_body,
+            visual=textured,
+            hulls=collision.hulls,
+            mass=mass,
+            info={
+                "scale": recon.T_world_obj.s,
+                "reconstructor": config.reconstructor,
+                "selected_hypothesis": recon.selected,
+                "hypotheses": [h.to_json() for h in recon.hypotheses],
+                "collision": {"method": collision.method, "fidelity": collision.fidelity,
+                              "message": collision.message},
+                "texture_seen_fraction": textured.seen_fraction,
+                "views": [o.im_id for o in observations],
+                "observed_points": int(len(recon.points_world)),
+            },
+        )
+        if events is not None:
+            events.put((key, "done"))
+        return ObjectResult(key, True, obj=obj, timings=timings)
+    except Real2SimError as exc:
+        return ObjectResult(key, False, error=str(exc), timings=timings)
+    except Exception as exc:  # isolate: one object never sinks the scene
+        tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
+        return ObjectResult(key, False, error=f"{type(exc).__name__}: {exc} ({tb})", timings=timings)
+
+
+def _unique_names(objects: list[SceneObject]) -> None:
+    seen: set[str] = {"support"}
+    for obj in objects:
+        name, i = obj.name, 1
+        while name in seen:
+            i += 1
+            name = f"{obj.name}_{i}"
+        obj.name = name
+        seen.add(name)
+
+
+def _rest_on_support(scene: Scene) -> None:
+    """Lower or raise each root object so its lowest hull point touches z = 0."""
+    for obj in scene.objects:
+        if obj.parent is None and not obj.static:
+            lowest = scene.hull_vertices_world(obj)[:, 2].min()
+            obj.T_world_body[2, 3] -= lowest
+
+
+def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndarray, cache_root: str | None,
+                 progress) -> list[ObjectResult]:
+    jobs = {}
+    for key, info in capture.objects.items():
+        jobs[key] = (info, observations_for(capture, key, T_world_capture))
+    results: dict[str, ObjectResult] = {}
+    workers = max(1, min(config.workers, len(jobs), os.cpu_count() or 1))
+    if workers == 1:
+        for key, (info, obs) in jobs.items():
+            progress.start(key, info.name)
+            results[key] = build_object(key, info, obs, config, cache_root, progress.queue)
+            progress.finish(key, results[key])
+        return [results[k] for k in jobs]
+    ctx = multiprocessing.get_context("fork")
+    manager = ctx.Manager()
+    queue = manager.Queue()
+    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        pending = {pool.submit(build_object, key, info, obs, config, cache_root, queue): key
+                   for key, (info, obs) in jobs.items()}
+        for key, (info, _) in jobs.items():
+            progress.start(key, info.name)
+        while pending:
+            done, _ = futures.wait(pending, timeout=0.2, return_when=futures.FIRST_COMPLETED)
+            progress.drain(queue)
+            for fut in done:
+                key = pending.pop(fut)
+                try:
+                    results[key] = fut.result()
+                except Exception as exc:  # a worker that died (segfault in native code)
+                    results[key] = ObjectResult(key, False, error=f"worker crashed: {exc}")
+                progress.finish(key, results[key])
+        progress.drain(queue)
+    manager.shutdown()
+    return [results[k] for k in jobs]
+
+
+class _NoProgress:
+    queue = None
+
+    def start(self, key, name): ...
+
+    def drain(self, queue): ...
+
+    def finish(self, key, result): ...
+
+    def stage(self, text): ...
+
+
+def build(config: BuildConfig, progress=None) -> dict:
+    """Build the digital twin of config.capture into config.out (atomically).
+
+    Returns:
+        the report dict (also written to OUT/report.json).
+
+    Raises:
+        CaptureError: bad input (nothing is written).
+        BuildError: no object could be built (nothing is written).
+    """
+    from real2sim.export.mjcf import write_mjcf, write_object_assets
+    from real2sim.geometry.support import estimate_support
+    from real2sim.verify import check_stability, render_preview, resolve_interpenetration
+
+    progress = progress or _NoProgress()
+    formats = config.formats()
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+
+    t = time.perf_counter()
+    progress.stage("reading capture")
+    capture = load_capture(config.capture, config.capture_options.max_depth)
+    timings["load_capture"] = time.perf_counter() - t
+    t = time.perf_counter()
+    progress.stage("estimating support plane")
+    support = estimate_support(capture, config.support)
+    timings["support"] = time.perf_counter() - t
+
+    out = Path(config.out) if config.out else Path("out") / capture.name
+    cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
+    t = time.perf_counter()
+    results = _run_objects(capture, config, support.T_world_capture, cache_root, progress)
+    timings["objects"] = time.perf_counter() - t
+    built = [r.obj for r in results if r.ok]
+    failures = {r.key: r.error for r in results if not r.ok}
+    # A part whose parent failed cannot be attached: report it too.
+    for obj in list(built):
+        if obj.parent is not None and obj.parent in failures:
+            failures[obj.key] = f"parent object {obj.parent} failed"
+            built.remove(obj)
+    if not built:
+        detail = "; ".join(f"{k}: {v}" for k, v in failures.items())
+        raise BuildError(f"{config.capture}: no object could be built ({detail})")
+    _unique_names(built)
+
+    cameras = []
+    for view in capture.views:
+        T_capture_cam = view.T_world_cam if view.T_world_cam is not None else np.eye(4)
+        h, w = view.depth.shape
+        cameras.append(CameraView(view.im_id, view.K, w, h, support.T_world_capture @ T_capture_cam))
+    scene = Scene(
+        name=sanitize_name(capture.name),
+        objects=built,
+        support_min=support.extent_min,
+        support_max=support.extent_max,
+        support_thickness=config.support.thickness,
+        support_friction=config.assets.friction,
+        cameras=cameras,
+        T_world_capture=support.T_world_capture,
+    )
+    _rest_on_support(scene)
+    T_estimated = {o.name: o.T_world_body.copy() for o in built}
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    try:
+        t = time.perf_counter()
+        progress.stage("writing assets")
+        for obj in built:
+            write_object_assets(tmp, obj)
+        xml = write_mjcf(tmp, scene)
+        progress.stage("resolving interpenetration")
+        offsets = resolve_interpenetration(xml, config.verify.max_penetration)
+        for obj in built:
+            if obj.name in offsets:
+                obj.T_world_body[:3, 3] += offsets[obj.name]
+        xml = write_mjcf(tmp, scene)
+        timings["assemble"] = time.perf_counter() - t
+        t = time.perf_counter()
+        progress.stage("simulating 2 s in MuJoCo")
+        stability = check_stability(xml, config.verify)
+        timings["verify"] = time.perf_counter() - t
+        usd_issues: list[str] = []
+        if "usd" in formats:
+            from real2sim.export.usd import validate_usd, write_usd
+
+            t = time.perf_counter()
+            progress.stage("writing USD")
+            usd_path = write_usd(tmp, scene)
+            usd_issues = validate_usd(usd_path)
+            timings["usd"] = time.perf_counter() - t
+        if config.preview_image:
+            t = time.perf_counter()
+            progress.stage("rendering preview.png")
+            try:
+                render_preview(xml, tmp / "preview.png", f"view_{capture.views[0].im_id}", capture.views[0].rgb)
+            except Exception as exc:  # no GL available: the build is still valid
+                failures["preview.png"] = f"preview render failed: {exc}"
+            timings["preview"] = time.perf_counter() - t
+        if "mjcf" not in formats:
+            (tmp / "scene.xml").unlink()
+            shutil.rmtree(tmp / "objects")
+        timings["total"] = time.perf_counter() - t_start
+        manifest = _manifest(capture, scene, support, T_estimated, formats)
+        report = _report(capture, results, failures, stability, usd_issues, timings, scene)
+        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
+        (tmp / "report.json").write_text(json.dumps(report, indent=2))
+        _replace_dir(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    report["out"] = str(out)
+    return report
+
+
+def _replace_dir(tmp: Path, out: Path) -> None:
+    """Atomically put tmp at out (an existing out is swapped away, then removed)."""
+    if out.exists():
+        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        os.replace(out, old)
+        os.replace(tmp, out)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        os.replace(tmp, out)
+
+
+def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, formats) -> dict:
+    views = {str(c.im_id): {"T_world_cam": c.T_world_cam.tolist(), "K": c.K.tolist(),
+                            "width": c.width, "height": c.height} for c in scene.cameras}
+    objects = []
+    for obj in scene.objects:
+        scale = float(obj.info["scale"])
+        sim3_cam = {}
+        for cam in scene.cameras:
+            T_cam_body = np.linalg.inv(cam.T_world_cam) @ obj.T_world_body
+            sim3_cam[str(cam.im_id)] = {"R": T_cam_body[:3, :3].tolist(), "t": T_cam_body[:3, 3].tolist(), "s": scale}
+        objects.append({
+            "id": obj.id,
+            "key": obj.key,
+            "name": obj.name,
+            "display_name": obj.display_name,
+            "parent": obj.parent,
+            "static": obj.static,
+            "visual_mesh": f"assets/{obj.name}/{obj.name}.obj",
+            "texture": f"assets/{obj.name}/{obj.name}.png",
+            "T_world_body": obj.T_world_body.tolist(),
+            "T_world_body_estimated": T_estimated[obj.name].tolist(),
+            "scale": scale,
+            "canonical_note": "canonical mesh = visual_mesh vertices / scale (inside [-0.5, 0.5]^3)",
+            "sim3_cam": sim3_cam,
+            "mass": obj.mass.mass,
+            "inertia": obj.mass.inertia.tolist(),
+            "com": obj.mass.com.tolist(),
+            "density": obj.mass.density,
+            "friction": obj.mass.friction,
+            "hulls": [f"assets/{obj.name}/{obj.name}_collision_{i}.obj" for i in range(len(obj.hulls))],
+            "collision": obj.info["collision"],
+            "reconstructor": obj.info["reconstructor"],
+            "selected_hypothesis": obj.info["selected_hypothesis"],
+            "hypotheses": obj.info["hypotheses"],
+            "texture_seen_fraction": obj.info["texture_seen_fraction"],
+        })
+    return {
+        "format_version": 1,
+        "capture": str(capture.root),
+        "formats": list(formats),
+        "units": "metres, kilograms, seconds; Sim(3): x_cam = s R x_canonical + t",
+        "world_frame": "z up, support plane at z = 0, origin below the object centroid, x along the first view's image right",
+        "T_world_capture": support.T_world_capture.tolist(),
+        "support": {"min_xy": support.extent_min.tolist(), "max_xy": support.extent_max.tolist(),
+                    "inliers": support.inlier_count, "residual": support.residual},
+        "views": views,
+        "objects": objects,
+    }
+
+
+def _report(capture, results, failures, stability, usd_issues, timings, scene) -> dict:
+    names = {o.key: o.name for o in scene.objects}
+    per_object = {}
+    for r in results:
+        entry = {"key": r.key, "built": r.ok and r.key in names, "timings": r.timings}
+        if r.key in failures:
+            entry["error"] = failures[r.key]
+        if r.key in names:
+            entry.update(stability["objects"].get(names[r.key], {}))
+        per_object[names.get(r.key, capture.objects[r.key].name)] = entry
+    return {
+        "stable": stability["stable"],
+        "built": len(scene.objects),
+        "failed": len([k for k in failures if k in capture.objects]),
+        "warnings": stability["warnings"],
+        "initial_penetration": stability["initial_penetration"],
+        "failures": failures,
+        "usd_validation": usd_issues,
+        "objects": per_object,
+        "timings": timings,
+    }

@@ -1,0 +1,99 @@
+"""The reconstructor contract: observations of one object in, shape + Sim(3) poses out."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import trimesh
+
+from real2sim.geometry.sim3 import Sim3
+
+
+@dataclasses.dataclass
+class Observation:
+    """One view of one object, in the scene world frame (z up, support at z = 0).
+
+    Attributes:
+        im_id: image id of the view.
+        rgb: (H, W, 3) uint8.
+        depth: (H, W) [m], 0 = no measurement.
+        K: (3, 3) intrinsics.
+        T_world_cam: (4, 4) camera → world.
+        mask: (H, W) bool visible mask of this object.
+        occluders: (H, W) bool pixels of other labelled objects (may hide this one).
+    """
+
+    im_id: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    mask: np.ndarray
+    occluders: np.ndarray
+
+
+@dataclasses.dataclass
+class Hypothesis:
+    """One completion candidate and its selection score (lower is better)."""
+
+    name: str
+    score: float
+    alignment: float
+    """Trimmed mean of observed-point → mesh distances [m]."""
+    free_space_violation: float
+    """Fraction of the uncarved candidate's surface seen through in some view."""
+    thinness: float
+    """0 when the candidate is as deep as it is wide along the viewing direction, up to 1 when flat."""
+    volume: float
+    """Volume after carving [m^3]."""
+
+    def to_json(self) -> dict:
+        return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}
+
+
+@dataclasses.dataclass
+class Reconstruction:
+    """Output of a reconstructor.
+
+    Attributes:
+        mesh: watertight mesh in the canonical frame, inside [-0.5, 0.5]^3, z up.
+        T_world_obj: Sim(3) canonical → world.
+        poses_cam: im_id → Sim(3) canonical → camera (x_cam = s R x_obj + t).
+        hypotheses: every candidate with its score; `selected` names the chosen one.
+        selected: name of the chosen hypothesis.
+        points_world: (N, 3) fused observed points used [m].
+    """
+
+    mesh: trimesh.Trimesh
+    T_world_obj: Sim3
+    poses_cam: dict[int, Sim3]
+    hypotheses: list[Hypothesis]
+    selected: str
+    points_world: np.ndarray
+
+    def world_mesh(self) -> trimesh.Trimesh:
+        mesh = self.mesh.copy()
+        mesh.apply_transform(self.T_world_obj.as_matrix())
+        return mesh
+
+
+class Reconstructor:
+    """Backend interface."""
+
+    name = "base"
+
+    def reconstruct(self, observations: list[Observation]) -> Reconstruction:  # pragma: no cover
+        raise NotImplementedError
+
+
+def get_reconstructor(name: str, config) -> Reconstructor:
+    """Backend by name ('geometric', 'naive')."""
+    from real2sim.recon.geometric import GeometricReconstructor, NaiveHullReconstructor
+
+    backends = {"geometric": GeometricReconstructor, "naive": NaiveHullReconstructor}
+    if name not in backends:
+        from real2sim.errors import Real2SimError
+
+        raise Real2SimError(f"--reconstructor: unknown backend {name!r} (valid: {', '.join(backends)})")
+    return backends[name](config)

@@ -1,0 +1,317 @@
+"""The CPU reconstructor: amodal completion by geometric hypotheses, carved by free space.
+
+Per object: the masked, eroded, outlier-free pointmaps of every view are fused in the world frame
+(z up, support at z = 0). Several completions are proposed as signed-distance functions
+(negative inside) — extrusion of the visible surface to the support, mirror completion about
+a vertical plane across the viewing direction, a solid of revolution about a fitted vertical
+axis, and fitted primitives (box, cylinder, superquadric). Each is carved by observed free space
+(what some camera saw through cannot be solid), meshed by marching cubes, and scored by the
+paper's trimmed alignment score plus a free-space-violation term and a thin-shell prior.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, QhullError
+
+from real2sim.config import ReconConfig
+from real2sim.errors import ReconstructionError
+from real2sim.geometry.pointmap import fill_missing_depth, masked_points, remove_outliers
+from real2sim.geometry.sim3 import Sim3, transform_points
+from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
+from real2sim.recon.select import FreeSpace, alignment_score, thinness
+
+MIN_POINTS = 30
+
+
+def fuse_points(observations: list[Observation], erosion: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World-frame object points of all views.
+
+    Returns:
+        measured (N, 3) points [m], guessed (M, 3) points behind masked pixels without depth [m],
+        and the (2,) unit xy viewing direction (camera → object, weighted over views).
+    """
+    clouds, guesses, dirs = [], [], []
+    for obs in observations:
+        pts_cam, pixels = masked_points(obs.depth, obs.K, obs.mask, erosion)
+        if len(pts_cam) == 0:
+            continue
+        keep = remove_outliers(pts_cam)
+        pts_cam, pixels = pts_cam[keep], pixels[keep]
+        filled = fill_missing_depth(obs.depth, obs.K, obs.mask, pixels, pts_cam[:, 2], erosion)
+        pts = transform_points(obs.T_world_cam, pts_cam)
+        above = pts[:, 2] > 0.003  # drop support pixels bleeding into the mask
+        pts = pts[above]
+        if len(pts) == 0:
+            continue
+        clouds.append(pts)
+        if len(filled):
+            filled = transform_points(obs.T_world_cam, filled)
+            guesses.append(filled[filled[:, 2] > 0.003])
+        ray = pts.mean(axis=0) - obs.T_world_cam[:3, 3]
+        dirs.append(ray[:2] / (np.linalg.norm(ray[:2]) + 1e-12) * len(pts))
+    if not clouds:
+        raise ReconstructionError("no valid depth inside the object's mask")
+    points = np.concatenate(clouds)
+    if len(points) < MIN_POINTS:
+        raise ReconstructionError(f"only {len(points)} valid object points (need {MIN_POINTS})")
+    guessed = np.concatenate(guesses) if guesses else np.zeros((0, 3))
+    view_dir = np.sum(dirs, axis=0)
+    view_dir /= np.linalg.norm(view_dir) + 1e-12
+    return points, guessed, view_dir
+
+
+# ------------------------------------------------------------------------------ SDF candidates
+
+
+def _with_floor(points: np.ndarray) -> np.ndarray:
+    floor = points.copy()
+    floor[:, 2] = 0.0
+    return np.concatenate([points, floor])
+
+
+def hull_sdf(points: np.ndarray):
+    """SDF-like function of the convex hull of points (exact zero set)."""
+    try:
+        hull = ConvexHull(points)
+    except QhullError:
+        return None
+    eq = hull.equations
+    lo, hi = points[hull.vertices].min(axis=0), points[hull.vertices].max(axis=0)
+    return (lambda x: (x @ eq[:, :3].T + eq[:, 3]).max(axis=1)), (lo, hi)
+
+
+def mirror_points(points: np.ndarray, view_dir: np.ndarray, percentile: float = 97.0) -> np.ndarray:
+    """Mirror about the vertical plane across the viewing direction through the far visible edge."""
+    d = np.array([view_dir[0], view_dir[1], 0.0])
+    depth = points @ d
+    plane = np.percentile(depth, percentile)
+    mirrored = points - 2.0 * (depth - plane)[:, None] * d
+    return np.concatenate([points, mirrored])
+
+
+def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float, float]:
+    """Algebraic (Kåsa) circle fit. Returns centre (2,), radius, RMS residual [m]."""
+    A = np.column_stack([2 * xy, np.ones(len(xy))])
+    b = (xy**2).sum(axis=1)
+    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
+    centre = sol[:2]
+    radius = float(np.sqrt(max(sol[2] + centre @ centre, 1e-12)))
+    resid = float(np.sqrt(np.mean((np.linalg.norm(xy - centre, axis=1) - radius) ** 2)))
+    return centre, radius, resid
+
+
+def revolve_sdf(points: np.ndarray, centre: np.ndarray, bins: int = 24):
+    """Solid of revolution about the vertical axis through centre: radius(z) from the points."""
+    r = np.linalg.norm(points[:, :2] - centre, axis=1)
+    z = points[:, 2]
+    top = float(np.percentile(z, 99.5))
+    edges = np.linspace(0.0, top, bins + 1)
+    mids = 0.5 * (edges[:-1] + edges[1:])
+    radii = np.full(bins, np.nan)
+    for i in range(bins):
+        sel = (z >= edges[i]) & (z < edges[i + 1])
+        if sel.sum() >= 3:
+            radii[i] = np.percentile(r[sel], 95)
+    ok = ~np.isnan(radii)
+    if ok.sum() < 2:
+        return None
+    radii = np.interp(mids, mids[ok], radii[ok])
+    radii = np.convolve(np.pad(radii, 1, mode="edge"), np.ones(3) / 3, mode="valid")
+    rmax = float(radii.max())
+
+    def sdf(x):
+        rad = np.interp(x[:, 2], mids, radii)
+        return np.maximum(np.linalg.norm(x[:, :2] - centre, axis=1) - rad, x[:, 2] - top)
+
+    lo = np.array([centre[0] - rmax, centre[1] - rmax, 0.0])
+    hi = np.array([centre[0] + rmax, centre[1] + rmax, top])
+    return sdf, (lo, hi)
+
+
+def cylinder_sdf(centre: np.ndarray, radius: float, top: float):
+    def sdf(x):
+        return np.maximum(np.linalg.norm(x[:, :2] - centre, axis=1) - radius, x[:, 2] - top)
+
+    lo = np.array([centre[0] - radius, centre[1] - radius, 0.0])
+    hi = np.array([centre[0] + radius, centre[1] + radius, top])
+    return sdf, (lo, hi)
+
+
+def footprint_rectangle(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Minimum-area rectangle: centre (2,), size (2,), yaw [rad]."""
+    import cv2
+
+    (cx, cy), (w, h), angle = cv2.minAreaRect(xy.astype(np.float32))
+    return np.array([cx, cy]), np.array([max(w, 1e-3), max(h, 1e-3)]), float(np.deg2rad(angle))
+
+
+def box_sdf(centre: np.ndarray, size: np.ndarray, yaw: float, top: float, exponent: float | None = None):
+    """Box (or, with exponent, a superquadric-like rounded box: |x/a|^e + |y/b|^e <= 1) on the support."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    half = size / 2.0
+
+    def sdf(x):
+        local = x[:, :2] - centre
+        u = local @ np.array([c, s])
+        v = local @ np.array([-s, c])
+        if exponent is None:
+            lateral = np.maximum(np.abs(u) - half[0], np.abs(v) - half[1])
+        else:
+            norm = (np.abs(u / half[0]) ** exponent + np.abs(v / half[1]) ** exponent) ** (1.0 / exponent)
+            lateral = (norm - 1.0) * half.min()
+        return np.maximum(lateral, x[:, 2] - top)
+
+    reach = float(np.linalg.norm(half))
+    lo = np.array([centre[0] - reach, centre[1] - reach, 0.0])
+    hi = np.array([centre[0] + reach, centre[1] + reach, top])
+    return sdf, (lo, hi)
+
+
+def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray) -> dict:
+    """name → (sdf, (lo, hi)) for every completion that can be formed from these points."""
+    top = float(np.percentile(points[:, 2], 99.5))
+    cands = {}
+    extrusion = hull_sdf(_with_floor(points))
+    if extrusion:
+        cands["extrusion"] = extrusion
+    completed = mirror_points(points, view_dir)
+    mirror = hull_sdf(_with_floor(completed))
+    if mirror:
+        cands["mirror"] = mirror
+    lateral = float(np.ptp(points[:, :2] @ np.array([-view_dir[1], view_dir[0]])))
+    centre, radius, _ = fit_circle(points[:, :2])
+    # A circle fit on a flat face runs off to a huge radius: keep only plausible axes.
+    if radius < 1.5 * max(lateral, 1e-3) and np.isfinite(centre).all():
+        rev = revolve_sdf(points, centre)
+        if rev:
+            cands["revolve"] = rev
+        r_cyl = float(np.percentile(np.linalg.norm(points[:, :2] - centre, axis=1), 90))
+        cands["cylinder"] = cylinder_sdf(centre, r_cyl, top)
+    rect_c, rect_size, yaw = footprint_rectangle(completed[:, :2])
+    cands["box"] = box_sdf(rect_c, rect_size, yaw, top)
+    cands["superquadric"] = box_sdf(rect_c, rect_size, yaw, top, exponent=4.0)
+    return cands
+
+
+# ------------------------------------------------------------------------------ meshing
+
+
+def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[trimesh.Trimesh, float]:
+    """Marching cubes of sdf on a grid over bounds, carved by free space, clipped at z = 0.
+
+    Returns:
+        the largest closed component, and the fraction of the uncarved solid lying in free space.
+    """
+    from skimage.measure import marching_cubes
+
+    lo, hi = np.asarray(bounds[0], float), np.asarray(bounds[1], float)
+    step = float(np.max(hi - lo)) / cells
+    lo = lo - 2 * step
+    lo[2] = -1.5 * step  # no sample exactly on the z = 0 clip plane
+    hi = hi + 2 * step
+    shape = np.maximum(np.ceil((hi - lo) / step).astype(int) + 1, 4)
+    axes = [lo[i] + step * np.arange(shape[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    values = np.maximum(sdf(grid), -grid[:, 2])
+    inside = values < 0
+    violation = 0.0
+    if free_space is not None and inside.any():
+        margin = free_space.margin(grid[inside])
+        violation = float(np.mean(margin > 0))
+        carved = values.copy()
+        carved[inside] = np.maximum(values[inside], margin)
+        values = carved
+    volume = values.reshape(shape)
+    volume[[0, -1], :, :] = volume[:, [0, -1], :] = volume[:, :, [0, -1]] = step  # closed surface
+    if not (volume < 0).any():
+        raise ReconstructionError("completion carved away entirely by observed free space")
+    verts, faces, _, _ = marching_cubes(volume, level=0.0, spacing=(step,) * 3)
+    mesh = trimesh.Trimesh(verts + lo, faces[:, ::-1], process=True)
+    parts = mesh.split(only_watertight=False)
+    if len(parts) > 1:
+        mesh = max(parts, key=lambda m: len(m.faces))
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh, violation
+
+
+def canonicalise(mesh_world: trimesh.Trimesh, yaw: float) -> tuple[trimesh.Trimesh, Sim3]:
+    """Centre and scale a world mesh into [-0.5, 0.5]^3 (z up, x along yaw).
+
+    Returns:
+        canonical mesh and T_world_obj (canonical → world).
+    """
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    local = mesh_world.vertices @ R  # R^T v
+    lo, hi = local.min(axis=0), local.max(axis=0)
+    centre_local = (lo + hi) / 2.0
+    scale = float(np.max(hi - lo))
+    T = Sim3(R, R @ centre_local, scale)
+    canonical = trimesh.Trimesh((local - centre_local) / scale, mesh_world.faces.copy(), process=False)
+    return canonical, T
+
+
+class GeometricReconstructor(Reconstructor):
+    """Amodal completion on the CPU, no learned weights (see the module docstring)."""
+
+    name = "geometric"
+
+    def __init__(self, config: ReconConfig):
+        self.config = config
+
+    def reconstruct(self, observations: list[Observation]) -> Reconstruction:
+        cfg = self.config
+        points, guessed, view_dir = fuse_points(observations, cfg.erosion)
+        support = np.concatenate([points, guessed])
+        size = float(np.linalg.norm(np.percentile(support, 98, axis=0) - np.percentile(support, 2, axis=0)))
+        size = max(size, 0.01)
+        free_space = FreeSpace(observations, cfg.free_space_tolerance)
+        scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
+        for name, (sdf, bounds) in self._candidates(support, view_dir).items():
+            try:
+                mesh, violation = mesh_sdf(sdf, bounds, cfg.grid_cells, free_space)
+            except ReconstructionError:
+                continue
+            if len(mesh.faces) < 8 or mesh.volume <= 0:
+                continue
+            align = alignment_score(points, mesh, cfg.trim)
+            thin = thinness(mesh.vertices, view_dir)
+            score = align + cfg.free_space_weight * violation * size + cfg.completeness_weight * thin * size
+            scored.append((Hypothesis(name, float(score), align, violation, thin, float(mesh.volume)), mesh))
+        if not scored:
+            raise ReconstructionError("every completion hypothesis failed")
+        best, best_mesh = min(scored, key=lambda hm: hm[0].score)
+        _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
+        canonical, T_world_obj = canonicalise(best_mesh, yaw)
+        poses = {}
+        for obs in observations:
+            T_cam_world = np.linalg.inv(obs.T_world_cam)
+            poses[obs.im_id] = Sim3(T_cam_world[:3, :3], T_cam_world[:3, 3], 1.0).compose(T_world_obj)
+        return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points)
+
+    def _candidates(self, points, view_dir):
+        return candidate_sdfs(points, view_dir)
+
+
+class NaiveHullReconstructor(GeometricReconstructor):
+    """Baseline: the convex hull of the visible masked points, nothing completed or carved."""
+
+    name = "naive"
+
+    def reconstruct(self, observations: list[Observation]) -> Reconstruction:
+        points, _, _ = fuse_points(observations, self.config.erosion)
+        try:
+            mesh = trimesh.convex.convex_hull(points)
+        except Exception as exc:
+            raise ReconstructionError(f"convex hull of the visible points failed: {exc}") from None
+        align = alignment_score(points, mesh, self.config.trim)
+        canonical, T_world_obj = canonicalise(mesh, 0.0)
+        poses = {}
+        for obs in observations:
+            T_cam_world = np.linalg.inv(obs.T_world_cam)
+            poses[obs.im_id] = Sim3(T_cam_world[:3, :3], T_cam_world[:3, 3], 1.0).compose(T_world_obj)
+        hyp = Hypothesis("visible_hull", align, align, 0.0, 0.0, float(mesh.volume))
+        return Reconstruction(canonical, T_world_obj, poses, [hyp], hyp.name, points)

@@ -1,0 +1,86 @@
+"""Hypothesis scoring: the paper's alignment score plus observed-free-space violations."""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from real2sim.geometry.pointmap import project
+from real2sim.geometry.sim3 import transform_points
+from real2sim.recon.base import Observation
+
+
+def alignment_score(points: np.ndarray, mesh: trimesh.Trimesh, trim: float = 0.1, samples: int = 20000) -> float:
+    """Trimmed mean (largest `trim` fraction dropped) of distances from observed points to the mesh.
+
+    Args:
+        points: (N, 3) observed points [m], same frame as the mesh.
+        mesh: candidate surface.
+
+    Returns:
+        distance [m].
+    """
+    from scipy.spatial import cKDTree
+
+    surface, _ = trimesh.sample.sample_surface_even(mesh, samples, seed=0) if len(mesh.faces) else (mesh.vertices, None)
+    if len(surface) < 10:
+        surface = mesh.vertices
+    d, _ = cKDTree(surface).query(points)
+    d = np.sort(d)
+    keep = max(1, int(np.ceil(len(d) * (1.0 - trim))))
+    return float(d[:keep].mean())
+
+
+class FreeSpace:
+    """Observed free space of all views: a world point is free when some camera measured a surface
+    farther away along its ray (by more than a tolerance)."""
+
+    def __init__(self, observations: list[Observation], tolerance: float, edge_px: int = 5):
+        import cv2
+
+        self.tolerance = tolerance
+        self.views = []
+        kernel = np.ones((edge_px, edge_px), np.uint8)
+        for obs in observations:
+            # A minimum filter: near depth edges and holes (0) free space is not trusted.
+            near_depth = cv2.erode(obs.depth.astype(np.float32), kernel)
+            self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth))
+
+    def margin(self, points_world: np.ndarray) -> np.ndarray:
+        """(N,) how far each point lies in front of the measured surface, minus the tolerance [m];
+        positive = seen through (free space), -1 where no view knows."""
+        out = np.full(len(points_world), -1.0)
+        for T_cam_world, K, depth in self.views:
+            cam = transform_points(T_cam_world, points_world)
+            uv, z = project(cam, K)
+            h, w = depth.shape
+            u = np.round(uv[:, 0]).astype(int)
+            v = np.round(uv[:, 1]).astype(int)
+            inside = (z > 0.01) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            measured = np.zeros(len(points_world))
+            measured[inside] = depth[v[inside], u[inside]]
+            known = inside & (measured > 0)
+            m = np.where(known, measured - z - self.tolerance, -1.0)
+            out = np.maximum(out, m)
+        return out
+
+    def violation_fraction(self, mesh: trimesh.Trimesh, samples: int = 4000) -> float:
+        """Fraction of surface samples of the mesh that lie in observed free space."""
+        if len(mesh.faces) == 0:
+            return 1.0
+        pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
+        return float(np.mean(self.margin(pts) > 0))
+
+
+def thinness(mesh_vertices: np.ndarray, view_dir_xy: np.ndarray) -> float:
+    """0 when the shape is at least as deep (along the horizontal viewing direction) as it
+    is wide, rising to 1 for a flat shell: a prior against completions that stop at the visible
+    surface."""
+    d = view_dir_xy / (np.linalg.norm(view_dir_xy) + 1e-12)
+    across = np.array([-d[1], d[0]])
+    xy = mesh_vertices[:, :2]
+    depth = np.ptp(xy @ d)
+    width = np.ptp(xy @ across)
+    if width <= 1e-9:
+        return 0.0
+    return float(np.clip(1.0 - depth / width, 0.0, 1.0))

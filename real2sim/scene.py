@@ -1,0 +1,84 @@
+"""The in-memory scene description that both exporters read."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from real2sim.assets.physics import MassProperties
+from real2sim.assets.texture import TexturedMesh
+
+TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
+
+
+def template_path(*parts: str) -> Path:
+    """A file under templates/ (installed editable, or shipped beside the package)."""
+    path = TEMPLATES.joinpath(*parts)
+    if not path.is_file():
+        from real2sim.errors import ExportError
+
+        raise ExportError(f"{path}: template not found")
+    return path
+
+
+@dataclasses.dataclass
+class SceneObject:
+    """One built object or part.
+
+    Attributes:
+        key: capture key (obj_id, or obj_id_k for repeated instances).
+        id: the capture's object id.
+        name: sanitised unique name (files, XML, USD prims).
+        T_world_body: (4, 4) rigid body pose in the world frame [m].
+        visual: textured watertight mesh in the body frame [m].
+        hulls: convex collision pieces in the body frame [m].
+        mass: inertial properties (body frame).
+    """
+
+    key: str
+    id: int
+    name: str
+    display_name: str
+    parent: str | None
+    static: bool
+    T_world_body: np.ndarray
+    visual: TexturedMesh
+    hulls: list[trimesh.Trimesh]
+    mass: MassProperties
+    info: dict = dataclasses.field(default_factory=dict)
+    """Manifest extras: sim3_cam, scale, hypotheses, collision fidelity, timings."""
+
+
+@dataclasses.dataclass
+class CameraView:
+    im_id: int
+    K: np.ndarray
+    width: int
+    height: int
+    T_world_cam: np.ndarray
+
+
+@dataclasses.dataclass
+class Scene:
+    name: str
+    objects: list[SceneObject]
+    support_min: np.ndarray
+    support_max: np.ndarray
+    support_thickness: float
+    support_friction: float
+    cameras: list[CameraView]
+    T_world_capture: np.ndarray
+
+    def support_box(self) -> tuple[np.ndarray, np.ndarray]:
+        """Centre (3,) and half-size (3,) of the static support box (top face at z = 0) [m]."""
+        lo, hi = self.support_min, self.support_max
+        centre = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, -self.support_thickness / 2])
+        half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, self.support_thickness / 2])
+        return centre, half
+
+    def hull_vertices_world(self, obj: SceneObject) -> np.ndarray:
+        pts = np.concatenate([h.vertices for h in obj.hulls])
+        return pts @ obj.T_world_body[:3, :3].T + obj.T_world_body[:3, 3]
