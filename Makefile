@@ -22,7 +22,7 @@ $(VENV)/.installed: pyproject.toml
 setup: $(VENV)/.installed
 
 demo: setup
-	$(VENV)/bin/real2sim build examples/tabletop_capture --format mjcf,usd --out out/example
+	$(VENV)/bin/real2sim build examples/tabletop_capture/test/000001 --format mjcf,usd --out out/example
 
 test: setup
 	$(PY) -m pytest -q

@@ -95,7 +95,7 @@ def _read_image(path: Path) -> np.ndarray:
             im.load()
             return np.array(im)
     except Exception as exc:  # PIL raises many types for corrupt files
-        raise CaptureError(f"{path}: unreadable image ({type(exc).__name__}: {exc})") from None
+        raise CaptureError(f"{path}: unreadable image ({type(exc).__name__})") from None
 
 
 def _find_image(folder: Path, im_id: int) -> Path:

@@ -82,13 +82,15 @@ def _summary(console, report: dict, strict: bool) -> int:
 def build_main(config: BuildConfig) -> int:
     from rich.console import Console
 
+    from real2sim.capture import load_capture
     from real2sim.pipeline import build
 
     console = Console(stderr=True)
     try:
         config.formats()
+        capture = load_capture(config.capture, config.capture_options.max_depth)  # bad input: before any display
         with RichProgress(console) as progress:
-            report = build(config, progress)
+            report = build(config, progress, capture)
     except CaptureError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -210,7 +210,7 @@ class _NoProgress:
     def stage(self, text): ...
 
 
-def build(config: BuildConfig, progress=None) -> dict:
+def build(config: BuildConfig, progress=None, capture: Capture | None = None) -> dict:
     """Build the digital twin of config.capture into config.out (atomically).
 
     Returns:
@@ -231,7 +231,8 @@ def build(config: BuildConfig, progress=None) -> dict:
 
     t = time.perf_counter()
     progress.stage("reading capture")
-    capture = load_capture(config.capture, config.capture_options.max_depth)
+    if capture is None:
+        capture = load_capture(config.capture, config.capture_options.max_depth)
     timings["load_capture"] = time.perf_counter() - t
     t = time.perf_counter()
     progress.stage("estimating support plane")

@@ -50,6 +50,8 @@ def make_watertight(mesh: trimesh.Trimesh, target_faces: int = 6000) -> trimesh.
     """
     work = mesh.copy()
     work.merge_vertices()
+    if not work.is_watertight:
+        trimesh.repair.fill_holes(work)
     trimesh.repair.fix_normals(work)
     if len(work.faces) > 200:
         trimesh.smoothing.filter_taubin(work, iterations=6)

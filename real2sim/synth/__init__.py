@@ -1,0 +1,1 @@
+"""Synthetic RGB-D captures with ground truth."""

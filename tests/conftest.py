@@ -1,0 +1,49 @@
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+os.environ.setdefault("MUJOCO_GL", "osmesa")
+
+REPO = Path(__file__).resolve().parent.parent
+EXAMPLE = REPO / "examples" / "tabletop_capture" / "test" / "000001"
+FIXTURE = REPO.parent / "shared" / "fixtures" / "dexycb_tabletop" / "test" / "000001"
+
+
+def make_capture(tmp_path: Path, n_views: int = 1, size=(160, 120), extrinsics: bool = True) -> Path:
+    """A tiny synthetic BOP capture: a box and a cylinder on a table."""
+    from real2sim.capture import write_bop_scene
+    from real2sim.synth.render import PosedObject, look_at, render_view
+
+    box = trimesh.creation.box((0.08, 0.06, 0.08))
+    can = trimesh.creation.cylinder(radius=0.03, height=0.1, sections=32)
+    objs = []
+    for obj_id, mesh, xy in [(1, box, (-0.06, 0.0)), (2, can, (0.07, 0.02))]:
+        T = np.eye(4)
+        T[:3, 3] = [xy[0], xy[1], mesh.extents[2] / 2]
+        objs.append(PosedObject(obj_id, f"thing{obj_id}", mesh, T, np.array([0.8, 0.3, 0.2])))
+    w, h = size
+    K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
+    views = []
+    eyes = [np.array([0.0, -0.5, 0.35]), np.array([0.4, 0.3, 0.35])]
+    for i in range(n_views):
+        view = render_view(objs, 1.0, K, look_at(eyes[i], np.array([0, 0, 0.03])), w, h)
+        view["im_id"] = i
+        if not extrinsics or n_views == 1:
+            view["T_world_cam"] = view["T_world_cam"] if extrinsics and n_views > 1 else None
+        views.append(view)
+    scene = tmp_path / "capture"
+    write_bop_scene(scene, views, {1: {"name": "box"}, 2: {"name": "can"}})
+    return scene
+
+
+@pytest.fixture
+def tiny_capture(tmp_path):
+    return make_capture(tmp_path)
+
+
+@pytest.fixture
+def cache_dir(tmp_path):
+    return tmp_path / "cache"

@@ -1,0 +1,141 @@
+"""End to end: the CLI on the bundled example capture, the outputs stepped and validated."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import trimesh
+
+from conftest import EXAMPLE, FIXTURE, make_capture
+
+
+def run_cli(*args, cache=None):
+    env = dict(os.environ, MUJOCO_GL="osmesa")
+    if cache is not None:
+        env["REAL2SIM_CACHE"] = str(cache)
+    return subprocess.run([sys.executable, "-m", "real2sim.cli", *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=900)
+
+
+@pytest.fixture(scope="module")
+def example_build(tmp_path_factory):
+    out = tmp_path_factory.mktemp("build") / "example"
+    cache = tmp_path_factory.mktemp("cache")
+    proc = run_cli("build", EXAMPLE, "--format", "mjcf,usd", "--out", out, cache=cache)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out, cache
+
+
+def test_outputs_and_manifest_contract(example_build):
+    out, _ = example_build
+    for name in ("scene.xml", "scene.usda", "manifest.json", "report.json", "preview.png"):
+        assert (out / name).is_file(), name
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert set(manifest["views"]) == {"0"}
+    assert sorted(o["id"] for o in manifest["objects"]) == [1, 2, 3]
+    for obj in manifest["objects"]:
+        mesh = trimesh.load(out / obj["visual_mesh"], process=False, force="mesh")
+        mesh.merge_vertices(merge_tex=True, merge_norm=True)
+        assert mesh.is_volume, obj["name"]
+        assert obj["hulls"] and all((out / h).is_file() for h in obj["hulls"])
+        assert obj["mass"] > 0 and len(obj["hypotheses"]) >= 3
+        T = np.array(obj["T_world_body"])
+        np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)  # rigid
+        # sim3_cam composes T_cam_world with T_world_body and the canonical scale.
+        T_world_cam = np.array(manifest["views"]["0"]["T_world_cam"])
+        sim3 = obj["sim3_cam"]["0"]
+        T_cam_body = np.linalg.inv(T_world_cam) @ T
+        np.testing.assert_allclose(np.array(sim3["R"]), T_cam_body[:3, :3], atol=1e-9)
+        assert np.isclose(sim3["s"], np.ptp(mesh.vertices @ np.eye(3), axis=0).max(), rtol=0.05)
+
+
+def test_mjcf_steps_without_warnings_and_is_stable(example_build):
+    import mujoco
+
+    out, _ = example_build
+    model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    start = data.qpos.copy()
+    for _ in range(int(2.0 / model.opt.timestep)):
+        mujoco.mj_step(model, data)
+    assert all(data.warning[i].number == 0 for i in range(len(data.warning)))
+    free = [model.jnt_qposadr[j] for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
+    assert len(free) == 3
+    for adr in free:
+        assert np.linalg.norm(data.qpos[adr : adr + 3] - start[adr : adr + 3]) < 0.01
+    report = json.loads((out / "report.json").read_text())
+    assert report["stable"] and report["failed"] == 0
+    assert {"objects", "verify", "total"} <= set(report["timings"])
+
+
+def test_usd_passes_validators_with_rigid_bodies(example_build):
+    from pxr import Usd, UsdGeom, UsdPhysics
+
+    from real2sim.export.usd import validate_usd
+
+    out, _ = example_build
+    assert validate_usd(out / "scene.usda") == []
+    stage = Usd.Stage.Open(str(out / "scene.usda"))
+    assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
+    bodies = [p for p in stage.Traverse() if p.HasAPI(UsdPhysics.RigidBodyAPI)]
+    assert len(bodies) == 3 and all(p.HasAPI(UsdPhysics.MassAPI) for p in bodies)
+
+
+def test_second_build_hits_cache(example_build, tmp_path):
+    _, cache = example_build
+    proc = run_cli("build", EXAMPLE, "--out", tmp_path / "again", cache=cache)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    manifest = json.loads((tmp_path / "again" / "manifest.json").read_text())
+    assert all(o["collision"]["method"] == "coacd-cached" for o in manifest["objects"] if o["collision"]["method"] != "convex_hull")
+    assert not (tmp_path / "again" / "scene.usda").exists()  # only what --format asked for
+
+
+def test_corrupt_depth_exit_2_one_line_no_output(tmp_path):
+    scene = make_capture(tmp_path)
+    (scene / "depth" / "000000.png").write_bytes(b"\x89PNG garbage")
+    out = tmp_path / "out"
+    proc = run_cli("build", scene, "--out", out)
+    assert proc.returncode == 2
+    lines = [l for l in proc.stderr.strip().splitlines() if l.strip()]
+    assert len(lines) == 1 and "depth/000000.png" in lines[0]
+    assert not out.exists() and not list(tmp_path.glob(".out.tmp-*"))
+
+
+def test_failing_object_is_reported_and_rest_built(tmp_path):
+    from PIL import Image
+
+    scene = make_capture(tmp_path)
+    # Object 2 keeps only a few pixels of valid depth: too few points to reconstruct.
+    mask = np.array(Image.open(scene / "mask_visib" / "000000_000001.png")) > 0
+    depth = np.array(Image.open(scene / "depth" / "000000.png"))
+    rows, cols = np.nonzero(mask)
+    keep = np.zeros_like(mask)
+    keep[rows[:5], cols[:5]] = True
+    depth[mask & ~keep] = 0
+    Image.fromarray(depth).save(scene / "depth" / "000000.png")
+    out = tmp_path / "out"
+    proc = run_cli("build", scene, "--out", out, "--no-cache")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["built"] == 1 and report["failed"] == 1
+    assert "error" in report["objects"]["can"]
+    proc = run_cli("build", scene, "--out", tmp_path / "strict", "--no-cache", "--strict")
+    assert proc.returncode == 1
+
+
+@pytest.mark.skipif(not FIXTURE.is_dir(), reason="shared fixture not present")
+def test_real_capture_acceptance(tmp_path):
+    """DexYCB frame: all 4 objects built, stable, USD clean, ≥ 3 centres within 0.15 × diameter."""
+    out = tmp_path / "dex"
+    proc = run_cli("build", FIXTURE, "--format", "mjcf,usd", "--out", out, cache=tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["built"] == 4 and report["stable"] and not report["usd_validation"]
+    from benchmarks.bench_build import centre_errors
+
+    errors = centre_errors(FIXTURE, out)
+    assert sum(e < 0.15 for e in errors.values()) >= 3, errors

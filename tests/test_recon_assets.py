@@ -1,0 +1,93 @@
+import numpy as np
+import trimesh
+
+from real2sim.assets.cache import Cache
+from real2sim.assets.collision import collision_fidelity, decompose
+from real2sim.assets.physics import mass_properties
+from real2sim.assets.watertight import make_watertight
+from real2sim.capture import load_capture
+from real2sim.config import ReconConfig, SupportConfig
+from real2sim.geometry.support import estimate_support
+from real2sim.pipeline import observations_for
+from real2sim.recon.geometric import GeometricReconstructor, NaiveHullReconstructor, fit_circle
+from real2sim.recon.select import alignment_score
+
+
+def _world_gt_centre(cap, support, key):
+    import json
+
+    gt = json.loads((cap.root / "scene_gt.json").read_text())["0"][int(key) - 1]
+    t_cam = np.array(gt["cam_t_m2c"]) / 1000.0
+    return support.T_world_capture[:3, :3] @ t_cam + support.T_world_capture[:3, 3]
+
+
+def test_support_plane_is_the_table(tiny_capture):
+    cap = load_capture(tiny_capture)
+    support = estimate_support(cap, SupportConfig())
+    # The table is z = 0 in the generator's world; the camera sits 0.35 m above it.
+    cam_height = support.T_world_capture[2, 3]
+    assert abs(cam_height - 0.35) < 0.01 and support.residual < 0.003
+
+
+def test_completion_beats_visible_hull_on_object_centre(tiny_capture):
+    cap = load_capture(tiny_capture)
+    support = estimate_support(cap, SupportConfig())
+    for key, true_size in (("1", 0.08), ("2", 0.06)):
+        obs = observations_for(cap, key, support.T_world_capture)
+        rec = GeometricReconstructor(ReconConfig()).reconstruct(obs)
+        naive = NaiveHullReconstructor(ReconConfig()).reconstruct(obs)
+        gt = _world_gt_centre(cap, support, key)
+        err = np.linalg.norm(rec.world_mesh().bounds.mean(axis=0) - gt)
+        err_naive = np.linalg.norm(naive.world_mesh().bounds.mean(axis=0) - gt)
+        assert err < 0.15 * true_size * 1.5 and err < err_naive
+        assert {h.name for h in rec.hypotheses} >= {"extrusion", "mirror", "box"}
+        assert rec.selected in {h.name for h in rec.hypotheses}
+        assert np.all(np.abs(rec.mesh.vertices) <= 0.5 + 1e-6)
+        # Sim(3) per view maps the canonical mesh onto the observed points.
+        pose = rec.poses_cam[0]
+        cam_pts = pose.apply(rec.mesh.vertices)
+        assert cam_pts[:, 2].min() > 0.2
+
+
+def test_circle_fit_recovers_radius():
+    theta = np.linspace(-1.0, 1.0, 200)
+    xy = np.stack([0.3 + 0.05 * np.cos(theta), -0.1 + 0.05 * np.sin(theta)], axis=1)
+    centre, radius, resid = fit_circle(xy)
+    np.testing.assert_allclose(centre, [0.3, -0.1], atol=1e-6)
+    assert abs(radius - 0.05) < 1e-6 and resid < 1e-6
+
+
+def test_alignment_score_is_zero_on_the_surface_and_grows_off_it():
+    box = trimesh.creation.box((0.1, 0.1, 0.1))
+    on = box.sample(500, seed=1) if hasattr(box, "sample") else trimesh.sample.sample_surface(box, 500)[0]
+    assert alignment_score(on, box) < 0.002
+    assert alignment_score(on * 1.5, box) > 0.01
+
+
+def test_watertight_from_broken_mesh():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)
+    broken = trimesh.Trimesh(sphere.vertices, sphere.faces[:-1], process=False)  # a triangular hole
+    out = make_watertight(broken, target_faces=500)
+    assert out.is_volume and abs(out.volume - sphere.volume) / sphere.volume < 0.15
+
+
+def test_mass_properties_of_a_box():
+    box = trimesh.creation.box((0.1, 0.2, 0.3))
+    props = mass_properties(box, density=1000.0, friction=0.5)
+    assert np.isclose(props.mass, 6.0)
+    np.testing.assert_allclose(np.diag(props.inertia), 6.0 / 12 * np.array([0.13, 0.10, 0.05]), rtol=1e-6)
+
+
+def test_coacd_hulls_cached_and_fidelity(tmp_path):
+    # An L-shape: two hulls expected, high fidelity, second call served from the cache.
+    a = trimesh.creation.box((0.1, 0.03, 0.03))
+    b = trimesh.creation.box((0.03, 0.1, 0.03))
+    a.apply_translation([0.035, 0, 0])
+    b.apply_translation([0, 0.035, 0])
+    l_shape = make_watertight(trimesh.boolean.union([a, b], engine="manifold"), 2000)
+    cache = Cache(tmp_path)
+    first = decompose(l_shape, 0.05, 8, 60, cache)
+    second = decompose(l_shape, 0.05, 8, 60, cache)
+    assert first.method == "coacd" and second.method == "coacd-cached"
+    assert len(first.hulls) >= 2 and first.fidelity > 0.8
+    assert collision_fidelity(l_shape, [l_shape.convex_hull]) < first.fidelity
