@@ -57,8 +57,14 @@ def _obs_digest(observations: list[Observation]) -> str:
     return digest(*parts)
 
 
+def object_cache_key(observations: list[Observation], config: BuildConfig) -> str:
+    """Cache key of an object's reconstruction + texture: its observations and the configs used."""
+    return digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor,
+                  dataclasses.asdict(config.recon), dataclasses.asdict(config.assets))
+
+
 def build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,
-                 cache_root: str | None, events=None) -> ObjectResult:
+                 cache_root: str | None, events=None, recon_key: str | None = None) -> ObjectResult:
     """Reconstruct → watertight → texture → CoACD → mass for one object. Never raises."""
     from real2sim.assets.collision import decompose
     from real2sim.assets.physics import mass_properties
@@ -76,8 +82,7 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
 
     try:
         t = stage("reconstruct")
-        recon_key = digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor,
-                           dataclasses.asdict(config.recon), dataclasses.asdict(config.assets))
+        recon_key = recon_key or object_cache_key(observations, config)
         cached = cache.get("object", recon_key)
         if cached is not None:
             recon, textured = cached
@@ -166,35 +171,42 @@ def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndar
                  progress) -> list[ObjectResult]:
     jobs = {}
     for key, info in capture.objects.items():
-        jobs[key] = (info, observations_for(capture, key, T_world_capture))
+        obs = observations_for(capture, key, T_world_capture)
+        jobs[key] = (info, obs, object_cache_key(obs, config))
     results: dict[str, ObjectResult] = {}
-    workers = max(1, min(config.workers, len(jobs), os.cpu_count() or 1))
+    cache = Cache(Path(cache_root) if cache_root else None)
+    # Cached objects take milliseconds: build them here, and only the rest in worker processes.
+    inline = [k for k, (_, _, rk) in jobs.items() if cache.contains("object", rk)]
+    remote = [k for k in jobs if k not in inline]
+    workers = max(1, min(config.workers, len(remote), os.cpu_count() or 1))
     if workers == 1:
-        for key, (info, obs) in jobs.items():
-            progress.start(key, info.name)
-            results[key] = build_object(key, info, obs, config, cache_root, progress.queue)
-            progress.finish(key, results[key])
-        return [results[k] for k in jobs]
-    ctx = multiprocessing.get_context("fork")
-    manager = ctx.Manager()
-    queue = manager.Queue()
-    with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-        pending = {pool.submit(build_object, key, info, obs, config, cache_root, queue): key
-                   for key, (info, obs) in jobs.items()}
-        for key, (info, _) in jobs.items():
-            progress.start(key, info.name)
-        while pending:
-            done, _ = futures.wait(pending, timeout=0.2, return_when=futures.FIRST_COMPLETED)
+        inline, remote = list(jobs), []
+    for key in inline:
+        info, obs, rk = jobs[key]
+        progress.start(key, info.name)
+        results[key] = build_object(key, info, obs, config, cache_root, progress.queue, rk)
+        progress.finish(key, results[key])
+    if remote:
+        ctx = multiprocessing.get_context("fork")
+        manager = ctx.Manager()
+        queue = manager.Queue()
+        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            pending = {pool.submit(build_object, key, *jobs[key][:2], config, cache_root, queue, jobs[key][2]): key
+                       for key in remote}
+            for key in remote:
+                progress.start(key, jobs[key][0].name)
+            while pending:
+                done, _ = futures.wait(pending, timeout=0.2, return_when=futures.FIRST_COMPLETED)
+                progress.drain(queue)
+                for fut in done:
+                    key = pending.pop(fut)
+                    try:
+                        results[key] = fut.result()
+                    except Exception as exc:  # a worker that died (segfault in native code)
+                        results[key] = ObjectResult(key, False, error=f"worker crashed: {exc}")
+                    progress.finish(key, results[key])
             progress.drain(queue)
-            for fut in done:
-                key = pending.pop(fut)
-                try:
-                    results[key] = fut.result()
-                except Exception as exc:  # a worker that died (segfault in native code)
-                    results[key] = ObjectResult(key, False, error=f"worker crashed: {exc}")
-                progress.finish(key, results[key])
-        progress.drain(queue)
-    manager.shutdown()
+        manager.shutdown()
     return [results[k] for k in jobs]
 
 

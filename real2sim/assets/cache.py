@@ -41,6 +41,9 @@ class Cache:
     def _path(self, namespace: str, key: str) -> Path:
         return self.root / namespace / key[:2] / f"{key}.pkl"
 
+    def contains(self, namespace: str, key: str) -> bool:
+        return self.root is not None and self._path(namespace, key).is_file()
+
     def get(self, namespace: str, key: str):
         if self.root is None:
             return None

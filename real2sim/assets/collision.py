@@ -96,18 +96,21 @@ def decompose(mesh: trimesh.Trimesh, threshold: float, max_hulls: int, timeout: 
         "seed": 0,
     }
     key = digest(np.round(unit, 5), mesh.faces, json.dumps(params, sort_keys=True))
-    cached = cache.get("coacd", key)
-    method, message = "coacd-cached", ""
-    if cached is None:
-        try:
-            cached = run_coacd_isolated(unit, np.asarray(mesh.faces), params, timeout)
-            cache.put("coacd", key, cached)
-            method = "coacd"
-        except RuntimeError as exc:
-            cached, method, message = None, "convex_hull", str(exc)
-    if cached is None:
+    cached = cache.get("coacd", key)  # (unit-cube hulls, fidelity)
+    if cached is not None:
+        parts, fidelity = cached
+        return CollisionResult(_hulls(parts, centre, scale), fidelity, "coacd-cached")
+    try:
+        parts = run_coacd_isolated(unit, np.asarray(mesh.faces), params, timeout)
+    except RuntimeError as exc:
         hulls = [mesh.convex_hull]
-    else:
-        hulls = [trimesh.Trimesh(v * scale + centre, f, process=True) for v, f in cached]
-        hulls = [h.convex_hull for h in hulls if len(h.faces) >= 4]
-    return CollisionResult(hulls, collision_fidelity(mesh, hulls), method, message)
+        return CollisionResult(hulls, collision_fidelity(mesh, hulls), "convex_hull", str(exc))
+    hulls = _hulls(parts, centre, scale)
+    fidelity = collision_fidelity(mesh, hulls)
+    cache.put("coacd", key, (parts, fidelity))
+    return CollisionResult(hulls, fidelity, "coacd")
+
+
+def _hulls(parts, centre: np.ndarray, scale: float) -> list[trimesh.Trimesh]:
+    hulls = [trimesh.Trimesh(v * scale + centre, f, process=True) for v, f in parts]
+    return [h.convex_hull for h in hulls if len(h.faces) >= 4]
