@@ -91,13 +91,10 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
             recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations)
             timings["reconstruct"] = time.perf_counter() - t
             t = stage("watertight")
-            T_world_body = np.eye(4)
-            T_world_body[:3, :3] = recon.T_world_obj.R
-            T_world_body[:3, 3] = recon.T_world_obj.t
             world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
             timings["watertight"] = time.perf_counter() - t
             t = stage("texture")
-            textured = bake_texture(world_mesh, np.linalg.inv(T_world_body), observations, config.assets.texture_size)
+            textured = bake_texture(world_mesh, np.linalg.inv(recon.T_world_body()), observations, config.assets.texture_size)
             timings["texture"] = time.perf_counter() - t
             cache.put("object", recon_key, (recon, textured))
         import trimesh
@@ -112,9 +109,6 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
         friction = info.friction or config.assets.friction
         mass = mass_properties(body_mesh, density, friction)
         timings["physics"] = time.perf_counter() - t
-        T_world_body = np.eye(4)
-        T_world_body[:3, :3] = recon.T_world_obj.R
-        T_world_body[:3, 3] = recon.T_world_obj.t
         obj = SceneObject(
             key=key,
             id=info.id,
@@ -122,7 +116,7 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
             display_name=info.name,
             parent=info.parent,
             static=info.static,
-            T_world_body=T_world_body,
+            T_world_body=recon.T_world_body(),
             visual=textured,
             hulls=collision.hulls,
             mass=mass,

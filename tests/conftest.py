@@ -31,8 +31,8 @@ def make_capture(tmp_path: Path, n_views: int = 1, size=(160, 120), extrinsics: 
     for i in range(n_views):
         view = render_view(objs, 1.0, K, look_at(eyes[i], np.array([0, 0, 0.03])), w, h)
         view["im_id"] = i
-        if not extrinsics or n_views == 1:
-            view["T_world_cam"] = view["T_world_cam"] if extrinsics and n_views > 1 else None
+        if n_views == 1 or not extrinsics:
+            view["T_world_cam"] = None  # a lone view's camera frame is the capture frame
         views.append(view)
     scene = tmp_path / "capture"
     write_bop_scene(scene, views, {1: {"name": "box"}, 2: {"name": "can"}})

@@ -72,6 +72,13 @@ class Reconstruction:
     selected: str
     points_world: np.ndarray
 
+    def T_world_body(self) -> np.ndarray:
+        """(4, 4) rigid body pose: T_world_obj without its scale (the body mesh is in metres)."""
+        T = np.eye(4)
+        T[:3, :3] = self.T_world_obj.R
+        T[:3, 3] = self.T_world_obj.t
+        return T
+
     def world_mesh(self) -> trimesh.Trimesh:
         mesh = self.mesh.copy()
         mesh.apply_transform(self.T_world_obj.as_matrix())

@@ -254,6 +254,15 @@ def canonicalise(mesh_world: trimesh.Trimesh, yaw: float) -> tuple[trimesh.Trime
     return canonical, T
 
 
+def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int, Sim3]:
+    """im_id → Sim(3) canonical → camera of each view."""
+    poses = {}
+    for obs in observations:
+        T_cam_world = np.linalg.inv(obs.T_world_cam)
+        poses[obs.im_id] = Sim3(T_cam_world[:3, :3], T_cam_world[:3, 3], 1.0).compose(T_world_obj)
+    return poses
+
+
 class GeometricReconstructor(Reconstructor):
     """Amodal completion on the CPU, no learned weights (see the module docstring)."""
 
@@ -286,10 +295,7 @@ class GeometricReconstructor(Reconstructor):
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
-        poses = {}
-        for obs in observations:
-            T_cam_world = np.linalg.inv(obs.T_world_cam)
-            poses[obs.im_id] = Sim3(T_cam_world[:3, :3], T_cam_world[:3, 3], 1.0).compose(T_world_obj)
+        poses = camera_poses(observations, T_world_obj)
         return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points)
 
     def _candidates(self, points, view_dir):
@@ -309,9 +315,6 @@ class NaiveHullReconstructor(GeometricReconstructor):
             raise ReconstructionError(f"convex hull of the visible points failed: {exc}") from None
         align = alignment_score(points, mesh, self.config.trim)
         canonical, T_world_obj = canonicalise(mesh, 0.0)
-        poses = {}
-        for obs in observations:
-            T_cam_world = np.linalg.inv(obs.T_world_cam)
-            poses[obs.im_id] = Sim3(T_cam_world[:3, :3], T_cam_world[:3, 3], 1.0).compose(T_world_obj)
+        poses = camera_poses(observations, T_world_obj)
         hyp = Hypothesis("visible_hull", align, align, 0.0, 0.0, float(mesh.volume))
         return Reconstruction(canonical, T_world_obj, poses, [hyp], hyp.name, points)
