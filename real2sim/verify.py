@@ -85,14 +85,6 @@ def resolve_interpenetration(xml_path: Path, max_penetration: float, iterations:
     return {n: data.qpos[a : a + 3] - start[n] for n, a in bodies.items()}
 
 
-def max_initial_penetration(xml_path: Path) -> float:
-    mujoco = _mujoco()
-    model = mujoco.MjModel.from_xml_path(str(xml_path))
-    data = mujoco.MjData(model)
-    mujoco.mj_forward(model, data)
-    return max([d for *_, d, _n in penetrations(model, data)], default=0.0)
-
-
 def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
     dot = abs(float(np.dot(q1 / np.linalg.norm(q1), q2 / np.linalg.norm(q2))))
     return float(np.degrees(2 * np.arccos(min(1.0, dot))))
