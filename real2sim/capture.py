@@ -15,6 +15,7 @@ import numpy as np
 from real2sim.errors import CaptureError
 
 SATURATED_DEPTH = 65535
+PNG_LEVEL = 1  # zlib level of written PNGs: fast; level 6 is ~4x slower for ~15% smaller files
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
@@ -62,6 +63,8 @@ class Capture:
     name: str
     views: list[View]
     objects: dict[str, ObjectInfo]
+    skipped: dict[str, tuple[str, str]] = dataclasses.field(default_factory=dict)
+    """Objects of the capture that no view shows with valid depth: key → (name, reason)."""
 
     @property
     def multi_view(self) -> bool:
@@ -263,8 +266,8 @@ def load_capture(root: Path, max_depth: float = 5.0) -> Capture:
             parent=str(parent) if parent is not None else None,
             joint=info.get("joint"),
         )
-    _check_objects(root, views, objects)
-    return Capture(root=root, name=root.name, views=views, objects=objects)
+    skipped = _check_objects(root, views, objects)
+    return Capture(root=root, name=root.name, views=views, objects=objects, skipped=skipped)
 
 
 def _positive(info: dict, field: str, root: Path) -> float | None:
@@ -279,20 +282,62 @@ def _positive(info: dict, field: str, root: Path) -> float | None:
     return value
 
 
-def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]) -> None:
+def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]) -> dict[str, tuple[str, str]]:
+    """Drop (and return) objects no view shows with valid depth; the rest must be consistent.
+
+    BOP datasets list fully occluded instances too, so one unseen object is reported, not fatal.
+    """
     if not objects:
         raise CaptureError(f"{root}: no labelled objects in any mask")
-    for key in objects:
+    skipped = {}
+    for key, info in list(objects.items()):
         files = [v.mask_files[key] for v in views if key in v.masks]
         if not any(v.masks[key].any() for v in views if key in v.masks):
-            raise CaptureError(f"{files[0]}: empty mask for object {key}")
-        if not any((v.masks[key] & (v.depth > 0)).any() for v in views if key in v.masks):
-            raise CaptureError(f"{files[0]}: mask of object {key} has no valid depth")
+            skipped[key] = (info.name, f"{files[0]}: empty mask for object {key}")
+        elif not any((v.masks[key] & (v.depth > 0)).any() for v in views if key in v.masks):
+            skipped[key] = (info.name, f"{files[0]}: mask of object {key} has no valid depth")
+    if len(skipped) == len(objects):
+        raise CaptureError(next(iter(skipped.values()))[1] + " (no object is visible with valid depth)")
     for key, info in objects.items():
         if info.parent is not None and info.parent not in objects:
             raise CaptureError(
                 f"{root / 'capture.json'}: objects.{key}.parent {info.parent!r} is not an object of the capture"
             )
+    for key in skipped:
+        del objects[key]
+    return skipped
+
+
+def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
+    """BOP ground truth of a scene folder (for evaluation, never for building).
+
+    Returns:
+        im_id → per gt_idx {obj_id, T_cam_obj (4, 4) metres, visib_fract (or None)}.
+
+    Raises:
+        CaptureError: scene_gt.json missing or malformed.
+    """
+    scene_dir = Path(scene_dir)
+    gt = _read_json(scene_dir / "scene_gt.json")
+    info = _read_json(scene_dir / "scene_gt_info.json") if (scene_dir / "scene_gt_info.json").is_file() else {}
+    if not isinstance(gt, dict):
+        raise CaptureError(f"{scene_dir / 'scene_gt.json'}: expected {{im_id: [instances]}}")
+    out: dict[int, list[dict]] = {}
+    for im_id, instances in gt.items():
+        rows = []
+        for gt_idx, inst in enumerate(instances):
+            try:
+                T = np.eye(4)
+                T[:3, :3] = np.asarray(inst["cam_R_m2c"], float).reshape(3, 3)
+                T[:3, 3] = np.asarray(inst["cam_t_m2c"], float).reshape(3) / 1000.0
+                obj_id = int(inst["obj_id"])
+            except (KeyError, TypeError, ValueError):
+                raise CaptureError(f"{scene_dir / 'scene_gt.json'}: image {im_id} instance {gt_idx} is malformed") from None
+            extra = info.get(im_id, []) if isinstance(info, dict) else []
+            visib = extra[gt_idx].get("visib_fract") if gt_idx < len(extra) else None
+            rows.append({"obj_id": obj_id, "T_cam_obj": T, "visib_fract": visib})
+        out[int(im_id)] = rows
+    return out
 
 
 # ---------------------------------------------------------------------------- writing (synth)
@@ -322,10 +367,10 @@ def write_bop_scene(
     cameras, gts, gt_infos = {}, {}, {}
     for view in views:
         im_id = int(view["im_id"])
-        Image.fromarray(view["rgb"]).save(scene_dir / "rgb" / f"{im_id:06d}.png")
+        Image.fromarray(view["rgb"]).save(scene_dir / "rgb" / f"{im_id:06d}.png", compress_level=PNG_LEVEL)
         depth_png = np.round(np.asarray(view["depth"]) * 1000.0 / depth_scale)
         depth_png = np.clip(depth_png, 0, SATURATED_DEPTH - 1).astype(np.uint16)
-        Image.fromarray(depth_png).save(scene_dir / "depth" / f"{im_id:06d}.png")
+        Image.fromarray(depth_png).save(scene_dir / "depth" / f"{im_id:06d}.png", compress_level=PNG_LEVEL)
         cam = {"cam_K": np.asarray(view["K"]).reshape(-1).tolist(), "depth_scale": depth_scale}
         if view.get("T_world_cam") is not None:
             T_cam_world = np.linalg.inv(view["T_world_cam"])
@@ -336,8 +381,8 @@ def write_bop_scene(
         for gt_idx, inst in enumerate(view["instances"]):
             visib = np.asarray(inst["mask_visib"], dtype=bool)
             amodal = np.asarray(inst.get("mask", visib), dtype=bool)
-            Image.fromarray(visib.astype(np.uint8) * 255).save(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png")
-            Image.fromarray(amodal.astype(np.uint8) * 255).save(scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png")
+            Image.fromarray(visib.astype(np.uint8) * 255).save(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
+            Image.fromarray(amodal.astype(np.uint8) * 255).save(scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
             T = np.asarray(inst["T_cam_obj"])
             gts[str(im_id)].append(
                 {

@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from real2sim.config import BuildConfig
+from real2sim.config import BuildConfig, SynthConfig
 from real2sim.errors import BuildError, CaptureError, Real2SimError
 
 
@@ -103,17 +103,49 @@ def build_main(config: BuildConfig) -> int:
     return _summary(console, report, config.strict)
 
 
+def synth_main(config: SynthConfig) -> int:
+    import time
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import load_spec
+
+    console = Console(stderr=True)
+    try:
+        spec = load_spec(config.spec)
+        with Progress(TextColumn("synth {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
+                      TextColumn("scenes · {task.fields[views]} views"), TimeElapsedColumn(), console=console) as bar:
+            task = bar.add_task("scenes", total=config.scenes, name=spec.name, views=0)
+            summary = generate(spec, config.out, config.scenes, config.seed, config.workers, config.overwrite,
+                               progress=lambda done, total, views: bar.update(task, completed=done, views=views))
+    except Real2SimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    console.print(f"wrote {summary['scenes']} scenes, {summary['views']} views, {summary['objects']} objects to "
+                  f"{config.out} in {summary['seconds']:.1f} s ({summary['views_per_second']:.2f} views/s)")
+    return 0
+
+
+COMMANDS = {
+    "build": (BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
+    "synth": (SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
+}
+
+
 def main(argv: list[str] | None = None) -> int:
     import tyro
 
     argv = sys.argv[1:] if argv is None else argv
-    commands = {"build": "Build a MuJoCo / USD digital twin from an RGB-D capture."}
-    if not argv or argv[0] in ("-h", "--help") or argv[0] not in commands:
-        print("usage: real2sim {build} ...\n\n" + "\n".join(f"  {k:8s}{v}" for k, v in commands.items()),
-              file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        usage = f"usage: real2sim {{{','.join(COMMANDS)}}} ...\n\n" + "\n".join(
+            f"  {k:8s}{v[2]}" for k, v in COMMANDS.items())
+        print(usage, file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
         return 0 if argv and argv[0] in ("-h", "--help") else 2
-    config = tyro.cli(BuildConfig, args=argv[1:], prog=f"real2sim {argv[0]}", description=commands[argv[0]])
-    return build_main(config)
+    cls, run, description = COMMANDS[argv[0]]
+    config = tyro.cli(cls, args=argv[1:], prog=f"real2sim {argv[0]}", description=description)
+    return run(config)
 
 
 if __name__ == "__main__":

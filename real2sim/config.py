@@ -113,3 +113,21 @@ class BuildConfig:
 
             raise Real2SimError("--format: empty (valid: mjcf, usd)")
         return names
+
+
+@dataclasses.dataclass(frozen=True)
+class SynthConfig:
+    """`real2sim synth SPEC --out DIR`: a synthetic BOP dataset with ground truth."""
+
+    spec: tyro.conf.Positional[Path]
+    """Scene spec YAML (see scenes/)."""
+    out: Path
+    """Output dataset directory (written atomically)."""
+    scenes: int = 10
+    """Number of scenes (ids 1..N)."""
+    seed: int = 0
+    """Base seed; scene s uses (seed, s)."""
+    workers: int = 2
+    """Scenes generated in parallel (processes)."""
+    overwrite: bool = False
+    """Replace a non-empty output directory."""

@@ -23,3 +23,7 @@ class ExportError(Real2SimError):
 
 class BuildError(Real2SimError):
     """The scene as a whole could not be built (e.g. no object survived)."""
+
+
+class SpecError(Real2SimError):
+    """A synthetic-scene spec is missing or has a bad field (bad input: exit code 2)."""

@@ -252,6 +252,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
     timings["objects"] = time.perf_counter() - t
     built = [r.obj for r in results if r.ok]
     failures = {r.key: r.error for r in results if not r.ok}
+    failures.update({key: reason for key, (_, reason) in capture.skipped.items()})
     # A part whose parent failed cannot be attached: report it too.
     for obj in list(built):
         if obj.parent is not None and obj.parent in failures:
@@ -403,10 +404,12 @@ def _report(capture, results, failures, stability, usd_issues, timings, scene) -
         if r.key in names:
             entry.update(stability["objects"].get(names[r.key], {}))
         per_object[names.get(r.key, capture.objects[r.key].name)] = entry
+    for key, (name, reason) in capture.skipped.items():
+        per_object[name] = {"key": key, "built": False, "error": reason, "timings": {}}
     return {
         "stable": stability["stable"],
         "built": len(scene.objects),
-        "failed": len([k for k in failures if k in capture.objects]),
+        "failed": len([k for k in failures if k in capture.objects or k in capture.skipped]),
         "warnings": stability["warnings"],
         "initial_penetration": stability["initial_penetration"],
         "failures": failures,

@@ -55,7 +55,6 @@ def test_sanitize_name():
         (lambda d: (d / "depth" / "000000.png").write_bytes(b"not a png"), "depth/000000.png: unreadable image"),
         (lambda d: (d / "rgb" / "000000.png").unlink(), "rgb/000000.png: file not found"),
         (lambda d: Image.fromarray(np.zeros((60, 80), np.uint16)).save(d / "depth" / "000000.png"), "depth size 80x60 != rgb size 160x120"),
-        (lambda d: Image.fromarray(np.zeros((120, 160), np.uint8)).save(d / "mask_visib" / "000000_000000.png"), "empty mask for object 1"),
         (lambda d: (d / "scene_camera.json").write_text(json.dumps({"0": {"depth_scale": 0.1}})), "no intrinsics (cam_K)"),
     ],
 )
@@ -66,12 +65,22 @@ def test_bad_input_names_the_file(tiny_capture, damage, fragment):
     assert fragment in str(err.value) and "\n" not in str(err.value)
 
 
-def test_mask_without_valid_depth(tiny_capture):
+def test_mask_without_valid_depth_skips_that_object(tiny_capture):
     path = tiny_capture / "depth" / "000000.png"
     raw = np.array(Image.open(path))
     raw[np.array(Image.open(tiny_capture / "mask_visib" / "000000_000001.png")) > 0] = 0
     Image.fromarray(raw).save(path)
-    with pytest.raises(CaptureError, match="mask of object 2 has no valid depth"):
+    cap = load_capture(tiny_capture)
+    assert list(cap.objects) == ["1"]
+    assert "mask of object 2 has no valid depth" in cap.skipped["2"][1]
+
+
+def test_unseen_objects_are_skipped_but_not_all(tiny_capture):
+    Image.fromarray(np.zeros((120, 160), np.uint8)).save(tiny_capture / "mask_visib" / "000000_000000.png")
+    cap = load_capture(tiny_capture)
+    assert list(cap.objects) == ["2"] and "empty mask for object 1" in cap.skipped["1"][1]
+    Image.fromarray(np.zeros((120, 160), np.uint8)).save(tiny_capture / "mask_visib" / "000000_000001.png")
+    with pytest.raises(CaptureError, match="no object is visible"):
         load_capture(tiny_capture)
 
 
