@@ -167,8 +167,16 @@ def _read_capture_json(root: Path) -> dict:
     return data
 
 
-def load_capture(root: Path, max_depth: float = 5.0) -> Capture:
+def im_ids_in(cameras: dict) -> list[int]:
+    """Sorted integer image ids of a scene_camera.json mapping (ValueError if one is not an integer)."""
+    return sorted(int(k) for k in cameras)
+
+
+def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = None) -> Capture:
     """Read a capture directory (a BOP scene folder or a label-image capture).
+
+    Args:
+        im_ids: read only these views (default: all), e.g. one image of a BOP test scene.
 
     Raises:
         CaptureError: naming the file and the problem.
@@ -187,7 +195,12 @@ def load_capture(root: Path, max_depth: float = 5.0) -> Capture:
     meta = _read_capture_json(root).get("objects", {})
 
     try:
-        im_ids = sorted(int(k) for k in cameras)
+        requested, im_ids = im_ids, im_ids_in(cameras)
+        if requested is not None:
+            missing = sorted(set(requested) - set(im_ids))
+            if missing:
+                raise CaptureError(f"{camera_path}: no view {missing[0]}")
+            im_ids = sorted(requested)
     except ValueError:
         raise CaptureError(f"{camera_path}: image ids must be integers") from None
     views: list[View] = []

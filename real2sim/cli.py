@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from real2sim.config import BuildConfig, SynthConfig
+from real2sim.config import BuildConfig, EvalConfig, SynthConfig
 from real2sim.errors import BuildError, CaptureError, Real2SimError
 
 
@@ -128,8 +128,46 @@ def synth_main(config: SynthConfig) -> int:
     return 0
 
 
+def eval_main(config: EvalConfig) -> int:
+    import dataclasses
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from real2sim.eval.harness import Models, evaluate, find_split, list_scenes
+    from real2sim.eval.report import markdown_table
+
+    console = Console(stderr=True)
+    if config.out is None and config.builds is None:
+        print("error: --out DIR is required (or --builds DIR to score an earlier run)", file=sys.stderr)
+        return 2
+    if any(v not in (1, 2) for v in config.views):
+        print(f"error: --views: only 1 and 2 are supported, got {list(config.views)}", file=sys.stderr)
+        return 2
+    unknown = [b for b in config.baselines if b not in ("naive", "oracle", "geometric")]
+    if unknown:
+        print(f"error: --baselines: unknown baseline {unknown[0]!r} (valid: naive, oracle, geometric)", file=sys.stderr)
+        return 2
+    config = dataclasses.replace(config, out=config.out or config.builds)
+    try:
+        list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
+        Models(config.dataset)  # bad input: before any display
+        with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[what]}"),
+                      TimeElapsedColumn(), console=console) as bar:
+            task = bar.add_task("eval", total=None, what="")
+            results = evaluate(config, progress=lambda done, total, what: bar.update(task, completed=done, total=total,
+                                                                                      what=what))
+    except Real2SimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(markdown_table(results))
+    console.print(f"results in {config.out}: results.json, results.csv, table.md, occlusion_bins.png, per_object.png")
+    return 0
+
+
 COMMANDS = {
     "build": (BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
+    "eval": (EvalConfig, eval_main, "Score reconstructions on a BOP dataset with the paper's metrics."),
     "synth": (SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
 }
 

@@ -131,3 +131,31 @@ class SynthConfig:
     """Scenes generated in parallel (processes)."""
     overwrite: bool = False
     """Replace a non-empty output directory."""
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    """`real2sim eval DATASET --out DIR`: the paper's metrics on a BOP dataset."""
+
+    dataset: tyro.conf.Positional[Path]
+    """BOP dataset root (models/, test*/ scene folders) or a `real2sim synth` output."""
+    out: Path | None = None
+    """Output directory: builds/, baselines/, results.json/csv, table.md, plots (default: the --builds dir)."""
+    builds: Path | None = None
+    """Score the builds of an earlier run in this directory instead of building."""
+    reconstructor: Literal["geometric", "naive"] = "geometric"
+    """The evaluated reconstructor."""
+    baselines: tuple[str, ...] = ("naive", "oracle")
+    """Baselines in the same run: naive (visible-point hull), oracle (GT mesh at GT pose)."""
+    views: tuple[int, ...] = (1,)
+    """1 and/or 2 (2: consecutive image pairs, with the pose-selection variants)."""
+    scenes: tuple[str, ...] = ()
+    """Scene ids to evaluate (default: all)."""
+    max_scenes: int | None = None
+    """Evaluate at most this many scenes."""
+    max_images: int | None = None
+    """Use at most this many images per scene (BOP test scenes hold hundreds)."""
+    split: str | None = None
+    """Split folder (default: the first test* folder)."""
+    cache_dir: Path | None = None
+    """Build cache (default: $REAL2SIM_CACHE or ~/.cache/real2sim)."""

@@ -1,0 +1,1 @@
+"""Evaluation: the paper's metrics on BOP data (real2sim eval)."""

@@ -1,0 +1,301 @@
+"""`real2sim eval`: build every scene of a BOP dataset (the `real2sim build` code path), score every
+GT instance with the paper's metrics, per method, occlusion bin and object.
+
+Samples. 1 view: every image of a scene is a capture of its own. 2 views: consecutive image pairs
+(im_ids[0], im_ids[1]), (im_ids[2], im_ids[3]) ... of scenes with extrinsics; scored in the first
+image's camera frame. An instance counts when it is in the image (amodal pixels > 0) and less than
+70% occluded (the paper's bins end at 70%; the rest are listed as excluded).
+
+Methods. The evaluated reconstructor and the naive baseline are built; the oracle is the GT mesh at
+the GT pose, sampled independently (the scorer's floor). With 2 views, besides the fused 2-view
+build, the paper's pose-selection variants choose between the two single-view reconstructions:
+first view, single-view alignment (each against its own view's points), cross-view alignment
+(against both views' points), oracle selection (the lower ADD-SB).
+Predicted poses are the reconstruction's estimates (manifest `T_world_body_estimated`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from real2sim.capture import CaptureError, im_ids_in, load_capture, load_ground_truth
+from real2sim.eval import metrics
+from real2sim.geometry.pointmap import masked_points
+
+MAX_OCCLUSION = 0.7
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewSet:
+    scene: Path
+    im_ids: tuple[int, ...]
+
+    @property
+    def tag(self) -> str:
+        return "im" + "-".join(str(i) for i in self.im_ids)
+
+
+def find_split(dataset: Path, split: str | None) -> Path:
+    """The folder of scene folders: DATASET/<split>, DATASET/test*, or DATASET itself if it is one scene."""
+    dataset = Path(dataset)
+    if not dataset.is_dir():
+        raise CaptureError(f"{dataset}: dataset directory not found")
+    if split:
+        if not (dataset / split).is_dir():
+            raise CaptureError(f"{dataset / split}: split folder not found")
+        return dataset / split
+    for candidate in sorted(dataset.iterdir()):
+        if candidate.is_dir() and candidate.name.startswith("test"):
+            return candidate
+    raise CaptureError(f"{dataset}: no test*/ split folder of BOP scenes")
+
+
+def list_scenes(split_dir: Path, only: tuple[str, ...] = (), limit: int | None = None) -> list[Path]:
+    scenes = sorted(p for p in split_dir.iterdir() if p.is_dir() and (p / "scene_gt.json").is_file())
+    if only:
+        wanted = {s.zfill(6) for s in only}
+        scenes = [p for p in scenes if p.name in wanted or p.name.lstrip("0") in only]
+    if not scenes:
+        raise CaptureError(f"{split_dir}: no scene folders with scene_gt.json" + (f" among {list(only)}" if only else ""))
+    return scenes[:limit] if limit else scenes
+
+
+def view_sets(scene: Path, views: int, max_images: int | None) -> list[ViewSet]:
+    cams = json.loads((scene / "scene_camera.json").read_text())
+    ids = im_ids_in(cams)
+    if max_images:
+        ids = ids[:max_images]
+    if views == 1:
+        return [ViewSet(scene, (i,)) for i in ids]
+    if not all("cam_R_w2c" in cams[str(i)] for i in ids):
+        return []
+    return [ViewSet(scene, tuple(ids[k:k + 2])) for k in range(0, len(ids) - 1, 2)]
+
+
+class Models:
+    """GT models of a BOP dataset (models/obj_XXXXXX.ply in mm → metres), with their diameters."""
+
+    def __init__(self, dataset: Path):
+        self.folder = Path(dataset) / "models"
+        info_path = self.folder / "models_info.json"
+        if not info_path.is_file():
+            raise CaptureError(f"{info_path}: file not found (the GT models are needed for scoring)")
+        self.info = json.loads(info_path.read_text())
+        self._meshes: dict[int, trimesh.Trimesh] = {}
+
+    def mesh(self, obj_id: int) -> trimesh.Trimesh:
+        if obj_id not in self._meshes:
+            path = self.folder / f"obj_{obj_id:06d}.ply"
+            if not path.is_file():
+                raise CaptureError(f"{path}: GT model not found")
+            mesh = trimesh.load(path, force="mesh", process=False)
+            mesh.apply_scale(0.001)
+            self._meshes[obj_id] = mesh
+        return self._meshes[obj_id]
+
+    def diameter(self, obj_id: int) -> float:
+        return float(self.info[str(obj_id)]["diameter"]) / 1000.0
+
+
+def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, cache_dir: Path | None) -> dict | str:
+    """The build's manifest (built now if missing and allowed), or an error string."""
+    from real2sim.config import BuildConfig
+    from real2sim.errors import Real2SimError
+    from real2sim.pipeline import build
+
+    manifest_path = out / "manifest.json"
+    if not manifest_path.is_file():
+        if not allow_build:
+            return f"{out}: no build"
+        try:
+            capture = load_capture(vs.scene, im_ids=list(vs.im_ids))
+            config = BuildConfig(capture=vs.scene, out=out, reconstructor=reconstructor, format="mjcf",
+                                 preview_image=False, cache_dir=cache_dir)
+            build(config, None, capture)
+        except Real2SimError as exc:
+            return str(exc)
+    manifest = json.loads(manifest_path.read_text())
+    report_path = out / "report.json"
+    manifest["_failures"] = json.loads(report_path.read_text()).get("failures", {}) if report_path.is_file() else {}
+    return manifest
+
+
+def predicted_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, trimesh.Trimesh]:
+    """Object key → predicted mesh posed in camera im_id's frame (estimated pose) [m]."""
+    T_world_cam = np.asarray(manifest["views"][str(im_id)]["T_world_cam"])
+    T_cam_world = np.linalg.inv(T_world_cam)
+    out = {}
+    for obj in manifest["objects"]:
+        mesh = trimesh.load(build_dir / obj["visual_mesh"], force="mesh", process=False)
+        T = T_cam_world @ np.asarray(obj.get("T_world_body_estimated", obj["T_world_body"]))
+        out[str(obj["key"])] = mesh.apply_transform(T)
+    return out
+
+
+def _gt_instances(vs: ViewSet, models: Models) -> list[dict]:
+    """GT instances of the reference view, with key, occlusion and pose."""
+    gt = load_ground_truth(vs.scene)
+    info = json.loads((vs.scene / "scene_gt_info.json").read_text()) if (vs.scene / "scene_gt_info.json").is_file() else {}
+    meta = {}
+    if (vs.scene / "capture.json").is_file():
+        meta = json.loads((vs.scene / "capture.json").read_text()).get("objects", {})
+    ref = vs.im_ids[0]
+    rows, counts = [], {}
+    for gt_idx, inst in enumerate(gt.get(ref, [])):
+        obj_id = inst["obj_id"]
+        n = counts.get(obj_id, 0)
+        counts[obj_id] = n + 1
+        key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
+        extra = info.get(str(ref), [])
+        px_all = extra[gt_idx].get("px_count_all", 1) if gt_idx < len(extra) else 1
+        visib = inst["visib_fract"] if inst["visib_fract"] is not None else 1.0
+        label = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
+        rows.append({"key": key, "obj_id": obj_id, "T_cam_obj": inst["T_cam_obj"], "occlusion": 1.0 - visib,
+                     "in_image": px_all > 0, "object": label.replace("user:", "")})
+    return rows
+
+
+def _posed_gt(models: Models, row: dict) -> trimesh.Trimesh:
+    return models.mesh(row["obj_id"]).copy().apply_transform(row["T_cam_obj"])
+
+
+def _sample(vs: ViewSet, row: dict, method: str, score: metrics.Score | None, error: str | None = None) -> dict:
+    s = score or metrics.FAILED
+    return {"scene": vs.scene.name, "views": len(vs.im_ids), "im_ids": list(vs.im_ids), "key": row["key"],
+            "obj_id": row["obj_id"], "object": row["object"], "method": method,
+            "occlusion": round(row["occlusion"], 4), "bin": metrics.occlusion_bin(row["occlusion"]),
+            "failed": score is None, "error": error, **{k: v for k, v in s.as_dict().items()}}
+
+
+def _alignment(mesh: trimesh.Trimesh, points: np.ndarray) -> float:
+    from real2sim.recon.select import alignment_score
+
+    return alignment_score(points, mesh, samples=5000) if len(points) else np.inf
+
+
+def _observed_points(vs: ViewSet, key: str, T_ref_cam: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Per view, the object's masked depth points (eroded) in the reference camera frame."""
+    capture = load_capture(vs.scene, im_ids=list(vs.im_ids))
+    out = {}
+    for view in capture.views:
+        mask = view.masks.get(key)
+        pts = masked_points(view.depth, view.K, mask)[0] if mask is not None else np.zeros((0, 3))
+        T = T_ref_cam[view.im_id]
+        out[view.im_id] = pts @ T[:3, :3].T + T[:3, 3]
+    return out
+
+
+def evaluate(config, progress=None) -> dict:
+    """Run the evaluation of config (an EvalConfig); writes results.json/csv, table.md, plots."""
+    from real2sim.eval import report
+
+    out = Path(config.out)
+    builds_root = Path(config.builds) if config.builds else out
+    allow_build = config.builds is None
+    scenes = list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
+    models = Models(config.dataset)
+    methods = [config.reconstructor] + [m for m in config.baselines if m not in ("oracle", config.reconstructor)]
+    plan = [(vs, v) for v in sorted(set(config.views)) for scene in scenes
+            for vs in view_sets(scene, v, config.max_images)]
+    needed_single = {ViewSet(vs.scene, (i,)) for vs, v in plan if v == 2 for i in vs.im_ids}
+    single_sets = sorted({vs for vs, v in plan if v == 1} | needed_single, key=lambda s: (s.scene.name, s.im_ids))
+    multi_sets = [vs for vs, v in plan if v == 2]
+    total = (len(single_sets) + len(multi_sets)) * len(methods)
+    if progress:
+        progress(0, total, "building")
+
+    def build_dir(method: str, vs: ViewSet) -> Path:
+        base = builds_root / "builds" if method == config.reconstructor else builds_root / "baselines" / method
+        return base / vs.scene.name / vs.tag
+
+    manifests: dict[tuple[str, ViewSet], dict | str] = {}
+    done = 0
+    for vs in single_sets + multi_sets:
+        for method in methods:
+            manifests[(method, vs)] = ensure_build(vs, build_dir(method, vs), method, allow_build, config.cache_dir)
+            done += 1
+            if progress:
+                progress(done, total, f"{method} {vs.scene.name}/{vs.tag}")
+
+    samples: list[dict] = []
+    excluded = {"occluded_70_or_more": 0, "out_of_image": 0}
+
+    def predictions(method: str, vs: ViewSet) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
+        manifest = manifests[(method, vs)]
+        if isinstance(manifest, str):
+            return {}, {}, manifest
+        return predicted_meshes(manifest, build_dir(method, vs), vs.im_ids[0]), manifest["_failures"], None
+
+    for vs, n_views in plan:
+        rows = _gt_instances(vs, models)
+        scored = [r for r in rows if r["in_image"] and r["occlusion"] < MAX_OCCLUSION]
+        excluded["out_of_image"] += sum(1 for r in rows if not r["in_image"])
+        excluded["occluded_70_or_more"] += sum(1 for r in rows if r["in_image"] and r["occlusion"] >= MAX_OCCLUSION)
+        suffix = "" if n_views == 1 else " · 2 views"
+        for row in scored:
+            gt_mesh = _posed_gt(models, row)
+            d_gt = models.diameter(row["obj_id"])
+            oracle = metrics.score(gt_mesh, gt_mesh, d_gt, seed=7)
+            samples.append(_sample(vs, row, "oracle" + suffix, oracle))
+        for method in methods:
+            preds, failures, build_error = predictions(method, vs)
+            label = method + ("" if n_views == 1 else " · 2 views · fused")
+            for row in scored:
+                mesh = preds.get(row["key"])
+                if mesh is None:
+                    samples.append(_sample(vs, row, label, None, build_error or failures.get(row["key"], "not built")))
+                    continue
+                samples.append(_sample(vs, row, label, metrics.score(_posed_gt(models, row), mesh, models.diameter(row["obj_id"]))))
+            if n_views == 2:
+                samples += _pose_selection(vs, scored, method, models, predictions)
+        if progress:
+            progress(done, total, f"scored {vs.scene.name}/{vs.tag}")
+
+    results = report.assemble(config, samples, excluded)
+    report.write_all(results, out)
+    return results
+
+
+def _pose_selection(vs: ViewSet, rows: list[dict], method: str, models: Models, predictions) -> list[dict]:
+    """The paper's 2-view pose selection, between the two single-view reconstructions."""
+    a, b = vs.im_ids
+    cams = json.loads((vs.scene / "scene_camera.json").read_text())
+
+    def T_cam_world(i):
+        T = np.eye(4)
+        T[:3, :3] = np.reshape(cams[str(i)]["cam_R_w2c"], (3, 3))
+        T[:3, 3] = np.asarray(cams[str(i)]["cam_t_w2c"]) / 1000.0
+        return T
+
+    T_a_from = {a: np.eye(4), b: T_cam_world(a) @ np.linalg.inv(T_cam_world(b))}
+    per_view = {}
+    for i in (a, b):
+        preds, failures, error = predictions(method, ViewSet(vs.scene, (i,)))
+        per_view[i] = ({k: m.copy().apply_transform(T_a_from[i]) for k, m in preds.items()}, failures, error)
+    out = []
+    for row in rows:
+        gt_mesh = _posed_gt(models, row)
+        d_gt = models.diameter(row["obj_id"])
+        candidates = {i: per_view[i][0].get(row["key"]) for i in (a, b)}
+        available = {i: m for i, m in candidates.items() if m is not None}
+        label = f"{method} · 2 views · "
+        if not available:
+            err = per_view[a][2] or per_view[a][1].get(row["key"], "not built")
+            out += [_sample(vs, row, label + v, None, err) for v in ("first", "single-view align", "cross-view align", "oracle select")]
+            continue
+        scores = {i: metrics.score(gt_mesh, m, d_gt) for i, m in available.items()}
+        points = _observed_points(vs, row["key"], T_a_from)
+        single = {i: _alignment(m, points[i]) for i, m in available.items()}
+        cross = {i: _alignment(m, np.vstack([points[a], points[b]])) for i, m in available.items()}
+        first = a if a in available else None
+        out.append(_sample(vs, row, label + "first", scores.get(first) if first is not None else None,
+                           None if first is not None else "first view not built"))
+        out.append(_sample(vs, row, label + "single-view align", scores[min(single, key=single.get)]))
+        out.append(_sample(vs, row, label + "cross-view align", scores[min(cross, key=cross.get)]))
+        out.append(_sample(vs, row, label + "oracle select", min(scores.values(), key=lambda s: s.add_sb)))
+    return out

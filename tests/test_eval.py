@@ -1,0 +1,125 @@
+"""real2sim eval: metrics against independent formulas, and the harness end to end on synthetic data."""
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from conftest import REPO
+from real2sim.cli import main as cli_main
+from real2sim.eval import metrics
+
+
+def _brute_force_adi(gt, pred):
+    """BOP toolkit `adi`, written out: for every GT point the distance to its nearest predicted point."""
+    d = np.sqrt(((gt[:, None, :] - pred[None, :, :]) ** 2).sum(-1))
+    return d.min(axis=1).mean()
+
+
+def test_one_way_adds_is_bop_adi():
+    rng = np.random.default_rng(0)
+    gt = rng.normal(size=(400, 3))
+    pred = gt @ Rotation.from_euler("z", 30, degrees=True).as_matrix().T + [0.1, 0, 0] + rng.normal(0, 0.01, gt.shape)
+    assert metrics.adi(gt, pred) == pytest.approx(_brute_force_adi(gt, pred), rel=1e-12)
+    assert metrics.adi(pred, gt) == pytest.approx(_brute_force_adi(pred, gt), rel=1e-12)
+
+
+@pytest.mark.parametrize("mesh", [trimesh.creation.box((0.1, 0.06, 0.04)), trimesh.creation.cylinder(0.03, 0.12),
+                                  trimesh.creation.icosphere(3, 0.05), trimesh.creation.cylinder(0.1, 0.01)])
+def test_add_sb_of_a_mesh_with_itself_is_at_the_sampling_floor(mesh):
+    s = metrics.score(mesh, mesh, seed=3)  # independent samplings of the same surface
+    assert 0 < s.add_sb <= 0.005 and s.cd_norm <= 0.005 and s.dre < 1e-9
+
+
+@pytest.mark.parametrize("angle, shift", [(10, [0.02, 0, 0]), (-8, [0, 0.015, -0.01]), (5, [0, 0, 0.02])])
+def test_cd_norm_ignores_rigid_pose_error(angle, shift):
+    gt = trimesh.creation.box((0.1, 0.06, 0.04))
+    pred = trimesh.creation.box((0.1, 0.06, 0.05))  # a shape error of 1 cm in height
+    base = metrics.score(gt, pred)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(angle) * np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])).as_matrix()
+    T[:3, 3] = shift
+    moved = metrics.score(gt, pred.copy().apply_transform(T))
+    assert abs(moved.cd_norm - base.cd_norm) <= 0.002
+    assert moved.add_sb > base.add_sb + 0.02  # the pose metric does see it
+
+
+def test_dre_exact_on_boxes():
+    gt = trimesh.creation.box((0.1, 0.06, 0.04))
+    pred = trimesh.creation.box((0.12, 0.06, 0.04))
+    d_gt, d_pred = np.sqrt(0.1**2 + 0.06**2 + 0.04**2), np.sqrt(0.12**2 + 0.06**2 + 0.04**2)
+    assert metrics.diameter(gt) == pytest.approx(d_gt, rel=1e-12)
+    assert metrics.score(gt, pred).dre == pytest.approx(abs(d_pred - d_gt) / d_gt, rel=1e-9)
+
+
+def test_bins_and_summary():
+    assert metrics.occlusion_bin(0.0) == "0-3%" and metrics.occlusion_bin(0.25) == "20-40%"
+    assert metrics.occlusion_bin(0.75) is None
+    rows = [{"add_sb": 0.04, "cd_norm": 0.02, "dre": 0.01}, {"add_sb": 0.08, "cd_norm": 0.04, "dre": 0.2},
+            {**dataclasses.asdict(metrics.FAILED), "failed": True}]
+    s = metrics.summarise(rows)
+    assert s["n"] == 3 and s["failed"] == 1
+    assert s["add_sb@0.05"] == pytest.approx(1 / 3) and s["add_sb@0.1"] == pytest.approx(2 / 3)
+    assert s["add_sb"] == pytest.approx((0.04 + 0.08 + 1.0) / 3)
+
+
+def test_eval_end_to_end_on_synthetic_data(tmp_path):
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
+
+    spec = load_spec(REPO / "scenes" / "tabletop.yaml")
+    spec = dataclasses.replace(spec, image=ImageSpec(200, 150, 190.0, 190.0), depth_noise="none",
+                               views=ViewSpec(count=(2, 2), elevation_deg=(35, 55), distance=(0.45, 0.6)),
+                               distractors=DistractorSpec(count=(1, 1), gap=(0.05, 0.1)))
+    generate(spec, tmp_path / "ds", scenes=1, seed=2)
+    out = tmp_path / "eval"
+    argv = ["eval", str(tmp_path / "ds"), "--out", str(out), "--reconstructor", "naive", "--baselines", "oracle",
+            "--views", "1", "2", "--cache-dir", str(tmp_path / "cache")]
+    assert cli_main(argv) == 0
+    results = json.loads((out / "results.json").read_text())
+    assert results["reconstructor"] == "naive"
+    s = results["summary"]
+    for method in ("oracle", "naive", "naive · 2 views · fused", "naive · 2 views · first",
+                   "naive · 2 views · single-view align", "naive · 2 views · cross-view align",
+                   "naive · 2 views · oracle select"):
+        assert s[method]["n"] >= 2, method
+        assert set(s[method]) >= {"n", "cd_norm", "add_sb", "add_sb@0.1", "add_sb@0.05", "dre@0.05"}
+    assert s["oracle"]["add_sb"] <= 0.005 and s["oracle"]["add_sb@0.05"] == 1.0
+    assert s["naive"]["add_sb"] > s["oracle"]["add_sb"]
+    # oracle selection is never worse than either single-view choice
+    assert s["naive · 2 views · oracle select"]["add_sb"] <= s["naive · 2 views · first"]["add_sb"] + 1e-12
+    assert (out / "builds" / "000001" / "im0" / "manifest.json").is_file()
+    assert (out / "builds" / "000001" / "im0-1" / "manifest.json").is_file()
+    for name in ("results.csv", "table.md", "occlusion_bins.png", "per_object.png"):
+        assert (out / name).stat().st_size > 100
+    with open(out / "results.csv") as f:
+        assert len(list(csv.DictReader(f))) == len(results["samples"])
+    # scoring the same builds again reuses them and gives the same numbers
+    again = tmp_path / "again"
+    assert cli_main(["eval", str(tmp_path / "ds"), "--builds", str(out), "--out", str(again), "--reconstructor", "naive",
+                     "--baselines", "oracle", "--views", "1", "2"]) == 0
+    assert json.loads((again / "results.json").read_text())["summary"]["naive"] == s["naive"]
+
+
+def test_failed_build_counts_as_failure(tmp_path):
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
+
+    spec = load_spec(REPO / "scenes" / "tabletop.yaml")
+    spec = dataclasses.replace(spec, image=ImageSpec(160, 120, 150.0, 150.0), depth_noise="none",
+                               views=ViewSpec(count=(1, 1)), distractors=DistractorSpec(count=(1, 1)))
+    generate(spec, tmp_path / "ds", scenes=1, seed=4)
+    # no builds exist in --builds: every sample is a failure, not missing
+    assert cli_main(["eval", str(tmp_path / "ds"), "--builds", str(tmp_path / "none"), "--out", str(tmp_path / "o"),
+                     "--reconstructor", "naive", "--baselines", "oracle"]) == 0
+    s = json.loads((tmp_path / "o" / "results.json").read_text())["summary"]["naive"]
+    assert s["n"] >= 1 and s["failed"] == s["n"] and s["add_sb@0.1"] == 0.0
+
+
+def test_eval_bad_dataset_exit_2(tmp_path, capsys):
+    assert cli_main(["eval", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
+    assert "dataset directory not found" in capsys.readouterr().err
