@@ -3,7 +3,7 @@
 #   make test   runs the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
-DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1
+DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 

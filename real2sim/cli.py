@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from real2sim.config import BuildConfig, EvalConfig, SynthConfig
+from real2sim.config import BuildConfig, EvalConfig, PreviewConfig, SynthConfig
 from real2sim.errors import BuildError, CaptureError, Real2SimError
 
 
@@ -100,7 +100,27 @@ def build_main(config: BuildConfig) -> int:
     except Real2SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    return _summary(console, report, config.strict)
+    code = _summary(console, report, config.strict)
+    if config.preview:
+        if "mjcf" not in config.formats():
+            print("error: --preview needs the MJCF output (--format mjcf or mjcf,usd)", file=sys.stderr)
+            return 2
+        return preview_main(PreviewConfig(Path(report["out"]), config.preview_host, config.preview_port)) or code
+    return code
+
+
+def preview_main(config: PreviewConfig) -> int:
+    from real2sim.preview import serve
+
+    try:
+        serve(config.build, config.host, config.port, out=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except Real2SimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:  # port in use, cannot bind
+        print(f"error: cannot serve on {config.host}:{config.port} ({exc.strerror or exc})", file=sys.stderr)
+        return 2
+    return 0
 
 
 def synth_main(config: SynthConfig) -> int:
@@ -168,6 +188,7 @@ def eval_main(config: EvalConfig) -> int:
 COMMANDS = {
     "build": (BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
     "eval": (EvalConfig, eval_main, "Score reconstructions on a BOP dataset with the paper's metrics."),
+    "preview": (PreviewConfig, preview_main, "Look at a built scene in the browser (viser) and simulate it."),
     "synth": (SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
 }
 

@@ -95,6 +95,12 @@ class BuildConfig:
     """Ignore and do not write the cache."""
     preview_image: bool = True
     """Render preview.png (MuJoCo offscreen)."""
+    preview: bool = False
+    """After building, open the browser preview (viser) and serve it until Ctrl-C."""
+    preview_host: str = "127.0.0.1"
+    """--preview: interface to serve on."""
+    preview_port: int = 8080
+    """--preview: port to serve on."""
     capture_options: CaptureConfig = CaptureConfig()
     support: SupportConfig = SupportConfig()
     recon: ReconConfig = ReconConfig()
@@ -159,3 +165,15 @@ class EvalConfig:
     """Split folder (default: the first test* folder)."""
     cache_dir: Path | None = None
     """Build cache (default: $REAL2SIM_CACHE or ~/.cache/real2sim)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PreviewConfig:
+    """`real2sim preview OUT`: look at a built scene in the browser and simulate it there."""
+
+    build: tyro.conf.Positional[Path]
+    """A `real2sim build` output directory."""
+    host: str = "127.0.0.1"
+    """Interface to serve on; 0.0.0.0 exposes the scene to the network (a warning is printed)."""
+    port: int = 8080
+    """Port to serve on."""

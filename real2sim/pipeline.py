@@ -22,7 +22,7 @@ from real2sim.errors import BuildError, Real2SimError
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
-RECON_CACHE_VERSION = "recon-v1"
+RECON_CACHE_VERSION = "recon-v2"  # v2: hypothesis meshes kept
 
 
 @dataclasses.dataclass
@@ -125,6 +125,8 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
                 "reconstructor": config.reconstructor,
                 "selected_hypothesis": recon.selected,
                 "hypotheses": [h.to_json() for h in recon.hypotheses],
+                "hypothesis_meshes": {name: m.copy().apply_transform(np.linalg.inv(recon.T_world_body()))
+                                      for name, m in recon.hypothesis_meshes.items()},
                 "collision": {"method": collision.method, "fidelity": collision.fidelity,
                               "message": collision.message},
                 "texture_seen_fraction": textured.seen_fraction,
@@ -377,7 +379,8 @@ def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, format
             "collision": obj.info["collision"],
             "reconstructor": obj.info["reconstructor"],
             "selected_hypothesis": obj.info["selected_hypothesis"],
-            "hypotheses": obj.info["hypotheses"],
+            "hypotheses": [{**h, "mesh": f"assets/{obj.name}/hypotheses/{h['name']}.ply"}
+                           if h["name"] in obj.info["hypothesis_meshes"] else h for h in obj.info["hypotheses"]],
             "texture_seen_fraction": obj.info["texture_seen_fraction"],
         })
     return {

@@ -18,13 +18,18 @@ def _f(values) -> str:
 
 
 def write_object_assets(out: Path, obj: SceneObject) -> None:
-    """assets/<name>/: textured OBJ + MTL + PNG, and <name>_collision_<i>.obj hulls (body frame)."""
+    """assets/<name>/: textured OBJ + MTL + PNG, <name>_collision_<i>.obj hulls and hypotheses/<h>.ply (body frame)."""
     folder = out / "assets" / obj.name
     folder.mkdir(parents=True, exist_ok=True)
     Image.fromarray(obj.visual.texture).save(folder / f"{obj.name}.png")
     write_obj(folder / f"{obj.name}.obj", obj.visual, f"{obj.name}_material", f"{obj.name}.png")
     for i, hull in enumerate(obj.hulls):
         hull.export(folder / f"{obj.name}_collision_{i}.obj")
+    meshes = obj.info.get("hypothesis_meshes", {})
+    if meshes:
+        (folder / "hypotheses").mkdir(exist_ok=True)
+        for name, mesh in meshes.items():  # every completion candidate, body frame (for the preview)
+            mesh.export(folder / "hypotheses" / f"{name}.ply")
 
 
 def camera_xml(scene: Scene) -> str:

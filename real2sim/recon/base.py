@@ -63,6 +63,7 @@ class Reconstruction:
         hypotheses: every candidate with its score; `selected` names the chosen one.
         selected: name of the chosen hypothesis.
         points_world: (N, 3) fused observed points used [m].
+        hypothesis_meshes: hypothesis name → its mesh in the world frame [m] (for inspection).
     """
 
     mesh: trimesh.Trimesh
@@ -71,6 +72,7 @@ class Reconstruction:
     hypotheses: list[Hypothesis]
     selected: str
     points_world: np.ndarray
+    hypothesis_meshes: dict[str, trimesh.Trimesh] = dataclasses.field(default_factory=dict)
 
     def T_world_body(self) -> np.ndarray:
         """(4, 4) rigid body pose: T_world_obj without its scale (the body mesh is in metres)."""

@@ -296,7 +296,8 @@ class GeometricReconstructor(Reconstructor):
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
         poses = camera_poses(observations, T_world_obj)
-        return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points)
+        return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points,
+                              {h.name: m for h, m in scored})
 
     def _candidates(self, points, view_dir):
         return candidate_sdfs(points, view_dir)
@@ -317,4 +318,4 @@ class NaiveHullReconstructor(GeometricReconstructor):
         canonical, T_world_obj = canonicalise(mesh, 0.0)
         poses = camera_poses(observations, T_world_obj)
         hyp = Hypothesis("visible_hull", align, align, 0.0, 0.0, float(mesh.volume))
-        return Reconstruction(canonical, T_world_obj, poses, [hyp], hyp.name, points)
+        return Reconstruction(canonical, T_world_obj, poses, [hyp], hyp.name, points, {hyp.name: mesh})

@@ -1,0 +1,415 @@
+"""`real2sim preview OUT`: a built scene in the browser (viser), simulated live with MuJoCo.
+
+Scene tree: /support, /objects/<name> (a frame per body, moved by the simulation) with its
+textured visual mesh, collision hulls (one colour per hull) and reconstruction hypotheses below it,
+/estimated/<name> (the reconstruction's pose, before settling), /views/<im_id> (camera frustum
+with its RGB image, and the view's coloured point cloud). A GUI panel lists every object and shows
+the selected one's numbers; Play / Pause / Reset step MuJoCo in a background thread and stream the
+body poses; dragging an object's push handle pulls it with a spring force.
+"""
+
+from __future__ import annotations
+
+import colorsys
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from real2sim.errors import Real2SimError
+from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+
+STREAM_HZ = 60.0
+PUSH_STIFFNESS = 60.0  # N/m per kg of the pushed body: the handle pulls like a spring ...
+PUSH_DAMPING = 8.0  # ... with damping, so a drag never launches the object
+
+
+class BuildDir:
+    """A real2sim build folder: manifest.json, report.json, scene.xml and assets/."""
+
+    def __init__(self, root: Path):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise Real2SimError(f"{self.root}: directory not found")
+        manifest = self.root / "manifest.json"
+        if not manifest.is_file():
+            raise Real2SimError(f"{self.root}: not a real2sim build (no manifest.json; run `real2sim build` first)")
+        try:
+            self.manifest = json.loads(manifest.read_text())
+        except json.JSONDecodeError as exc:
+            raise Real2SimError(f"{manifest}: not readable JSON ({exc})") from None
+        report = self.root / "report.json"
+        self.report = json.loads(report.read_text()) if report.is_file() else {"objects": {}}
+        self.scene_xml = self.root / "scene.xml"
+        if not self.scene_xml.is_file():
+            raise Real2SimError(f"{self.scene_xml}: not found (the preview simulates the MJCF; build with --format mjcf)")
+        self.objects = self.manifest.get("objects", [])
+
+
+def _hull_colour(i: int) -> tuple[int, int, int]:
+    r, g, b = colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.65, 0.95)
+    return int(r * 255), int(g * 255), int(b * 255)
+
+
+def _fmt(v, digits=3) -> str:
+    return " ".join(f"{x:+.{digits}f}" for x in np.ravel(v))
+
+
+def object_details(obj: dict, report: dict, visual: trimesh.Trimesh | None) -> str:
+    """Markdown panel of one object: identity, Sim(3), size, physics, stability, hypotheses."""
+    from scipy.spatial.transform import Rotation
+
+    T = np.asarray(obj.get("T_world_body_estimated", obj["T_world_body"]))
+    euler = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True)
+    quat = matrix_to_quat_wxyz(T[:3, :3])
+    size = visual.extents if visual is not None else np.zeros(3)
+    stab = report.get("objects", {}).get(obj["name"], {})
+    collision = obj.get("collision", {})
+    lines = [
+        f"**{obj['name']}** (id {obj['id']}, key {obj['key']}{', parent ' + str(obj['parent']) if obj.get('parent') else ''})",
+        "",
+        "| | |", "|---|---|",
+        f"| R (Euler xyz, °) | {_fmt(euler, 1)} |",
+        f"| R (quat wxyz) | {_fmt(quat, 4)} |",
+        f"| t (m, world) | {_fmt(T[:3, 3])} |",
+        f"| s (canonical → m) | {obj['scale']:.4f} |",
+        f"| size (m) | {_fmt(size)} |",
+        f"| mass (kg) | {obj['mass']:.4f} |",
+        f"| hulls | {len(obj.get('hulls', []))} ({collision.get('method', '?')}) |",
+        f"| collision fidelity | {collision.get('fidelity', float('nan')):.3f} |",
+        f"| stable | {stab.get('stable', '?')} |",
+        f"| drift (mm) | {1000 * stab.get('drift', float('nan')):.2f} |",
+        f"| rotation (°) | {stab.get('rotation_deg', float('nan')):.2f} |",
+        "",
+        "| hypothesis | score | alignment (mm) | free-space |", "|---|---|---|---|",
+    ]
+    for h in obj.get("hypotheses", []):
+        mark = " ✓" if h["name"] == obj.get("selected_hypothesis") else ""
+        lines.append(f"| {h['name']}{mark} | {h['score']:.4f} | {1000 * h['alignment']:.2f} | "
+                     f"{h['free_space_violation']:.3f} |")
+    return "\n".join(lines)
+
+
+class ScenePreview:
+    """A viser server showing one build, with a MuJoCo simulation thread.
+
+    Args:
+        build_dir: a `real2sim build` output folder.
+        host, port: where to serve (127.0.0.1 by default: only this machine can connect).
+        point_stride: keep every n-th pixel of each view in its point cloud.
+    """
+
+    def __init__(self, build_dir: Path, host: str = "127.0.0.1", port: int = 8080, point_stride: int = 3):
+        import mujoco
+        import viser
+
+        t0 = time.perf_counter()
+        self.build = BuildDir(build_dir)
+        try:
+            self.model = mujoco.MjModel.from_xml_path(str(self.build.scene_xml))
+        except ValueError as exc:
+            raise Real2SimError(f"{self.build.scene_xml}: MuJoCo cannot load it ({str(exc).splitlines()[0]})") from None
+        self.data = mujoco.MjData(self.model)
+        self._mujoco = mujoco
+        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        self.server.scene.set_up_direction("+z")
+        self.server.scene.configure_default_lights(True, cast_shadow=True)
+        self.frames: dict[str, object] = {}
+        self.body_ids: dict[str, int] = {}
+        self.pose_updates = 0
+        self.running = False
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._push_target: dict[str, np.ndarray] = {}
+        self._visuals: dict[str, trimesh.Trimesh] = {}
+        self.layers: dict[str, list] = {"hulls": [], "estimated": [], "camera": [], "points": []}
+        self.visual_handles: dict[str, object] = {}
+        self.hypothesis_handles: dict[tuple[str, str], object] = {}
+        self._push_handle = None
+        self.selected: str | None = None
+        self.support = None
+        self._add_support()
+        self._add_objects()
+        self._add_views(point_stride)
+        self._add_gui()
+        self._frame_camera()
+        self._thread = threading.Thread(target=self._simulate, name="real2sim-sim", daemon=True)
+        self._thread.start()
+        self.ready_seconds = time.perf_counter() - t0
+
+    # ------------------------------------------------------------------ scene
+
+    @property
+    def url(self) -> str:
+        host = self.server.get_host()
+        return f"http://{'localhost' if host in ('0.0.0.0', '127.0.0.1') else host}:{self.server.get_port()}"
+
+    def _add_support(self) -> None:
+        gid = self._mujoco.mj_name2id(self.model, self._mujoco.mjtObj.mjOBJ_GEOM, "support")
+        if gid < 0:
+            return
+        self.support = self.server.scene.add_box("/support", dimensions=tuple(self.model.geom_size[gid] * 2),
+                                                 color=(150, 140, 128), position=tuple(self.model.geom_pos[gid]))
+
+    def _add_objects(self) -> None:
+        scene = self.server.scene
+        for obj in self.build.objects:
+            name = obj["name"]
+            T = np.asarray(obj["T_world_body"])
+            frame = scene.add_frame(f"/objects/{name}", show_axes=False, position=T[:3, 3],
+                                    wxyz=matrix_to_quat_wxyz(T[:3, :3]))
+            self.frames[name] = frame
+            body = self._mujoco.mj_name2id(self.model, self._mujoco.mjtObj.mjOBJ_BODY, name)
+            if body >= 0:
+                self.body_ids[name] = body
+            visual_path = self.build.root / obj["visual_mesh"]
+            if visual_path.is_file():
+                visual = trimesh.load(visual_path, force="mesh", process=False)
+                self._visuals[name] = visual
+                self.visual_handles[name] = scene.add_mesh_trimesh(f"/objects/{name}/visual", visual)
+            for i, hull_rel in enumerate(obj.get("hulls", [])):
+                hull = trimesh.load(self.build.root / hull_rel, force="mesh", process=False)
+                self.layers["hulls"].append(scene.add_mesh_simple(
+                    f"/objects/{name}/hulls/{i}", hull.vertices, hull.faces, color=_hull_colour(i), visible=False))
+            for h in obj.get("hypotheses", []):
+                path = self.build.root / h.get("mesh", "")
+                if h.get("mesh") and path.is_file():
+                    m = trimesh.load(path, force="mesh", process=False)
+                    self.hypothesis_handles[(name, h["name"])] = scene.add_mesh_simple(
+                        f"/objects/{name}/hypotheses/{h['name']}", m.vertices, m.faces, color=(255, 160, 60),
+                        visible=False)
+            T_est = np.asarray(obj.get("T_world_body_estimated", T))
+            if visual_path.is_file():
+                self.layers["estimated"].append(scene.add_mesh_simple(
+                    f"/estimated/{name}", self._visuals[name].vertices, self._visuals[name].faces, color=(80, 200, 255),
+                    opacity=0.45, position=T_est[:3, 3], wxyz=matrix_to_quat_wxyz(T_est[:3, :3]), visible=False))
+
+    def _add_views(self, stride: int) -> None:
+        from real2sim.capture import CaptureError, load_capture
+        from real2sim.geometry.pointmap import backproject
+
+        views = self.build.manifest.get("views", {})
+        capture = None
+        capture_path = Path(self.build.manifest.get("capture", ""))
+        if capture_path.is_dir():
+            try:
+                capture = load_capture(capture_path, im_ids=[int(k) for k in views])
+            except CaptureError:
+                capture = None
+        self.has_capture = capture is not None
+        by_id = {v.im_id: v for v in capture.views} if capture else {}
+        for key, view in views.items():
+            T = np.asarray(view["T_world_cam"])
+            K = np.asarray(view["K"])
+            w, h = int(view["width"]), int(view["height"])
+            image = None
+            if int(key) in by_id:
+                rgb = by_id[int(key)].rgb
+                step = max(1, w // 320)
+                image = rgb[::step, ::step]
+            self.layers["camera"].append(self.server.scene.add_camera_frustum(
+                f"/views/{key}/camera", fov=float(2 * np.arctan(h / 2 / K[1, 1])), aspect=w / h, scale=0.08,
+                image=image, position=T[:3, 3], wxyz=matrix_to_quat_wxyz(T[:3, :3]), visible=False))
+            if int(key) in by_id:
+                v = by_id[int(key)]
+                pts = backproject(v.depth, v.K)[::stride, ::stride].reshape(-1, 3)
+                cols = v.rgb[::stride, ::stride].reshape(-1, 3)
+                keep = pts[:, 2] > 0
+                world = pts[keep] @ T[:3, :3].T + T[:3, 3]
+                self.layers["points"].append(self.server.scene.add_point_cloud(
+                    f"/views/{key}/points", world.astype(np.float32), cols[keep], point_size=0.003, visible=False))
+
+    def _frame_camera(self) -> None:
+        """Start the browser camera at the first capture view, looking at the objects."""
+        views = self.build.manifest.get("views", {})
+        centres = [np.asarray(o["T_world_body"])[:3, 3] for o in self.build.objects]
+        target = np.mean(centres, axis=0) if centres else np.zeros(3)
+        if views:
+            eye = np.asarray(next(iter(views.values()))["T_world_cam"])[:3, 3]
+            eye = target + (eye - target) * 1.15
+        else:
+            eye = target + np.array([0.6, -0.6, 0.5])
+        self.server.initial_camera.position = tuple(eye)
+        self.server.initial_camera.look_at = tuple(target)
+        self.server.initial_camera.up = (0.0, 0.0, 1.0)
+
+    # ------------------------------------------------------------------ GUI
+
+    def _add_gui(self) -> None:
+        gui = self.server.gui
+        names = [o["name"] for o in self.build.objects]
+        with gui.add_folder("Scene tree"):
+            gui.add_markdown("Support and objects, as named in manifest.json:")
+            self.visibility = {}
+            support = gui.add_checkbox("support", True)
+            support.on_update(lambda e: self._set_visible("/support", e.target.value))
+            for name in names:
+                box = gui.add_checkbox(name, True)
+                box.on_update(lambda e, n=name: self._set_visible(f"/objects/{n}", e.target.value))
+                self.visibility[name] = box
+        with gui.add_folder("Show"):
+            for label, prefix in [("collision hulls", "hulls"), ("reconstruction (estimated) poses", "estimated"),
+                                  ("camera frustums + images", "camera"), ("input point clouds", "points")]:
+                box = gui.add_checkbox(label, False, disabled=prefix == "points" and not self.has_capture)
+                box.on_update(lambda e, p=prefix: self._toggle(p, e.target.value))
+        with gui.add_folder("Object"):
+            self.selector = gui.add_dropdown("object", tuple(names) or ("-",))
+            self.hypothesis = gui.add_dropdown("hypothesis", ("selected",))
+            self.details = gui.add_markdown("")
+            self.selector.on_update(lambda e: self._select(e.target.value))
+            self.hypothesis.on_update(lambda e: self._show_hypothesis(e.target.value))
+        with gui.add_folder("Simulate"):
+            play, pause, reset = gui.add_button("Play"), gui.add_button("Pause"), gui.add_button("Reset")
+            play.on_click(lambda e: self.play())
+            pause.on_click(lambda e: self.pause())
+            reset.on_click(lambda e: self.reset())
+            gui.add_markdown("Drag the selected object's handle to push it.")
+            self.status = gui.add_markdown("paused · t = 0.00 s")
+        if names:
+            self._select(names[0])
+
+    def _set_visible(self, node: str, visible: bool) -> None:
+        if node == "/support":
+            if self.support is not None:
+                self.support.visible = visible
+        else:
+            self.frames[node.rsplit("/", 1)[-1]].visible = visible
+
+    def _toggle(self, kind: str, visible: bool) -> None:
+        for handle in self.layers[kind]:
+            handle.visible = visible
+
+    def _select(self, name: str) -> None:
+        obj = next((o for o in self.build.objects if o["name"] == name), None)
+        if obj is None:
+            return
+        self.selected = name
+        self.details.content = object_details(obj, self.build.report, self._visuals.get(name))
+        options = ["selected"] + [h["name"] for h in obj.get("hypotheses", []) if (name, h["name"]) in self.hypothesis_handles]
+        self.hypothesis.options = tuple(options)
+        self.hypothesis.value = "selected"
+        self._attach_push_handle(name)
+
+    def _show_hypothesis(self, hypothesis: str) -> None:
+        name = self.selected
+        if name is None:
+            return
+        for (obj_name, h), handle in self.hypothesis_handles.items():
+            if obj_name == name:
+                handle.visible = h == hypothesis
+        if name in self.visual_handles:
+            self.visual_handles[name].visible = hypothesis == "selected"
+
+    # ------------------------------------------------------------------ simulation
+
+    def _attach_push_handle(self, name: str) -> None:
+        if self._push_handle is not None:
+            self._push_handle.remove()
+        self._push_handle = None
+        if name not in self.body_ids:
+            return
+        frame = self.frames[name]
+        handle = self.server.scene.add_transform_controls("/push", scale=0.12, disable_rotations=True,
+                                                          position=frame.position)
+        self._push_handle = handle
+
+        @handle.on_update
+        def _(event) -> None:
+            if event.phase == "end":
+                self._push_target.pop(name, None)
+                handle.position = self.frames[name].position
+            else:
+                self._push_target[name] = np.asarray(handle.position, float)
+                if not self.running:
+                    self.play()
+
+    def push(self, name: str, target: np.ndarray | None) -> None:
+        """Pull object `name` towards a world point [m] with the handle's spring (None releases it)."""
+        if target is None:
+            self._push_target.pop(name, None)
+        else:
+            self._push_target[name] = np.asarray(target, float)
+
+    def play(self) -> None:
+        self.running = True
+
+    def pause(self) -> None:
+        self.running = False
+
+    def reset(self) -> None:
+        with self._lock:
+            self._mujoco.mj_resetData(self.model, self.data)
+            self._mujoco.mj_forward(self.model, self.data)
+            self._push_target.clear()
+        self.running = False
+        self._stream()
+
+    def _apply_pushes(self) -> None:
+        self.data.xfrc_applied[:] = 0
+        for name, target in list(self._push_target.items()):
+            body = self.body_ids.get(name)
+            if body is None:
+                continue
+            mass = float(self.model.body_subtreemass[body])
+            velocity = np.zeros(6)
+            self._mujoco.mj_objectVelocity(self.model, self.data, self._mujoco.mjtObj.mjOBJ_BODY, body, velocity, 0)
+            force = mass * (PUSH_STIFFNESS * (target - self.data.xipos[body]) - PUSH_DAMPING * velocity[3:])
+            self.data.xfrc_applied[body, :3] = force
+
+    def _stream(self) -> None:
+        with self.server.atomic():
+            for name, body in self.body_ids.items():
+                self.frames[name].position = self.data.xpos[body].copy()
+                self.frames[name].wxyz = self.data.xquat[body].copy()
+        self.pose_updates += 1
+
+    def _simulate(self) -> None:
+        period = 1.0 / STREAM_HZ
+        steps = max(1, int(round(period / self.model.opt.timestep)))
+        next_frame = time.perf_counter()
+        while not self._stop.is_set():
+            if self.running:
+                with self._lock:
+                    for _ in range(steps):
+                        self._apply_pushes()
+                        self._mujoco.mj_step(self.model, self.data)
+                self._stream()
+                if self.pose_updates % 15 == 0:
+                    self.status.content = f"playing · t = {self.data.time:.2f} s"
+            next_frame += period
+            delay = next_frame - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                next_frame = time.perf_counter()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.server.stop()
+
+
+def serve(build_dir: Path, host: str = "127.0.0.1", port: int = 8080, out=print) -> None:
+    """Run the preview until Ctrl-C."""
+    if host not in ("127.0.0.1", "localhost", "::1"):
+        out(f"warning: serving on {host}: anyone who can reach this machine can view and control the scene")
+    import signal
+
+    def _terminate(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)  # `kill` stops it as cleanly as Ctrl-C
+    preview = ScenePreview(build_dir, host, port)
+    out(f"real2sim preview of {build_dir} ready in {preview.ready_seconds:.1f} s at {preview.url}  (Ctrl-C to stop)")
+    try:
+        while True:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        out("stopping preview")
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # a second Ctrl-C must not interrupt the shutdown
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        preview.close()
