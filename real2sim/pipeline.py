@@ -131,6 +131,7 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
                               "message": collision.message},
                 "texture_seen_fraction": textured.seen_fraction,
                 "views": [o.im_id for o in observations],
+                "joint": info.joint,
                 "observed_points": int(len(recon.points_world)),
             },
         )
@@ -156,11 +157,18 @@ def _unique_names(objects: list[SceneObject]) -> None:
 
 
 def _rest_on_support(scene: Scene) -> None:
-    """Lower or raise each root object so its lowest hull point touches z = 0."""
-    for obj in scene.objects:
-        if obj.parent is None and not obj.static:
-            lowest = scene.hull_vertices_world(obj)[:, 2].min()
-            obj.T_world_body[2, 3] -= lowest
+    """Lower or raise each root object, with its welded parts, so its lowest hull point touches z = 0."""
+    for root in scene.roots():
+        if root.static:
+            continue
+        lowest = min(scene.hull_vertices_world(o)[:, 2].min() for o in scene.subtree(root))
+        _move_subtree(scene, root, np.array([0.0, 0.0, -lowest]))
+
+
+def _move_subtree(scene: Scene, root: SceneObject, offset: np.ndarray) -> None:
+    """Translate a root and every part welded to it [m]."""
+    for obj in scene.subtree(root):
+        obj.T_world_body[:3, 3] += offset
 
 
 def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndarray, cache_root: str | None,
@@ -293,14 +301,19 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         xml = write_mjcf(tmp, scene)
         progress.stage("resolving interpenetration")
         offsets = resolve_interpenetration(xml, config.verify.max_penetration)
-        for obj in built:
-            if obj.name in offsets:
-                obj.T_world_body[:3, 3] += offsets[obj.name]
+        for root in scene.roots():
+            if root.name in offsets:  # free bodies are the roots; their welded parts move with them
+                _move_subtree(scene, root, offsets[root.name])
         xml = write_mjcf(tmp, scene)
         timings["assemble"] = time.perf_counter() - t
         t = time.perf_counter()
         progress.stage("simulating 2 s in MuJoCo")
         stability = check_stability(xml, config.verify)
+        for obj in scene.objects:  # a welded part moves with its root: report the root's numbers
+            parent = scene.parent_of(obj)
+            if parent is not None:
+                root = scene.root_of(obj)
+                stability["objects"][obj.name] = {**stability["objects"].get(root.name, {}), "welded_to": parent.name}
         timings["verify"] = time.perf_counter() - t
         usd_issues: list[str] = []
         if "usd" in formats:
@@ -362,6 +375,8 @@ def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, format
             "name": obj.name,
             "display_name": obj.display_name,
             "parent": obj.parent,
+            "attachment": "static" if obj.static else ("welded" if scene.parent_of(obj) is not None else "free"),
+            "joint_hint": obj.info.get("joint"),
             "static": obj.static,
             "visual_mesh": f"assets/{obj.name}/{obj.name}.obj",
             "texture": f"assets/{obj.name}/{obj.name}.png",

@@ -79,6 +79,32 @@ class Scene:
         half = np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, self.support_thickness / 2])
         return centre, half
 
+    def by_key(self) -> dict[str, SceneObject]:
+        return {o.key: o for o in self.objects}
+
+    def parent_of(self, obj: SceneObject) -> SceneObject | None:
+        """The built parent a part is welded to (None for roots, or when the parent was not built)."""
+        return self.by_key().get(obj.parent) if obj.parent is not None else None
+
+    def roots(self) -> list[SceneObject]:
+        return [o for o in self.objects if self.parent_of(o) is None]
+
+    def children(self, obj: SceneObject) -> list[SceneObject]:
+        return [o for o in self.objects if o.parent == obj.key and o is not obj]
+
+    def subtree(self, obj: SceneObject) -> list[SceneObject]:
+        out = [obj]
+        for child in self.children(obj):
+            out += self.subtree(child)
+        return out
+
+    def root_of(self, obj: SceneObject) -> SceneObject:
+        seen = set()
+        while (parent := self.parent_of(obj)) is not None and parent.key not in seen:
+            seen.add(obj.key)
+            obj = parent
+        return obj
+
     def hull_vertices_world(self, obj: SceneObject) -> np.ndarray:
         pts = np.concatenate([h.vertices for h in obj.hulls])
         return pts @ obj.T_world_body[:3, :3].T + obj.T_world_body[:3, 3]

@@ -28,15 +28,19 @@ def free_bodies(model) -> dict[str, int]:
 
 
 def penetrations(model, data) -> list[tuple[str, str, float, np.ndarray]]:
-    """Contacts with negative distance: (body1, body2, depth [m], normal (3,))."""
+    """Contacts with negative distance: (root body 1, root body 2, depth [m], normal (3,)).
+
+    A welded part's contacts count for the free root body it is nested in.
+    """
     mujoco = _mujoco()
     out = []
     for i in range(data.ncon):
         c = data.contact[i]
         if c.dist >= 0:
             continue
-        b1 = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[c.geom1]) or "world"
-        b2 = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.geom_bodyid[c.geom2]) or "world"
+        r1, r2 = (int(model.body_rootid[model.geom_bodyid[g]]) for g in (c.geom1, c.geom2))
+        b1 = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, r1) or "world"
+        b2 = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, r2) or "world"
         out.append((b1, b2, float(-c.dist), np.array(c.frame[:3])))
     return out
 

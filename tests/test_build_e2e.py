@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from conftest import EXAMPLE, FIXTURE, make_capture
+from conftest import EXAMPLE, FIXTURE, REPO, make_capture
+from real2sim.cli import main
 
 
 def run_cli(*args, cache=None):
@@ -139,3 +140,53 @@ def test_real_capture_acceptance(tmp_path):
 
     errors = centre_errors(FIXTURE, out)
     assert sum(e < 0.15 for e in errors.values()) >= 3, errors
+
+
+def test_parts_are_welded_to_their_parent(tmp_path):
+    """An articulated synthetic capture: parts nest in the parent body (MJCF) / get a fixed joint (USD)."""
+    import dataclasses
+
+    import mujoco
+
+    from real2sim.export.usd import validate_usd
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
+
+    spec = load_spec(REPO / "scenes" / "articulated.yaml")
+    spec = dataclasses.replace(spec, image=ImageSpec(240, 180, 225.0, 225.0), depth_noise="none",
+                               views=ViewSpec(count=(1, 1), azimuth_deg=(-120, -60), elevation_deg=(20, 35),
+                                              distance=(0.8, 1.0), min_main_visible=0.5),
+                               distractors=DistractorSpec(count=(1, 1)))
+    generate(spec, tmp_path / "ds", scenes=1, seed=3)
+    out = tmp_path / "out"
+    assert main(["build", str(tmp_path / "ds" / "test" / "000001"), "--out", str(out), "--format", "mjcf,usd",
+                 "--reconstructor", "naive", "--no-cache", "--no-preview-image"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    by_key = {o["key"]: o for o in manifest["objects"]}
+    parts = [o for o in manifest["objects"] if o["parent"]]
+    assert parts and all(o["attachment"] == "welded" and o["joint_hint"]["type"] in ("slide", "hinge") for o in parts)
+    model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    data = mujoco.MjData(model)
+    for part in parts:
+        body = model.body(part["name"])
+        assert model.body(int(body.parentid[0])).name == by_key[part["parent"]]["name"]
+        assert body.jntnum[0] == 0  # no joint: welded
+    mujoco.mj_forward(model, data)
+
+    def relative(name, parent):
+        T = np.eye(4), np.eye(4)
+        for M, n in zip(T, (parent, name)):
+            M[:3, :3] = data.xmat[model.body(n).id].reshape(3, 3)
+            M[:3, 3] = data.xpos[model.body(n).id]
+        return np.linalg.inv(T[0]) @ T[1]
+
+    before = {p["name"]: relative(p["name"], by_key[p["parent"]]["name"]) for p in parts}
+    for _ in range(500):
+        mujoco.mj_step(model, data)
+    for p in parts:
+        np.testing.assert_allclose(relative(p["name"], by_key[p["parent"]]["name"]), before[p["name"]], atol=1e-6)
+    report = json.loads((out / "report.json").read_text())
+    assert all(report["objects"][p["name"]]["welded_to"] == by_key[p["parent"]]["name"] for p in parts)
+    usda = (out / "scene.usda").read_text()
+    assert usda.count("PhysicsFixedJoint") == len(parts)
+    assert validate_usd(out / "scene.usda") == []

@@ -46,10 +46,10 @@ def camera_xml(scene: Scene) -> str:
     return "".join(line + "\n" for line in lines)
 
 
-def object_xml(obj: SceneObject) -> str:
+def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None, indent: str) -> tuple[list[str], list[str]]:
+    """(asset lines, body lines) of obj and, nested in it, its welded parts (no joint)."""
     n = obj.name
-    pos = obj.T_world_body[:3, 3]
-    quat = matrix_to_quat_wxyz(obj.T_world_body[:3, :3])
+    T = obj.T_world_body if T_parent is None else np.linalg.inv(T_parent) @ obj.T_world_body
     I = obj.mass.inertia
     full = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
     fr = obj.mass.friction
@@ -58,29 +58,40 @@ def object_xml(obj: SceneObject) -> str:
         f'    <material name="{n}" texture="{n}" specular="0.2" shininess="0.2"/>',
         f'    <mesh name="{n}_visual" file="{n}/{n}.obj"/>',
     ]
-    geoms = [f'      <geom name="{n}_visual" class="visual" mesh="{n}_visual" material="{n}"/>']
+    geoms = [f'{indent}  <geom name="{n}_visual" class="visual" mesh="{n}_visual" material="{n}"/>']
     for i in range(len(obj.hulls)):
         assets.append(f'    <mesh name="{n}_collision_{i}" file="{n}/{n}_collision_{i}.obj"/>')
         geoms.append(
-            f'      <geom name="{n}_collision_{i}" class="collision" mesh="{n}_collision_{i}" '
+            f'{indent}  <geom name="{n}_collision_{i}" class="collision" mesh="{n}_collision_{i}" '
             f'friction="{fr:.4g} 0.005 0.0001"/>'
         )
-    joint = [] if obj.static else [f'      <freejoint name="{n}_free"/>']
+    joint = [] if obj.static or T_parent is not None else [f'{indent}  <freejoint name="{n}_free"/>']
     body = [
-        f'    <body name="{n}" pos="{_f(pos)}" quat="{_f(quat)}">',
+        f'{indent}<body name="{n}" pos="{_f(T[:3, 3])}" quat="{_f(matrix_to_quat_wxyz(T[:3, :3]))}">',
         *joint,
-        f'      <inertial pos="{_f(obj.mass.com)}" mass="{obj.mass.mass:.6g}" fullinertia="{_f(full)}"/>',
+        f'{indent}  <inertial pos="{_f(obj.mass.com)}" mass="{obj.mass.mass:.6g}" fullinertia="{_f(full)}"/>',
         *geoms,
-        "    </body>",
     ]
+    for child in scene.children(obj) if scene is not None else []:
+        child_assets, child_body = _body_xml(child, scene, obj.T_world_body, indent + "  ")
+        assets += child_assets
+        body += child_body
+    body.append(f"{indent}</body>")
+    return assets, body
+
+
+def object_xml(obj: SceneObject, scene: Scene | None = None) -> str:
+    """objects/<name>.xml: the object's assets and body, with its welded parts nested inside."""
+    assets, body = _body_xml(obj, scene, None, "    ")
     return "\n".join(
-        [f'<mujoco model="{n}">', "  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>", "</mujoco>", ""]
+        [f'<mujoco model="{obj.name}">', "  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>",
+         "</mujoco>", ""]
     )
 
 
 def scene_xml(scene: Scene) -> str:
     centre, half = scene.support_box()
-    includes = "".join(f'  <include file="objects/{o.name}.xml"/>\n' for o in scene.objects)
+    includes = "".join(f'  <include file="objects/{o.name}.xml"/>\n' for o in scene.roots())
     template = string.Template(template_path("mjcf", "scene.xml").read_text())
     return template.substitute(
         model=scene.name,
@@ -95,8 +106,8 @@ def scene_xml(scene: Scene) -> str:
 def write_mjcf(out: Path, scene: Scene) -> Path:
     """Write scene.xml and objects/*.xml (assets must already be in out/assets). Returns scene.xml."""
     (out / "objects").mkdir(parents=True, exist_ok=True)
-    for obj in scene.objects:
-        (out / "objects" / f"{obj.name}.xml").write_text(object_xml(obj))
+    for obj in scene.roots():
+        (out / "objects" / f"{obj.name}.xml").write_text(object_xml(obj, scene))
     path = out / "scene.xml"
     path.write_text(scene_xml(scene))
     return path

@@ -120,6 +120,23 @@ def write_usd(out: Path, scene: Scene) -> Path:
             UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(
                 phys_mat, UsdShade.Tokens.weakerThanDescendants, "physics"
             )
+    for obj in scene.objects:
+        parent = scene.parent_of(obj)
+        if parent is None:
+            continue
+        UsdGeom.Scope.Define(stage, "/World/Joints")
+        # a welded part: a fixed joint holding it where it was reconstructed relative to its parent
+        joint = UsdPhysics.FixedJoint.Define(stage, f"/World/Joints/weld_{obj.name}_to_{parent.name}")
+        joint.CreateBody0Rel().SetTargets([Sdf.Path(f"/World/Objects/{parent.name}")])
+        joint.CreateBody1Rel().SetTargets([Sdf.Path(f"/World/Objects/{obj.name}")])
+        T = np.linalg.inv(parent.T_world_body) @ obj.T_world_body
+        from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+
+        q = matrix_to_quat_wxyz(T[:3, :3])
+        joint.CreateLocalPos0Attr(Gf.Vec3f(*map(float, T[:3, 3])))
+        joint.CreateLocalRot0Attr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+        joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
+        joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
     stage.GetRootLayer().Save()
     return path
 
