@@ -7,7 +7,7 @@ DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test bench bench-synth bench-eval bench-preview clean
 
 $(VENV)/.installed: pyproject.toml
 	@missing=""; for p in $(DEBIAN_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -30,5 +30,14 @@ test: setup
 bench: setup
 	$(PY) benchmarks/bench_build.py
 
+bench-synth: setup
+	$(PY) benchmarks/bench_synth.py
+
+bench-eval: setup
+	$(PY) benchmarks/bench_eval.py
+
+bench-preview: setup
+	$(PY) benchmarks/bench_preview.py
+
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out bench_out .pytest_cache

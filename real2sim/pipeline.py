@@ -300,7 +300,12 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
             write_object_assets(tmp, obj)
         xml = write_mjcf(tmp, scene)
         progress.stage("resolving interpenetration")
-        offsets = resolve_interpenetration(xml, config.verify.max_penetration)
+        scene_cache = Cache(Path(cache_root) if cache_root else None)
+        key = digest("offsets-v1", _files_digest(tmp), config.verify.max_penetration)
+        offsets = scene_cache.get("verify", key)
+        if offsets is None:
+            offsets = resolve_interpenetration(xml, config.verify.max_penetration)
+            scene_cache.put("verify", key, offsets)
         for root in scene.roots():
             if root.name in offsets:  # free bodies are the roots; their welded parts move with them
                 _move_subtree(scene, root, offsets[root.name])
@@ -308,7 +313,12 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         timings["assemble"] = time.perf_counter() - t
         t = time.perf_counter()
         progress.stage("simulating 2 s in MuJoCo")
-        stability = check_stability(xml, config.verify)
+        # MuJoCo is deterministic: the same written scene gives the same 2 s simulation and render
+        scene_key = _files_digest(tmp)
+        stability = scene_cache.get("verify", key := digest("stability-v1", scene_key, dataclasses.asdict(config.verify)))
+        if stability is None:
+            stability = check_stability(xml, config.verify)
+            scene_cache.put("verify", key, stability)
         for obj in scene.objects:  # a welded part moves with its root: report the root's numbers
             parent = scene.parent_of(obj)
             if parent is not None:
@@ -327,10 +337,16 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         if config.preview_image:
             t = time.perf_counter()
             progress.stage("rendering preview.png")
-            try:
-                render_preview(xml, tmp / "preview.png", f"view_{capture.views[0].im_id}", capture.views[0].rgb)
-            except Exception as exc:  # no GL available: the build is still valid
-                failures["preview.png"] = f"preview render failed: {exc}"
+            key = digest("preview-v1", scene_key, capture.views[0].im_id, capture.views[0].rgb)
+            png = scene_cache.get("verify", key)
+            if png is not None:
+                (tmp / "preview.png").write_bytes(png)
+            else:
+                try:
+                    render_preview(xml, tmp / "preview.png", f"view_{capture.views[0].im_id}", capture.views[0].rgb)
+                    scene_cache.put("verify", key, (tmp / "preview.png").read_bytes())
+                except Exception as exc:  # no GL available: the build is still valid
+                    failures["preview.png"] = f"preview render failed: {exc}"
             timings["preview"] = time.perf_counter() - t
         if "mjcf" not in formats:
             (tmp / "scene.xml").unlink()
@@ -346,6 +362,18 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         raise
     report["out"] = str(out)
     return report
+
+
+def _files_digest(root: Path) -> str:
+    """Digest of the MJCF and asset files written so far (what MuJoCo will load), with MuJoCo's version."""
+    import mujoco
+
+    parts: list = [mujoco.__version__]
+    for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in (".xml", ".obj", ".png", ".mtl")):
+        if path.name == "preview.png":
+            continue
+        parts += [path.relative_to(root).as_posix(), path.read_bytes()]
+    return digest(*parts)
 
 
 def _replace_dir(tmp: Path, out: Path) -> None:

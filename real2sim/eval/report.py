@@ -64,19 +64,42 @@ def markdown_table(results: dict, title: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _plotted_methods(results: dict) -> list[str]:
+    """Methods worth a bar: 1-view methods, the fused 2-view builds and cross-view selection."""
+    return [m for m in results["summary"] if "·" not in m or m.endswith(("fused", "cross-view align"))
+            or m == "oracle · 2 views"]
+
+
+def _grouped_bars(ax, groups: list[str], methods: list[str], value) -> None:
+    import numpy as np
+
+    width = 0.8 / max(1, len(methods))
+    x = np.arange(len(groups))
+    for k, method in enumerate(methods):
+        ax.bar(x + k * width, [value(method, g) for g in groups], width, label=method)
+    ax.set_xticks(x + width * (len(methods) - 1) / 2, groups)
+
+
 def plot_bins(results: dict, path: Path) -> None:
+    """ADD-SB@0.1 and CD_norm per occlusion bin, one bar per method (empty bins are blank)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     labels = [bin_name(lo, hi) for lo, hi in OCCLUSION_BINS]
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    for method, bins in results["bins"].items():
-        axes[0].plot(labels, [b["add_sb@0.1"] if b["n"] else float("nan") for b in bins.values()], marker="o", label=method)
-        axes[1].plot(labels, [b["cd_norm"] if b["n"] else float("nan") for b in bins.values()], marker="o", label=method)
-    axes[0].set(title="ADD-SB@0.1 by occlusion", xlabel="occlusion", ylabel="fraction", ylim=(0, 1.02))
-    axes[1].set(title="CD_norm by occlusion", xlabel="occlusion", ylabel="CD / diameter")
+    methods = _plotted_methods(results)
+    fig, axes = plt.subplots(1, 2, figsize=(13, 4.5))
+
+    def cell(metric):
+        return lambda m, b: (results["bins"][m][b][metric] or 0.0) if results["bins"][m][b]["n"] else 0.0
+
+    _grouped_bars(axes[0], labels, methods, cell("add_sb@0.1"))
+    _grouped_bars(axes[1], labels, methods, cell("cd_norm"))
+    counts = ", ".join(f"{b}: {results['bins'][methods[0]][b]['n']}" for b in labels) if methods else ""
+    axes[0].set(title="ADD-SB@0.1 by occlusion (higher is better)", xlabel=f"occlusion (samples {counts})",
+                ylabel="fraction", ylim=(0, 1.05))
+    axes[1].set(title="CD_norm by occlusion (lower is better)", xlabel="occlusion", ylabel="CD / diameter")
     axes[1].legend(fontsize=7, loc="upper left")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -88,17 +111,12 @@ def plot_objects(results: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
-    methods = [m for m in results["per_object"] if "·" not in m or m.endswith("fused")]
+    methods = [m for m in _plotted_methods(results) if not m.startswith("oracle")]
     objects = sorted({o for m in methods for o, r in results["per_object"][m].items() if r["n"]})
-    width = 0.8 / max(1, len(methods))
-    fig, ax = plt.subplots(figsize=(max(6, 0.7 * len(objects) * max(1, len(methods)) / 2), 4.2))
-    x = np.arange(len(objects))
-    for k, method in enumerate(methods):
-        vals = [results["per_object"][method].get(o, {}).get("add_sb") or 0 for o in objects]
-        ax.bar(x + k * width, vals, width, label=method)
-    ax.set_xticks(x + width * (len(methods) - 1) / 2, objects, rotation=40, ha="right", fontsize=8)
+    fig, ax = plt.subplots(figsize=(min(16, max(7, 0.9 * len(objects))), 4.5))
+    _grouped_bars(ax, objects, methods, lambda m, o: results["per_object"][m].get(o, {}).get("add_sb") or 0.0)
+    ax.tick_params(axis="x", rotation=40, labelsize=8)
     ax.set(title="ADD-SB per object (lower is better)", ylabel="ADD-SB / diameter")
     ax.legend(fontsize=7)
     fig.tight_layout()
