@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from real2sim.config import BuildConfig, EvalConfig, PreviewConfig, SynthConfig
+from real2sim.config import BuildConfig, EvalConfig, PreviewConfig, SynthConfig, TrainConfig
 from real2sim.errors import BuildError, CaptureError, Real2SimError
 
 
@@ -185,9 +185,27 @@ def eval_main(config: EvalConfig) -> int:
     return 0
 
 
+def train_main(config: TrainConfig) -> int:
+    from real2sim.recgen.train import train
+
+    if not (Path(config.data) / "models").is_dir():
+        print(f"error: {config.data}: not a BOP / real2sim synth dataset (no models/)", file=sys.stderr)
+        return 2
+    try:
+        summary = train(config.config, config.data, config.out, config.vae_steps, config.flow_steps, config.batch,
+                        config.lr, config.seed, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except (Real2SimError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"trained {summary['steps']} steps on {summary['samples']} samples in {summary['seconds']:.0f} s; "
+          f"checkpoint in {config.out}/checkpoint.safetensors", file=sys.stderr)
+    return 0
+
+
 COMMANDS = {
     "build": (BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
     "eval": (EvalConfig, eval_main, "Score reconstructions on a BOP dataset with the paper's metrics."),
+    "train": (TrainConfig, train_main, "Train the RecGen reconstructor on real2sim synth data."),
     "preview": (PreviewConfig, preview_main, "Look at a built scene in the browser (viser) and simulate it."),
     "synth": (SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
 }

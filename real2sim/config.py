@@ -41,6 +41,14 @@ class ReconConfig:
     """Weight of the thin-shape penalty (× object size) in the hypothesis score."""
     trim: float = 0.1
     """Fraction of largest pointmap→mesh distances dropped by the alignment score."""
+    checkpoint: Path | None = None
+    """--reconstructor recgen: checkpoint.safetensors (default: the shipped real2sim/recgen/weights/cpu-small)."""
+    samples: int = 4
+    """--reconstructor recgen: seeds sampled per object; the best by alignment score is kept."""
+    steps: int = 50
+    """--reconstructor recgen: Euler steps of the flow sampler."""
+    cfg_scale: float = 3.0
+    """--reconstructor recgen: classifier-free guidance scale."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +91,9 @@ class BuildConfig:
     """Comma-separated outputs: mjcf, usd (e.g. mjcf,usd)."""
     out: Path | None = None
     """Output directory (default: out/<capture name>)."""
-    reconstructor: Literal["geometric", "naive"] = "geometric"
-    """Reconstruction backend: geometric (CPU amodal completion) or naive (convex hull of the visible points)."""
+    reconstructor: Literal["geometric", "naive", "recgen"] = "geometric"
+    """Reconstruction backend: geometric (CPU amodal completion), naive (convex hull of the visible points),
+    recgen (the learned RecGen model, --recon.checkpoint)."""
     strict: bool = False
     """Exit non-zero when any object is unstable or failed."""
     workers: int = 2
@@ -149,7 +158,7 @@ class EvalConfig:
     """Output directory: builds/, baselines/, results.json/csv, table.md, plots (default: the --builds dir)."""
     builds: Path | None = None
     """Score the builds of an earlier run in this directory instead of building."""
-    reconstructor: Literal["geometric", "naive"] = "geometric"
+    reconstructor: Literal["geometric", "naive", "recgen"] = "geometric"
     """The evaluated reconstructor."""
     baselines: tuple[str, ...] = ("naive", "oracle")
     """Baselines in the same run: naive (visible-point hull), oracle (GT mesh at GT pose)."""
@@ -177,3 +186,23 @@ class PreviewConfig:
     """Interface to serve on; 0.0.0.0 exposes the scene to the network (a warning is printed)."""
     port: int = 8080
     """Port to serve on."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """`real2sim train --config NAME --data DIR --out RUN`: train RecGen (resumes RUN)."""
+
+    data: Path
+    """A `real2sim synth` dataset (or any BOP dataset with models/)."""
+    out: Path
+    """Run directory: checkpoint.safetensors, config.json, losses.png, state.pt (resume)."""
+    config: Literal["cpu-small", "gpu-paper"] = "cpu-small"
+    """Model size."""
+    vae_steps: int = 1500
+    """Structure VAE steps (first)."""
+    flow_steps: int = 4000
+    """Flow transformer steps (after the VAE)."""
+    batch: int = 32
+    lr: float = 3e-4
+    """Flow transformer learning rate (AdamW)."""
+    seed: int = 0

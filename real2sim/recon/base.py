@@ -97,10 +97,15 @@ class Reconstructor:
 
 
 def get_reconstructor(name: str, config) -> Reconstructor:
-    """Backend by name ('geometric', 'naive')."""
+    """Backend by name ('geometric', 'naive', 'recgen')."""
     from real2sim.recon.geometric import GeometricReconstructor, NaiveHullReconstructor
 
-    backends = {"geometric": GeometricReconstructor, "naive": NaiveHullReconstructor}
+    def recgen(cfg):
+        from real2sim.recgen.backend import RecGenReconstructor  # torch only when asked for
+
+        return RecGenReconstructor(cfg)
+
+    backends = {"geometric": GeometricReconstructor, "naive": NaiveHullReconstructor, "recgen": recgen}
     if name not in backends:
         from real2sim.errors import Real2SimError
 

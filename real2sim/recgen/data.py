@@ -1,0 +1,160 @@
+"""RecGen inputs: object crops (RGB, mask, normalised pointmap), occupancy targets and poses.
+
+The same `view_inputs` serves training (from a BOP / `real2sim synth` dataset, with GT) and
+inference (from `Observation`s). Frames: canonical x_can ∈ [-0.5, 0.5]³; normalised camera frame
+x_norm = (x_cam − c_obj) / s_obj with the paper's robust centre and scale of the masked pointmap.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+
+from real2sim.capture import load_ground_truth
+from real2sim.geometry.pointmap import backproject, erode_mask, normalise_pointmap
+
+
+def square_crop(mask: np.ndarray, padding: float) -> tuple[int, int, int]:
+    """(row0, col0, side) of a square around the mask's bounding box, `padding` × its larger side."""
+    rows, cols = np.nonzero(mask)
+    r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+    side = int(np.ceil(max(r1 - r0, c1 - c0) * padding)) + 2
+    return int((r0 + r1) / 2 - side / 2), int((c0 + c1) / 2 - side / 2), side
+
+
+def _crop(image: np.ndarray, r0: int, c0: int, side: int, size: int, nearest: bool) -> np.ndarray:
+    """Crop (zero outside the image) and resize to size × size."""
+    import cv2
+
+    h, w = image.shape[:2]
+    out = np.zeros((side, side) + image.shape[2:], image.dtype)
+    rs, cs = max(r0, 0), max(c0, 0)
+    re, ce = min(r0 + side, h), min(c0 + side, w)
+    if re > rs and ce > cs:
+        out[rs - r0:re - r0, cs - c0:ce - c0] = image[rs:re, cs:ce]
+    interp = cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
+    return cv2.resize(out, (size, size), interpolation=interp)
+
+
+def view_inputs(rgb, depth, K, mask, size: int, padding: float = 1.5) -> dict | None:
+    """One view's network inputs, or None when too few valid masked points.
+
+    Returns:
+        {"rgb" (3, S, S) float32 [0, 1], "mask" (1, S, S), "pointmap" (3, S, S) normalised
+        (0 outside the eroded mask), "centre" (3,) [m], "scale" [m]}.
+    """
+    eroded = erode_mask(mask, 3)
+    if eroded.sum() < 20:
+        eroded = mask
+    valid = eroded & (depth > 0)
+    if valid.sum() < 20:
+        return None
+    points = backproject(depth, K)
+    _, centre, scale = normalise_pointmap(points[valid])
+    pointmap = np.where(valid[..., None], (points - centre) / scale, 0.0).astype(np.float32)
+    r0, c0, side = square_crop(mask, padding)
+    return {
+        "rgb": _crop(rgb, r0, c0, side, size, False).astype(np.float32).transpose(2, 0, 1) / 255.0,
+        "mask": _crop(mask.astype(np.uint8), r0, c0, side, size, True)[None].astype(np.float32),
+        "pointmap": _crop(pointmap, r0, c0, side, size, True).transpose(2, 0, 1),
+        "centre": centre.astype(np.float32),
+        "scale": np.float32(scale),
+    }
+
+
+def canonical_frame(mesh: trimesh.Trimesh) -> tuple[np.ndarray, float]:
+    """Centre (bbox) and extent (largest side) [m] mapping the model into [-0.5, 0.5]³."""
+    return mesh.bounds.mean(axis=0), float(mesh.extents.max())
+
+
+def occupancy_grid(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
+    """(R, R, R) float32 occupancy of the canonicalised mesh at voxel centres of [-0.5, 0.5]³."""
+    import open3d as o3d
+
+    centre, extent = canonical_frame(mesh)
+    v = (np.asarray(mesh.vertices) - centre) / extent
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
+    ticks = (np.arange(resolution) + 0.5) / resolution - 0.5
+    grid = np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float32)
+    occ = scene.compute_occupancy(o3d.core.Tensor(grid)).numpy()
+    return occ.reshape(resolution, resolution, resolution).astype(np.float32)
+
+
+def normalised_pose(T_cam_obj: np.ndarray, mesh: trimesh.Trimesh, centre_obs: np.ndarray, scale_obs: float):
+    """GT (R, t, s) mapping canonical → normalised camera frame."""
+    c_m, e_m = canonical_frame(mesh)
+    R = T_cam_obj[:3, :3]
+    t = (R @ c_m + T_cam_obj[:3, 3] - centre_obs) / scale_obs
+    return R, t, e_m / scale_obs
+
+
+def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int = 100, seed: int = 0,
+                  progress=None) -> dict[str, torch.Tensor]:
+    """Training tensors from every scene of a BOP dataset: per (scene, object) up to 2 views.
+
+    Returns dict of tensors: occupancy (N, 1, R, R, R), rgb/mask/pointmap (N, 2, C, S, S),
+    pose_raw (N, 2, 10) un-normalised, view_valid (N, 2) bool.
+    """
+    from PIL import Image
+
+    from real2sim.recgen.pose import encode_pose
+
+    root = Path(root)
+    rng = np.random.default_rng(seed)
+    models_dir = root / "models"
+    split = next(p for p in sorted(root.iterdir()) if p.is_dir() and p.name.startswith("test"))
+    occ_cache: dict[int, np.ndarray] = {}
+    samples = []
+    scenes = sorted(p for p in split.iterdir() if (p / "scene_gt.json").is_file())
+    for n_scene, scene in enumerate(scenes):
+        cams = json.loads((scene / "scene_camera.json").read_text())
+        gt = load_ground_truth(scene)
+        per_object: dict[int, list] = {}
+        for im_id, rows in gt.items():
+            cam = cams[str(im_id)]
+            K = np.asarray(cam["cam_K"], float).reshape(3, 3)
+            rgb = np.asarray(Image.open(scene / "rgb" / f"{im_id:06d}.png").convert("RGB"))
+            depth = np.asarray(Image.open(scene / "depth" / f"{im_id:06d}.png"), dtype=np.float64) * float(cam["depth_scale"]) / 1000.0
+            for gt_idx, row in enumerate(rows):
+                if row["visib_fract"] is not None and 1 - row["visib_fract"] >= max_occlusion:
+                    continue
+                mask = np.asarray(Image.open(scene / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png")) > 0
+                if mask.sum() < min_pixels:
+                    continue
+                inputs = view_inputs(rgb, depth, K, mask, cfg.crop, padding=float(rng.uniform(1.2, 2.0)))
+                if inputs is None:
+                    continue
+                obj_id = row["obj_id"]
+                mesh = trimesh.load(models_dir / f"obj_{obj_id:06d}.ply", force="mesh", process=False)
+                mesh.apply_scale(0.001)
+                if obj_id not in occ_cache:
+                    occ_cache[obj_id] = occupancy_grid(mesh, cfg.resolution)
+                R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
+                pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
+                                   torch.tensor(s, dtype=torch.float32))
+                per_object.setdefault(obj_id, []).append((inputs, pose))
+        for obj_id, views in per_object.items():
+            samples.append((occ_cache[obj_id], views[:2]))
+        if progress:
+            progress(n_scene + 1, len(scenes))
+    if not samples:
+        raise ValueError(f"{root}: no usable training samples")
+    N, S = len(samples), cfg.crop
+    out = {
+        "occupancy": torch.zeros(N, 1, cfg.resolution, cfg.resolution, cfg.resolution),
+        "rgb": torch.zeros(N, 2, 3, S, S), "mask": torch.zeros(N, 2, 1, S, S), "pointmap": torch.zeros(N, 2, 3, S, S),
+        "pose_raw": torch.zeros(N, 2, 10), "view_valid": torch.zeros(N, 2, dtype=torch.bool),
+    }
+    for i, (occ, views) in enumerate(samples):
+        out["occupancy"][i, 0] = torch.from_numpy(occ)
+        for v, (inputs, pose) in enumerate(views):
+            for key in ("rgb", "mask", "pointmap"):
+                out[key][i, v] = torch.from_numpy(inputs[key])
+            out["pose_raw"][i, v] = pose
+            out["view_valid"][i, v] = True
+    return out

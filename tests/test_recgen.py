@@ -1,0 +1,120 @@
+"""RecGen: shapes through every path, pose round trips, determinism, checkpoints, overfitting."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from real2sim.recgen.model import RecGen, RecGenConfig
+from real2sim.recgen.pose import PoseNormaliser, decode_pose, encode_pose, matrix_to_6d, rotation_6d_to_matrix
+
+TINY = RecGenConfig(name="test", resolution=8, crop=32, width=32, depth=2, heads=2)
+
+
+def _batch(B=4, V=2, cfg=TINY, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    S, R = cfg.crop, cfg.resolution
+    occ = torch.zeros(B, 1, R, R, R)
+    for i in range(B):  # boxes of different sizes
+        a = 1 + i % 3
+        occ[i, 0, a:R - a, 2:R - 2, a:R - 1] = 1.0
+    return {
+        "occupancy": occ,
+        "rgb": torch.rand(B, V, 3, S, S, generator=g),
+        "mask": (torch.rand(B, V, 1, S, S, generator=g) > 0.5).float(),
+        "pointmap": torch.randn(B, V, 3, S, S, generator=g),
+        "pose": torch.randn(B, V, 10, generator=g),
+        "view_valid": torch.tensor([[True, i % 2 == 0] for i in range(B)])[:, :V],
+    }
+
+
+def test_6d_round_trip_and_gram_schmidt():
+    R = torch.tensor(Rotation.random(16, random_state=0).as_matrix(), dtype=torch.float32)
+    torch.testing.assert_close(rotation_6d_to_matrix(matrix_to_6d(R)), R, atol=1e-5, rtol=0)
+    M = rotation_6d_to_matrix(torch.randn(16, 6))
+    torch.testing.assert_close(M @ M.transpose(-1, -2), torch.eye(3).expand(16, 3, 3), atol=1e-5, rtol=0)
+    assert torch.all(torch.linalg.det(M) > 0.999)
+
+
+def test_pose_encode_and_normalise_round_trip():
+    R = torch.tensor(Rotation.random(32, random_state=1).as_matrix(), dtype=torch.float32)
+    t, s = torch.randn(32, 3), torch.rand(32) + 0.5
+    vec = encode_pose(R, t, s)
+    norm = PoseNormaliser.fit(vec)
+    z = norm.normalise(vec)
+    torch.testing.assert_close(z.mean(0), torch.zeros(10), atol=1e-5, rtol=0)
+    R2, t2, s2 = decode_pose(norm.denormalise(z))
+    torch.testing.assert_close(R2, R, atol=1e-4, rtol=0)
+    torch.testing.assert_close(t2, t, atol=1e-5, rtol=0)
+    torch.testing.assert_close(s2, s, atol=1e-5, rtol=0)
+    again = PoseNormaliser.from_state(norm.state())
+    torch.testing.assert_close(again.normalise(vec), z)
+
+
+def test_shapes_through_every_path():
+    model = RecGen(TINY)
+    b = _batch()
+    mean, logvar = model.vae.encode(b["occupancy"])
+    assert mean.shape == (4, TINY.latent_channels, 2, 2, 2) == logvar.shape
+    assert model.vae.decode(mean).shape == (4, 1, 8, 8, 8)
+    cond = model.conditions(b)
+    assert cond.shape == (4, 2 * (TINY.crop // 8) ** 2, TINY.width)
+    v_lat, v_pose = model.flow(mean, b["pose"], torch.rand(4), cond)
+    assert v_lat.shape == mean.shape and v_pose.shape == (4, 2, 10)
+    loss, parts = model.flow_loss(b)
+    assert loss.ndim == 0 and set(parts) == {"loss_shape", "loss_pose"}
+    logits, pose = model.sample({k: b[k][:2, :1] for k in ("rgb", "mask", "pointmap", "view_valid")}, steps=3)
+    assert logits.shape == (2, 1, 8, 8, 8) and pose.shape == (2, 1, 10)
+
+
+def test_sampler_deterministic_per_seed():
+    model = RecGen(TINY).eval()
+    b = {k: v[:1] for k, v in _batch().items()}
+    a1 = model.sample(b, steps=4, seed=3)
+    a2 = model.sample(b, steps=4, seed=3)
+    a3 = model.sample(b, steps=4, seed=4)
+    torch.testing.assert_close(a1[0], a2[0])
+    torch.testing.assert_close(a1[1], a2[1])
+    assert not torch.allclose(a1[1], a3[1])
+
+
+def test_checkpoint_round_trip(tmp_path):
+    from real2sim.recgen.train import load_checkpoint, save_checkpoint
+
+    model = RecGen(TINY).eval()
+    model.latent_scale.fill_(0.37)
+    norm = PoseNormaliser(torch.randn(10), torch.rand(10) + 0.1)
+    save_checkpoint(tmp_path / "checkpoint.safetensors", model, norm)
+    loaded, norm2 = load_checkpoint(tmp_path / "checkpoint.safetensors")
+    assert loaded.cfg == TINY and float(loaded.latent_scale) == pytest.approx(0.37)
+    torch.testing.assert_close(norm2.mean, norm.mean)
+    b = {k: v[:1] for k, v in _batch().items()}
+    for x, y in zip(model.sample(b, steps=2), loaded.sample(b, steps=2)):
+        torch.testing.assert_close(x, y)
+
+
+def test_overfits_a_batch_of_four():
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TINY, cond_dropout=0.0, second_view_dropout=0.0)
+    model = RecGen(cfg)
+    b = _batch(cfg=cfg)
+    opt = torch.optim.AdamW(model.vae.parameters(), lr=3e-3)
+    for _ in range(150):
+        loss = model.vae.loss(b["occupancy"], kl_weight=0.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    opt = torch.optim.AdamW(model.flow.parameters(), lr=2e-3)
+    g = torch.Generator().manual_seed(0)
+    first = None
+    for step in range(400):
+        g.manual_seed(step % 4)  # a fixed set of noise draws: the loss can go to ~0
+        loss, _ = model.flow_loss(b, g)
+        first = first if first is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    final = np.mean([float(model.flow_loss(b, torch.Generator().manual_seed(k))[0]) for k in range(4)])
+    assert final < first / 10, (first, final)
