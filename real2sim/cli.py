@@ -88,6 +88,10 @@ def build_main(config: BuildConfig) -> int:
     console = Console(stderr=True)
     try:
         config.formats()
+        if config.reconstructor == "recgen":
+            checkpoint = config.recon.checkpoint or Path(__file__).parent / "recgen" / "weights" / "cpu-small" / "checkpoint.safetensors"
+            if not Path(checkpoint).is_file():
+                raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
         capture = load_capture(config.capture, config.capture_options.max_depth)  # bad input: before any display
         with RichProgress(console) as progress:
             report = build(config, progress, capture)

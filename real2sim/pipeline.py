@@ -7,6 +7,7 @@ import dataclasses
 import json
 import multiprocessing
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -183,6 +184,8 @@ def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndar
     inline = [k for k, (_, _, rk) in jobs.items() if cache.contains("object", rk)]
     remote = [k for k in jobs if k not in inline]
     workers = max(1, min(config.workers, len(remote), os.cpu_count() or 1))
+    if config.reconstructor == "recgen":  # torch hangs in forked children once used; it uses all cores anyway
+        workers = 1
     if workers == 1:
         inline, remote = list(jobs), []
     for key in inline:
@@ -298,7 +301,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         progress.stage("writing assets")
         for obj in built:
             write_object_assets(tmp, obj)
-        xml = write_mjcf(tmp, scene)
+        xml = _loadable_mjcf(tmp, scene, failures)
         progress.stage("resolving interpenetration")
         scene_cache = Cache(Path(cache_root) if cache_root else None)
         key = digest("offsets-v1", _files_digest(tmp), config.verify.max_penetration)
@@ -362,6 +365,35 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         raise
     report["out"] = str(out)
     return report
+
+
+def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str]) -> Path:
+    """Write the MJCF; an object whose assets MuJoCo refuses is dropped (reported), not the scene."""
+    import mujoco
+
+    from real2sim.export.mjcf import write_mjcf
+
+    for _ in range(len(scene.objects) + 1):
+        xml = write_mjcf(tmp, scene)
+        try:
+            mujoco.MjModel.from_xml_path(str(xml))
+            return xml
+        except ValueError as exc:
+            message = str(exc).splitlines()[0]
+            culprits = [o for o in scene.objects
+                        if re.search(rf"(?<![A-Za-z0-9_]){re.escape(o.name)}_(collision_\d+|visual)\b", str(exc))]
+            if not culprits:
+                raise BuildError(f"{xml}: MuJoCo cannot load the scene ({message})") from None
+            for obj in culprits:
+                for part in scene.subtree(obj):
+                    if part in scene.objects:
+                        failures[part.key] = f"MuJoCo rejected its assets: {message}"
+                        scene.objects.remove(part)
+                        shutil.rmtree(tmp / "assets" / part.name, ignore_errors=True)
+                        (tmp / "objects" / f"{part.name}.xml").unlink(missing_ok=True)
+            if not scene.objects:
+                raise BuildError(f"{xml}: MuJoCo rejected every object ({message})") from None
+    raise BuildError(f"{tmp}: no loadable MJCF")
 
 
 def _files_digest(root: Path) -> str:

@@ -116,5 +116,40 @@ def test_overfits_a_batch_of_four():
         opt.zero_grad()
         loss.backward()
         opt.step()
-    final = np.mean([float(model.flow_loss(b, torch.Generator().manual_seed(k))[0]) for k in range(4)])
+    with torch.no_grad():
+        final = np.mean([float(model.flow_loss(b, torch.Generator().manual_seed(k))[0]) for k in range(4)])
     assert final < first / 10, (first, final)
+
+
+def test_recgen_backend_runs_through_the_build(tmp_path):
+    """The backend plumbing end to end with a model whose decoder says 'occupied' everywhere."""
+    import json
+
+    from conftest import make_capture
+    from real2sim.cli import main
+    from real2sim.recgen.train import save_checkpoint
+
+    model = RecGen(dataclasses.replace(TINY, crop=32)).eval()
+    with torch.no_grad():
+        model.vae.decoder[-1].bias.fill_(5.0)
+    norm = PoseNormaliser(torch.tensor([1, 0, 0, 0, 1, 0, 0, 0, 0, np.log(0.8)], dtype=torch.float32), torch.full((10,), 0.05))
+    ckpt = tmp_path / "run" / "checkpoint.safetensors"
+    save_checkpoint(ckpt, model, norm)
+    capture = make_capture(tmp_path)
+    out = tmp_path / "out"
+    assert main(["build", str(capture), "--out", str(out), "--reconstructor", "recgen", "--recon.checkpoint", str(ckpt),
+                 "--recon.samples", "2", "--recon.steps", "2", "--no-cache", "--no-preview-image"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert len(manifest["objects"]) == 2
+    for obj in manifest["objects"]:
+        assert obj["reconstructor"] == "recgen"
+        assert len(obj["hypotheses"]) == 2  # 2 seeds × 1 view
+        assert obj["selected_hypothesis"].startswith("seed")
+
+
+def test_missing_checkpoint_is_a_clear_error(tmp_path):
+    from real2sim.errors import Real2SimError
+    from real2sim.recgen.train import load_checkpoint
+
+    with pytest.raises(Real2SimError, match="RecGen checkpoint not found"):
+        load_checkpoint(tmp_path / "nope.safetensors")

@@ -91,3 +91,12 @@ def test_coacd_hulls_cached_and_fidelity(tmp_path):
     assert first.method == "coacd" and second.method == "coacd-cached"
     assert len(first.hulls) >= 2 and first.fidelity > 0.8
     assert collision_fidelity(l_shape, [l_shape.convex_hull]) < first.fidelity
+
+
+def test_sliver_hulls_are_dropped():
+    from real2sim.assets.collision import MIN_HULL_VOLUME, _hulls
+
+    cube = trimesh.creation.box((1.0, 1.0, 1.0))
+    sliver = trimesh.creation.box((1.0, 1.0, 1e-7))
+    hulls = _hulls([(cube.vertices, cube.faces), (sliver.vertices, sliver.faces)], np.zeros(3), 0.05)
+    assert len(hulls) == 1 and hulls[0].volume > MIN_HULL_VOLUME

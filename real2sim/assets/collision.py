@@ -99,18 +99,37 @@ def decompose(mesh: trimesh.Trimesh, threshold: float, max_hulls: int, timeout: 
     cached = cache.get("coacd", key)  # (unit-cube hulls, fidelity)
     if cached is not None:
         parts, fidelity = cached
-        return CollisionResult(_hulls(parts, centre, scale), fidelity, "coacd-cached")
+        hulls = _hulls(parts, centre, scale)
+        if hulls:
+            return CollisionResult(hulls, fidelity, "coacd-cached")
     try:
         parts = run_coacd_isolated(unit, np.asarray(mesh.faces), params, timeout)
     except RuntimeError as exc:
         hulls = [mesh.convex_hull]
         return CollisionResult(hulls, collision_fidelity(mesh, hulls), "convex_hull", str(exc))
     hulls = _hulls(parts, centre, scale)
+    if not hulls:
+        hulls = [mesh.convex_hull]
+        return CollisionResult(hulls, collision_fidelity(mesh, hulls), "convex_hull", "CoACD gave only slivers")
     fidelity = collision_fidelity(mesh, hulls)
     cache.put("coacd", key, (parts, fidelity))
     return CollisionResult(hulls, fidelity, "coacd")
 
 
+MIN_HULL_VOLUME = 1e-9  # m^3 (a 1 mm cube): MuJoCo refuses meshes this thin ("mesh volume is too small")
+
+
 def _hulls(parts, centre: np.ndarray, scale: float) -> list[trimesh.Trimesh]:
+    """Hulls back in the mesh frame; slivers (degenerate or below MIN_HULL_VOLUME) are dropped."""
     hulls = [trimesh.Trimesh(v * scale + centre, f, process=True) for v, f in parts]
-    return [h.convex_hull for h in hulls if len(h.faces) >= 4]
+    out = []
+    for h in hulls:
+        if len(h.faces) < 4:
+            continue
+        try:
+            hull = h.convex_hull
+        except Exception:  # qhull on coplanar points
+            continue
+        if hull.is_volume and hull.volume > MIN_HULL_VOLUME:
+            out.append(hull)
+    return out

@@ -81,13 +81,15 @@ class RecGenReconstructor(Reconstructor):
             points_world.append(pts @ obs.T_world_cam[:3, :3].T + obs.T_world_cam[:3, 3])
         points = np.vstack(points_world)
         hypotheses, candidates = [], []
-        for seed in range(max(1, self.config.samples)):
-            logits, pose_z = self.model.sample(batch, steps=self.config.steps, cfg_scale=self.config.cfg_scale, seed=seed)
+        K = max(1, self.config.samples)
+        all_logits, all_poses = self.model.sample(batch, steps=self.config.steps, cfg_scale=self.config.cfg_scale,
+                                                  seed=0, num_samples=K)
+        for seed in range(K):
             try:
-                mesh = occupancy_mesh(logits[0, 0].numpy())
+                mesh = occupancy_mesh(all_logits[seed, 0].numpy())
             except (ReconstructionError, ValueError, RuntimeError):
                 continue
-            R, t, s = decode_pose(self.normaliser.denormalise(pose_z[0]))
+            R, t, s = decode_pose(self.normaliser.denormalise(all_poses[seed]))
             for v, (obs, inputs) in enumerate(zip(used, views)):
                 # canonical → normalised camera v → camera v → world
                 Rw, tw = obs.T_world_cam[:3, :3], obs.T_world_cam[:3, 3]

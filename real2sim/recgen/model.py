@@ -239,27 +239,36 @@ class RecGen(nn.Module):
         return loss, {"loss_shape": float(loss_s.detach()), "loss_pose": float(loss_t.detach())}
 
     @torch.no_grad()
-    def sample(self, batch: dict, steps: int = 50, cfg_scale: float = 3.0, seed: int = 0):
+    def sample(self, batch: dict, steps: int = 50, cfg_scale: float = 3.0, seed: int = 0, num_samples: int = 1):
         """Euler integration of the flow from noise (t = 0) to data (t = 1), with classifier-free guidance.
 
+        Samples of seed `seed + k` (k < num_samples) for every batch item, in one batched pass
+        (conditional and unconditional branches together). Sample k of item b is row k·B + b.
+
         Returns:
-            occupancy logits (B, 1, R, R, R) and z-scored poses (B, V, 10).
+            occupancy logits (K·B, 1, R, R, R) and z-scored poses (K·B, V, 10).
         """
-        B = batch["rgb"].shape[0]
-        V = batch["rgb"].shape[1]
+        B, V = batch["rgb"].shape[:2]
         r, C = self.cfg.latent_side, self.cfg.latent_channels
-        g = torch.Generator().manual_seed(seed)
-        x_lat = torch.randn((B, C, r, r, r), generator=g)
-        x_pose = torch.randn((B, V, POSE_DIM), generator=g)
-        cond = self.conditions(batch)
-        uncond = self.conditions(batch, torch.ones(B, dtype=torch.bool))
+        lat, pose = [], []
+        for k in range(num_samples):
+            g = torch.Generator().manual_seed(seed + k)
+            lat.append(torch.randn((B, C, r, r, r), generator=g))
+            pose.append(torch.randn((B, V, POSE_DIM), generator=g))
+        x_lat, x_pose = torch.cat(lat), torch.cat(pose)
+        n = x_lat.shape[0]
+        cond = self.conditions(batch).repeat(num_samples, 1, 1)
+        uncond = self.conditions(batch, torch.ones(B, dtype=torch.bool)).repeat(num_samples, 1, 1)
+        guided = cfg_scale != 1.0
+        both = torch.cat([cond, uncond]) if guided else cond
         for i in range(steps):
-            t = torch.full((B,), i / steps)
-            v_lat, v_pose = self.flow(x_lat, x_pose, t, cond)
-            if cfg_scale != 1.0:
-                u_lat, u_pose = self.flow(x_lat, x_pose, t, uncond)
-                v_lat = u_lat + cfg_scale * (v_lat - u_lat)
-                v_pose = u_pose + cfg_scale * (v_pose - u_pose)
+            t = torch.full((both.shape[0],), i / steps)
+            xl = torch.cat([x_lat, x_lat]) if guided else x_lat
+            xp = torch.cat([x_pose, x_pose]) if guided else x_pose
+            v_lat, v_pose = self.flow(xl, xp, t, both)
+            if guided:
+                v_lat = v_lat[n:] + cfg_scale * (v_lat[:n] - v_lat[n:])
+                v_pose = v_pose[n:] + cfg_scale * (v_pose[:n] - v_pose[n:])
             x_lat = x_lat + v_lat / steps
             x_pose = x_pose + v_pose / steps
         return self.vae.decode(x_lat * self.latent_scale), x_pose
