@@ -88,8 +88,12 @@ def build_main(config: BuildConfig) -> int:
     console = Console(stderr=True)
     try:
         config.formats()
+        if config.preview and "mjcf" not in config.formats():
+            raise Real2SimError("--preview needs the MJCF output (--format mjcf or mjcf,usd)")
         if config.reconstructor == "recgen":
-            checkpoint = config.recon.checkpoint or Path(__file__).parent / "recgen" / "weights" / "cpu-small" / "checkpoint.safetensors"
+            from real2sim.recgen.backend import WEIGHTS
+
+            checkpoint = config.recon.checkpoint or WEIGHTS
             if not Path(checkpoint).is_file():
                 raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
         capture = load_capture(config.capture, config.capture_options.max_depth)  # bad input: before any display
@@ -106,9 +110,6 @@ def build_main(config: BuildConfig) -> int:
         return 2
     code = _summary(console, report, config.strict)
     if config.preview:
-        if "mjcf" not in config.formats():
-            print("error: --preview needs the MJCF output (--format mjcf or mjcf,usd)", file=sys.stderr)
-            return 2
         return preview_main(PreviewConfig(Path(report["out"]), config.preview_host, config.preview_port)) or code
     return code
 
@@ -128,8 +129,6 @@ def preview_main(config: PreviewConfig) -> int:
 
 
 def synth_main(config: SynthConfig) -> int:
-    import time
-
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 

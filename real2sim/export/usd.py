@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.scene import Scene, SceneObject, template_path
 
 
@@ -98,8 +99,6 @@ def write_usd(out: Path, scene: Scene) -> Path:
         mass.CreateCenterOfMassAttr(Gf.Vec3f(*map(float, obj.mass.com)))
         moments, axes = obj.mass.principal()
         mass.CreateDiagonalInertiaAttr(Gf.Vec3f(*map(float, moments)))
-        from real2sim.geometry.sim3 import matrix_to_quat_wxyz
-
         q = matrix_to_quat_wxyz(axes)
         mass.CreatePrincipalAxesAttr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
 
@@ -130,8 +129,6 @@ def write_usd(out: Path, scene: Scene) -> Path:
         joint.CreateBody0Rel().SetTargets([Sdf.Path(f"/World/Objects/{parent.name}")])
         joint.CreateBody1Rel().SetTargets([Sdf.Path(f"/World/Objects/{obj.name}")])
         T = np.linalg.inv(parent.T_world_body) @ obj.T_world_body
-        from real2sim.geometry.sim3 import matrix_to_quat_wxyz
-
         q = matrix_to_quat_wxyz(T[:3, :3])
         joint.CreateLocalPos0Attr(Gf.Vec3f(*map(float, T[:3, 3])))
         joint.CreateLocalRot0Attr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))

@@ -14,7 +14,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from real2sim.synth.articulated import ASSEMBLIES, Part
-from real2sim.synth.library import FAMILIES, SynthModel, load_user_meshes, make_model, user_model
+from real2sim.synth.library import SynthModel, load_user_meshes, make_model, user_model
 from real2sim.synth.spec import SynthSpec
 
 MAX_PENETRATION = 0.001  # m
