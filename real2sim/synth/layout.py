@@ -189,7 +189,9 @@ def make_layout(spec: SynthSpec, rng: np.random.Generator, source: ModelSource, 
             if deepest > MAX_PENETRATION or not kept or kept[0].role != "main":
                 continue
         return _instances(kept, first_obj_id)
-    raise RuntimeError(f"no stable layout in {attempts} attempts")
+    from real2sim.errors import SpecError
+
+    raise SpecError(f"no stable layout in {attempts} attempts (too many or too large objects for the table?)")
 
 
 def _instances(items: list[_Item], first_obj_id: int) -> list[Instance]:
