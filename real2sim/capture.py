@@ -325,7 +325,8 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
     """BOP ground truth of a scene folder (for evaluation, never for building).
 
     Returns:
-        im_id → per gt_idx {obj_id, T_cam_obj (4, 4) metres, visib_fract (or None)}.
+        im_id → per gt_idx {obj_id, T_cam_obj (4, 4) metres, visib_fract, px_count_all (None when
+        scene_gt_info.json lacks them)}.
 
     Raises:
         CaptureError: scene_gt.json missing or malformed.
@@ -347,8 +348,9 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
             except (KeyError, TypeError, ValueError):
                 raise CaptureError(f"{scene_dir / 'scene_gt.json'}: image {im_id} instance {gt_idx} is malformed") from None
             extra = info.get(im_id, []) if isinstance(info, dict) else []
-            visib = extra[gt_idx].get("visib_fract") if gt_idx < len(extra) else None
-            rows.append({"obj_id": obj_id, "T_cam_obj": T, "visib_fract": visib})
+            extra = extra[gt_idx] if gt_idx < len(extra) else {}
+            rows.append({"obj_id": obj_id, "T_cam_obj": T, "visib_fract": extra.get("visib_fract"),
+                         "px_count_all": extra.get("px_count_all")})
         out[int(im_id)] = rows
     return out
 

@@ -140,7 +140,6 @@ def predicted_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, t
 def _gt_instances(vs: ViewSet, models: Models) -> list[dict]:
     """GT instances of the reference view, with key, occlusion and pose."""
     gt = load_ground_truth(vs.scene)
-    info = json.loads((vs.scene / "scene_gt_info.json").read_text()) if (vs.scene / "scene_gt_info.json").is_file() else {}
     meta = {}
     if (vs.scene / "capture.json").is_file():
         meta = json.loads((vs.scene / "capture.json").read_text()).get("objects", {})
@@ -151,12 +150,12 @@ def _gt_instances(vs: ViewSet, models: Models) -> list[dict]:
         n = counts.get(obj_id, 0)
         counts[obj_id] = n + 1
         key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
-        extra = info.get(str(ref), [])
-        px_all = extra[gt_idx].get("px_count_all", 1) if gt_idx < len(extra) else 1
+        px_all = inst["px_count_all"] if inst["px_count_all"] is not None else 1
         visib = inst["visib_fract"] if inst["visib_fract"] is not None else 1.0
         label = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
         rows.append({"key": key, "obj_id": obj_id, "T_cam_obj": inst["T_cam_obj"], "occlusion": 1.0 - visib,
-                     "in_image": px_all > 0, "object": label.replace("user:", "")})
+                     "in_image": px_all > 0, "object": label.replace("user:", ""),
+                     "diameter": models.diameter(obj_id)})
     return rows
 
 
@@ -178,9 +177,8 @@ def _alignment(mesh: trimesh.Trimesh, points: np.ndarray) -> float:
     return alignment_score(points, mesh, samples=5000) if len(points) else np.inf
 
 
-def _observed_points(vs: ViewSet, key: str, T_ref_cam: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
-    """Per view, the object's masked depth points (eroded) in the reference camera frame."""
-    capture = load_capture(vs.scene, im_ids=list(vs.im_ids))
+def _observed_points(capture, key: str, T_ref_cam: dict[int, np.ndarray]) -> dict[int, np.ndarray]:
+    """Per view of the capture, the object's masked depth points (eroded) in the reference camera frame."""
     out = {}
     for view in capture.views:
         mask = view.masks.get(key)
@@ -225,11 +223,20 @@ def evaluate(config, progress=None) -> dict:
     samples: list[dict] = []
     excluded = {"occluded_70_or_more": 0, "out_of_image": 0}
 
+    loaded: dict[tuple[str, ViewSet], tuple] = {}
+
     def predictions(method: str, vs: ViewSet) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
+        """Predicted meshes of a build (loaded once; single-view ones serve the pose selection too)."""
+        if (method, vs) in loaded:
+            return loaded[(method, vs)]
         manifest = manifests[(method, vs)]
         if isinstance(manifest, str):
-            return {}, {}, manifest
-        return predicted_meshes(manifest, build_dir(method, vs), vs.im_ids[0]), manifest["_failures"], None
+            result = ({}, {}, manifest)
+        else:
+            result = (predicted_meshes(manifest, build_dir(method, vs), vs.im_ids[0]), manifest["_failures"], None)
+        if vs in needed_single:
+            loaded[(method, vs)] = result
+        return result
 
     for vs, n_views in plan:
         rows = _gt_instances(vs, models)
@@ -237,22 +244,21 @@ def evaluate(config, progress=None) -> dict:
         excluded["out_of_image"] += sum(1 for r in rows if not r["in_image"])
         excluded["occluded_70_or_more"] += sum(1 for r in rows if r["in_image"] and r["occlusion"] >= MAX_OCCLUSION)
         suffix = "" if n_views == 1 else " · 2 views"
-        for row in scored:
-            gt_mesh = _posed_gt(models, row)
-            d_gt = models.diameter(row["obj_id"])
-            oracle = metrics.score(gt_mesh, gt_mesh, d_gt, seed=7)
+        gt_meshes = [_posed_gt(models, row) for row in scored]
+        for row, gt_mesh in zip(scored, gt_meshes):
+            oracle = metrics.score(gt_mesh, gt_mesh, row["diameter"], seed=7)
             samples.append(_sample(vs, row, "oracle" + suffix, oracle))
         for method in methods:
             preds, failures, build_error = predictions(method, vs)
             label = method + ("" if n_views == 1 else " · 2 views · fused")
-            for row in scored:
+            for row, gt_mesh in zip(scored, gt_meshes):
                 mesh = preds.get(row["key"])
                 if mesh is None:
                     samples.append(_sample(vs, row, label, None, build_error or failures.get(row["key"], "not built")))
                     continue
-                samples.append(_sample(vs, row, label, metrics.score(_posed_gt(models, row), mesh, models.diameter(row["obj_id"]))))
+                samples.append(_sample(vs, row, label, metrics.score(gt_mesh, mesh, row["diameter"])))
             if n_views == 2:
-                samples += _pose_selection(vs, scored, method, models, predictions)
+                samples += _pose_selection(vs, scored, gt_meshes, method, predictions)
         if progress:
             progress(done, total, f"scored {vs.scene.name}/{vs.tag}")
 
@@ -261,26 +267,20 @@ def evaluate(config, progress=None) -> dict:
     return results
 
 
-def _pose_selection(vs: ViewSet, rows: list[dict], method: str, models: Models, predictions) -> list[dict]:
+def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], method: str,
+                    predictions) -> list[dict]:
     """The paper's 2-view pose selection, between the two single-view reconstructions."""
     a, b = vs.im_ids
-    cams = json.loads((vs.scene / "scene_camera.json").read_text())
-
-    def T_cam_world(i):
-        T = np.eye(4)
-        T[:3, :3] = np.reshape(cams[str(i)]["cam_R_w2c"], (3, 3))
-        T[:3, 3] = np.asarray(cams[str(i)]["cam_t_w2c"]) / 1000.0
-        return T
-
-    T_a_from = {a: np.eye(4), b: T_cam_world(a) @ np.linalg.inv(T_cam_world(b))}
+    capture = load_capture(vs.scene, im_ids=[a, b])  # extrinsics and the observed points
+    T_world_cam = {v.im_id: v.T_world_cam for v in capture.views}
+    T_a_from = {i: np.linalg.inv(T_world_cam[a]) @ T_world_cam[i] for i in (a, b)}
     per_view = {}
     for i in (a, b):
         preds, failures, error = predictions(method, ViewSet(vs.scene, (i,)))
         per_view[i] = ({k: m.copy().apply_transform(T_a_from[i]) for k, m in preds.items()}, failures, error)
     out = []
-    for row in rows:
-        gt_mesh = _posed_gt(models, row)
-        d_gt = models.diameter(row["obj_id"])
+    for row, gt_mesh in zip(rows, gt_meshes):
+        d_gt = row["diameter"]
         candidates = {i: per_view[i][0].get(row["key"]) for i in (a, b)}
         available = {i: m for i, m in candidates.items() if m is not None}
         label = f"{method} · 2 views · "
@@ -289,7 +289,7 @@ def _pose_selection(vs: ViewSet, rows: list[dict], method: str, models: Models, 
             out += [_sample(vs, row, label + v, None, err) for v in ("first", "single-view align", "cross-view align", "oracle select")]
             continue
         scores = {i: metrics.score(gt_mesh, m, d_gt) for i, m in available.items()}
-        points = _observed_points(vs, row["key"], T_a_from)
+        points = _observed_points(capture, row["key"], T_a_from)
         single = {i: _alignment(m, points[i]) for i, m in available.items()}
         cross = {i: _alignment(m, np.vstack([points[a], points[b]])) for i, m in available.items()}
         first = a if a in available else None

@@ -54,6 +54,7 @@ class RecGenReconstructor(Reconstructor):
         self.model, self.normaliser = _MODELS[key]
 
     def reconstruct(self, observations: list[Observation]) -> Reconstruction:
+        from real2sim.geometry.pointmap import masked_points
         from real2sim.recgen.data import view_inputs
         from real2sim.recgen.pose import decode_pose
         from real2sim.recon.geometric import camera_poses
@@ -75,8 +76,6 @@ class RecGenReconstructor(Reconstructor):
         batch["view_valid"] = torch.ones(1, len(views), dtype=torch.bool)
         points_world = []
         for obs in used:
-            from real2sim.geometry.pointmap import masked_points
-
             pts, _ = masked_points(obs.depth, obs.K, obs.mask)
             points_world.append(pts @ obs.T_world_cam[:3, :3].T + obs.T_world_cam[:3, 3])
         points = np.vstack(points_world)

@@ -108,6 +108,7 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
     rng = np.random.default_rng(seed)
     models_dir = root / "models"
     split = next(p for p in sorted(root.iterdir()) if p.is_dir() and p.name.startswith("test"))
+    models: dict[int, trimesh.Trimesh] = {}  # obj_id → GT model [m], loaded once
     occ_cache: dict[int, np.ndarray] = {}
     samples = []
     scenes = sorted(p for p in split.iterdir() if (p / "scene_gt.json").is_file())
@@ -130,10 +131,11 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
                 if inputs is None:
                     continue
                 obj_id = row["obj_id"]
-                mesh = trimesh.load(models_dir / f"obj_{obj_id:06d}.ply", force="mesh", process=False)
-                mesh.apply_scale(0.001)
-                if obj_id not in occ_cache:
+                if obj_id not in models:
+                    mesh = trimesh.load(models_dir / f"obj_{obj_id:06d}.ply", force="mesh", process=False)
+                    models[obj_id] = mesh.apply_scale(0.001)
                     occ_cache[obj_id] = occupancy_grid(mesh, cfg.resolution)
+                mesh = models[obj_id]
                 R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
                 pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
                                    torch.tensor(s, dtype=torch.float32))
