@@ -1,10 +1,12 @@
 """Reconstruction benchmark: the standard synthetic sets through `real2sim eval`, 1 and 2 views.
 
     python benchmarks/bench_eval.py [--scenes N] [--out DIR] [--sets tabletop clutter_heavy]
+        [--reconstructor geometric|recgen] [--no-refine]
 
 Generates each set (`real2sim synth scenes/<set>.yaml --scenes N --seed 0`, reused when present),
-evaluates the geometric reconstructor with the naive and oracle baselines, and prints one table
-per set (DIR/<set>/eval/table.md). Builds are cached in DIR/<set>/eval/builds, so a rerun only scores.
+evaluates the reconstructor (default geometric; with the naive and oracle baselines) and prints
+one table per set (DIR/<set>/eval[_recgen[_raw]]/table.md). Builds are cached there, so a rerun
+only scores. `--no-refine`: RecGen's poses as sampled (`--recon.refine False`).
 """
 
 from __future__ import annotations
@@ -22,27 +24,39 @@ from real2sim.cli import main as cli_main  # noqa: E402
 REPO = Path(__file__).resolve().parent.parent
 
 
+def ensure_set(name: str, out: Path, scenes: int) -> Path:
+    """The synthetic evaluation set `name` (generated with seed 0 when missing)."""
+    data = out / name / "data"
+    if not (data / "synth.json").is_file():
+        rc = cli_main(["synth", str(REPO / "scenes" / f"{name}.yaml"), "--out", str(data),
+                       "--scenes", str(scenes), "--seed", "0", "--overwrite"])
+        if rc:
+            sys.exit(rc)
+    return data
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--scenes", type=int, default=6)
     parser.add_argument("--out", type=Path, default=REPO / "bench_out" / "eval")
     parser.add_argument("--sets", nargs="+", default=["tabletop", "clutter_heavy"])
+    parser.add_argument("--reconstructor", default="geometric", choices=["geometric", "naive", "recgen"])
+    parser.add_argument("--no-refine", action="store_true")
     args = parser.parse_args()
+    run = "eval" if args.reconstructor == "geometric" else f"eval_{args.reconstructor}" + ("_raw" if args.no_refine else "")
+    extra = ["--reconstructor", args.reconstructor, "--baselines", "naive", "oracle"]
+    if args.no_refine:
+        extra += ["--recon.refine", "False"]
     for name in args.sets:
-        data = args.out / name / "data"
-        if not (data / "synth.json").is_file():
-            rc = cli_main(["synth", str(REPO / "scenes" / f"{name}.yaml"), "--out", str(data),
-                           "--scenes", str(args.scenes), "--seed", "0", "--overwrite"])
-            if rc:
-                sys.exit(rc)
+        data = ensure_set(name, args.out, args.scenes)
         t = time.perf_counter()
-        rc = cli_main(["eval", str(data), "--out", str(args.out / name / "eval"), "--views", "1", "2"])
+        rc = cli_main(["eval", str(data), "--out", str(args.out / name / run), "--views", "1", "2", *extra])
         print(f"{name}: eval took {time.perf_counter() - t:.0f} s", flush=True)
         if rc:
             sys.exit(rc)
     for name in args.sets:
         print(f"\n### {name}\n")
-        print((args.out / name / "eval" / "table.md").read_text())
+        print((args.out / name / run / "table.md").read_text())
 
 
 if __name__ == "__main__":

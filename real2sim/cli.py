@@ -191,12 +191,14 @@ def eval_main(config: EvalConfig) -> int:
 def train_main(config: TrainConfig) -> int:
     from real2sim.recgen.train import train
 
-    if not (Path(config.data) / "models").is_dir():
-        print(f"error: {config.data}: not a BOP / real2sim synth dataset (no models/)", file=sys.stderr)
-        return 2
+    for root in config.data:
+        if not (Path(root) / "models").is_dir():
+            print(f"error: {root}: not a BOP / real2sim synth dataset (no models/)", file=sys.stderr)
+            return 2
     try:
         summary = train(config.config, config.data, config.out, config.vae_steps, config.flow_steps, config.batch,
-                        config.lr, config.seed, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+                        config.lr, config.seed, config.appearance_steps, config.dinov2,
+                        log=lambda msg: print(msg, file=sys.stderr, flush=True))
     except (Real2SimError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -49,6 +49,13 @@ class ReconConfig:
     """--reconstructor recgen: Euler steps of the flow sampler."""
     cfg_scale: float = 3.0
     """--reconstructor recgen: classifier-free guidance scale."""
+    refine: bool = True
+    """--reconstructor recgen: register each sample's pose to the observations (cube-rotation
+    starts + ICP + scale search) before choosing; off = the model's poses as sampled."""
+    appearance: bool = True
+    """--reconstructor recgen: stage-2 colours for unseen surface (when the checkpoint has stage 2)."""
+    appearance_steps: int = 25
+    """--reconstructor recgen: Euler steps of the stage-2 sampler."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,6 +167,8 @@ class EvalConfig:
     """Score the builds of an earlier run in this directory instead of building."""
     reconstructor: Literal["geometric", "naive", "recgen"] = "geometric"
     """The evaluated reconstructor."""
+    recon: ReconConfig = ReconConfig()
+    """Options of the evaluated reconstructor (as `real2sim build --recon.*`)."""
     baselines: tuple[str, ...] = ("naive", "oracle")
     """Baselines in the same run: naive (visible-point hull), oracle (GT mesh at GT pose)."""
     views: tuple[int, ...] = (1,)
@@ -190,10 +199,10 @@ class PreviewConfig:
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
-    """`real2sim train --config NAME --data DIR --out RUN`: train RecGen (resumes RUN)."""
+    """`real2sim train --config NAME --data DIR [DIR ...] --out RUN`: train RecGen (resumes RUN)."""
 
-    data: Path
-    """A `real2sim synth` dataset (or any BOP dataset with models/)."""
+    data: tuple[Path, ...]
+    """`real2sim synth` datasets (or any BOP datasets with models/); their samples are pooled."""
     out: Path
     """Run directory: checkpoint.safetensors, config.json, losses.png, state.pt (resume)."""
     config: Literal["cpu-small", "gpu-paper"] = "cpu-small"
@@ -201,8 +210,14 @@ class TrainConfig:
     vae_steps: int = 1500
     """Structure VAE steps (first)."""
     flow_steps: int = 4000
-    """Flow transformer steps (after the VAE)."""
+    """Stage-1 flow transformer steps (after the VAE)."""
+    appearance_steps: int = 1500
+    """Stage-2 appearance flow steps (last; 0 leaves stage 2 untrained and the build bakes colours
+    from the views only)."""
     batch: int = 32
     lr: float = 3e-4
     """Flow transformer learning rate (AdamW)."""
     seed: int = 0
+    dinov2: Path | None = None
+    """A local transformers DINOv2 checkpoint directory: the frozen image encoder (default: a small
+    CNN trained from scratch). Nothing is downloaded."""

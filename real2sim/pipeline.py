@@ -23,7 +23,7 @@ from real2sim.errors import BuildError, Real2SimError
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
-RECON_CACHE_VERSION = "recon-v2"  # v2: hypothesis meshes kept
+RECON_CACHE_VERSION = "recon-v3"  # v2: hypothesis meshes kept; v3: generated appearance
 
 
 @dataclasses.dataclass
@@ -95,7 +95,9 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
             world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
             timings["watertight"] = time.perf_counter() - t
             t = stage("texture")
-            textured = bake_texture(world_mesh, np.linalg.inv(recon.T_world_body()), observations, config.assets.texture_size)
+            unseen = recon.appearance_at if recon.appearance is not None else None
+            textured = bake_texture(world_mesh, np.linalg.inv(recon.T_world_body()), observations,
+                                    config.assets.texture_size, unseen)
             timings["texture"] = time.perf_counter() - t
             cache.put("object", recon_key, (recon, textured))
         import trimesh

@@ -26,6 +26,7 @@ def _batch(B=4, V=2, cfg=TINY, seed=0):
         "mask": (torch.rand(B, V, 1, S, S, generator=g) > 0.5).float(),
         "pointmap": torch.randn(B, V, 3, S, S, generator=g),
         "pose": torch.randn(B, V, 10, generator=g),
+        "colour": torch.randint(0, 256, (B, 3, R, R, R), generator=g, dtype=torch.uint8),
         "view_valid": torch.tensor([[True, i % 2 == 0] for i in range(B)])[:, :V],
     }
 
@@ -67,6 +68,15 @@ def test_shapes_through_every_path():
     assert loss.ndim == 0 and set(parts) == {"loss_shape", "loss_pose"}
     logits, pose = model.sample({k: b[k][:2, :1] for k in ("rgb", "mask", "pointmap", "view_valid")}, steps=3)
     assert logits.shape == (2, 1, 8, 8, 8) and pose.shape == (2, 1, 10)
+    # stage 2: packing is lossless, conditions = per view (patches + its pose token)
+    assert torch.equal(model.appearance._unpack(model.appearance._pack(b["colour"].float()), 3), b["colour"].float())
+    cond2 = model.appearance.conditions(b, b["pose"], b["view_valid"])
+    assert cond2[0].shape == (4, 2 * ((TINY.crop // 8) ** 2 + 1), TINY.width) and cond2[1].shape == (4, TINY.width)
+    assert model.appearance(b["colour"].float(), b["occupancy"], torch.rand(4), cond2).shape == (4, 3, 8, 8, 8)
+    assert model.appearance_loss(b).ndim == 0
+    small = {k: b[k][:2, :1] for k in ("rgb", "mask", "pointmap", "view_valid")}
+    colour = model.sample_appearance(small, torch.sigmoid(logits), pose, steps=3)
+    assert colour.shape == (2, 3, 8, 8, 8) and 0 <= float(colour.min()) and float(colour.max()) <= 1
 
 
 def test_sampler_deterministic_per_seed():
@@ -106,6 +116,9 @@ def test_overfits_a_batch_of_four():
         opt.zero_grad()
         loss.backward()
         opt.step()
+    with torch.no_grad():  # as training does: freeze the VAE, unit-scale its latents
+        b["latent"] = model.vae.encode(b["occupancy"])[0]
+        model.latent_scale.fill_(float(b["latent"].std()))
     opt = torch.optim.AdamW(model.flow.parameters(), lr=2e-3)
     g = torch.Generator().manual_seed(0)
     first = None
@@ -121,6 +134,36 @@ def test_overfits_a_batch_of_four():
     assert final < first / 10, (first, final)
 
 
+def test_stage2_overfits_and_uses_the_pose():
+    """The appearance flow fits colours that depend on the pose alone (identical images)."""
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(TINY, cond_dropout=0.0, second_view_dropout=0.0)
+    model = RecGen(cfg)
+    b = _batch(cfg=cfg)
+    for key in ("rgb", "mask", "pointmap"):
+        b[key] = b[key][:1].expand_as(b[key]).clone()  # identical views: only the pose differs
+    b["occupancy"] = torch.ones_like(b["occupancy"])
+    b["colour"] = torch.zeros_like(b["colour"])
+    b["colour"][0, 0] = b["colour"][1, 1] = b["colour"][2, 2] = 255  # red, green, blue, black
+    opt = torch.optim.AdamW(model.appearance.parameters(), lr=3e-3)
+    g = torch.Generator()
+    first = None
+    for step in range(500):
+        g.manual_seed(step % 4)
+        loss = model.appearance_loss(b, g)
+        first = first if first is not None else float(loss.detach())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    with torch.no_grad():
+        final = np.mean([float(model.appearance_loss(b, torch.Generator().manual_seed(k))) for k in range(4)])
+    assert final < first / 10, (first, final)
+    swapped = dict(b, pose=b["pose"].roll(1, dims=0))  # each sample given another's pose
+    with torch.no_grad():
+        wrong = np.mean([float(model.appearance_loss(swapped, torch.Generator().manual_seed(k))) for k in range(4)])
+    assert wrong > 3 * final, (final, wrong)  # the colours come from the pose
+
+
 def test_recgen_backend_runs_through_the_build(tmp_path):
     """The backend plumbing end to end with a model whose decoder says 'occupied' everywhere."""
     import json
@@ -132,6 +175,7 @@ def test_recgen_backend_runs_through_the_build(tmp_path):
     model = RecGen(dataclasses.replace(TINY, crop=32)).eval()
     with torch.no_grad():
         model.vae.decoder[-1].bias.fill_(5.0)
+        model.appearance_steps.fill_(1)  # stage 2 runs (untrained: any colours)
     norm = PoseNormaliser(torch.tensor([1, 0, 0, 0, 1, 0, 0, 0, 0, np.log(0.8)], dtype=torch.float32), torch.full((10,), 0.05))
     ckpt = tmp_path / "run" / "checkpoint.safetensors"
     save_checkpoint(ckpt, model, norm)
@@ -143,8 +187,8 @@ def test_recgen_backend_runs_through_the_build(tmp_path):
     assert len(manifest["objects"]) == 2
     for obj in manifest["objects"]:
         assert obj["reconstructor"] == "recgen"
-        assert len(obj["hypotheses"]) == 2  # 2 seeds × 1 view
-        assert obj["selected_hypothesis"].startswith("seed")
+        assert len(obj["hypotheses"]) == 4  # 2 seeds × 1 view, each also registered
+        assert obj["selected_hypothesis"].startswith("seed") and obj["selected_hypothesis"].endswith("_refined")
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):
@@ -153,3 +197,31 @@ def test_missing_checkpoint_is_a_clear_error(tmp_path):
 
     with pytest.raises(Real2SimError, match="RecGen checkpoint not found"):
         load_checkpoint(tmp_path / "nope.safetensors")
+
+
+def test_dinov2_image_encoder_from_a_local_checkpoint(tmp_path):
+    """A (tiny, random) DINOv2 saved locally becomes the frozen image encoder; not in the checkpoint."""
+    from transformers import Dinov2Config, Dinov2Model
+
+    from real2sim.errors import Real2SimError
+    from real2sim.recgen.train import load_checkpoint, save_checkpoint
+
+    dino = tmp_path / "dinov2"
+    Dinov2Model(Dinov2Config(hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64,
+                             image_size=56, patch_size=14)).save_pretrained(dino)
+    cfg = dataclasses.replace(TINY, dinov2=str(dino))
+    model = RecGen(cfg)
+    b = _batch(cfg=cfg)
+    assert model.conditions(b).shape == (4, 2 * (TINY.crop // 8) ** 2, TINY.width)
+    assert not any("dinov2" in k or "embeddings" in k for k in model.state_dict())
+    assert all(not p.requires_grad for p in model.flow.condition.dinov2.parameters())
+    loss, _ = model.flow_loss(b)
+    loss.backward()
+    assert model.flow.condition.image.weight.grad is not None
+    model.eval()
+    save_checkpoint(tmp_path / "run" / "checkpoint.safetensors", model, PoseNormaliser(torch.zeros(10), torch.ones(10)))
+    loaded, _ = load_checkpoint(tmp_path / "run" / "checkpoint.safetensors")
+    small = {k: b[k][:1] for k in ("rgb", "mask", "pointmap", "view_valid")}
+    torch.testing.assert_close(model.sample(small, steps=2)[1], loaded.sample(small, steps=2)[1])
+    with pytest.raises(Real2SimError, match="DINOv2 weights not found"):
+        RecGen(dataclasses.replace(TINY, dinov2=str(tmp_path / "absent")))

@@ -100,3 +100,34 @@ def test_sliver_hulls_are_dropped():
     sliver = trimesh.creation.box((1.0, 1.0, 1e-7))
     hulls = _hulls([(cube.vertices, cube.faces), (sliver.vertices, sliver.faces)], np.zeros(3), 0.05)
     assert len(hulls) == 1 and hulls[0].volume > MIN_HULL_VOLUME
+
+
+def test_unseen_surface_takes_the_generated_appearance():
+    """bake_texture: texels no view sees come from `unseen_colour` (RecGen stage 2), looked up
+    through Reconstruction.appearance_at in the object's canonical frame."""
+    from real2sim.assets.texture import bake_texture
+    from real2sim.geometry.sim3 import Sim3
+    from real2sim.recon.base import Observation, Reconstruction
+    from real2sim.synth.render import PosedObject, look_at, render_view
+
+    box = trimesh.creation.box((0.08, 0.08, 0.08))
+    box.apply_translation((0, 0, 0.04))
+    w, h = 160, 120
+    K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
+    view = render_view([PosedObject(1, "box", box, np.eye(4), np.array([0.9, 0.9, 0.1]))], 1.0, K,
+                       look_at(np.array([0.0, -0.4, 0.3]), np.array([0, 0, 0.04])), w, h)
+    mask = view["instances"][0]["mask_visib"]
+    obs = Observation(0, view["rgb"], view["depth"], K, view["T_world_cam"], mask, np.zeros_like(mask))
+    grid = np.zeros((8, 8, 8, 3), np.uint8)
+    grid[..., 2] = 255
+    grid[:, 4:, ..., 0] = 255  # canonical y > 0 (the far side): magenta, else blue
+    T_world_obj = Sim3(np.eye(3), np.array([0, 0, 0.04]), 0.08)
+    recon = Reconstruction(box, T_world_obj, {}, [], "", np.zeros((1, 3)), appearance=grid)
+    far, near = recon.appearance_at(np.array([[0, 0.039, 0.04], [0, -0.039, 0.04]]))
+    assert np.allclose(far, [255, 0, 255]) and np.allclose(near, [0, 0, 255])
+
+    generated = bake_texture(box, np.eye(4), [obs], 128, recon.appearance_at)
+    copied = bake_texture(box, np.eye(4), [obs], 128)
+    assert 0.1 < generated.seen_fraction < 0.9
+    magenta = lambda tex: np.mean(np.all(np.abs(tex.astype(int) - [255, 0, 255]) < 30, axis=-1))  # noqa: E731
+    assert magenta(generated.texture) > 0.1 and magenta(copied.texture) == 0.0

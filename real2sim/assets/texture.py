@@ -53,7 +53,7 @@ def _rasterise_uv(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> np.ndarra
 
 
 def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observations: list[Observation],
-                 size: int = 512) -> TexturedMesh:
+                 size: int = 512, unseen_colour=None) -> TexturedMesh:
     """Unwrap mesh_world and bake a texture from the observations.
 
     Args:
@@ -61,6 +61,8 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
         T_body_world: (4, 4) world → body transform applied to the returned vertices.
         observations: the object's views (world-frame extrinsics).
         size: texture side [px].
+        unseen_colour: optional (N, 3) world points [m] → (N, 3) RGB 0–255 for texels no view
+            sees (a generated appearance); by default they copy the nearest seen texel.
     """
     import xatlas
     from scipy import ndimage
@@ -111,7 +113,9 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
         colour[better] = obs.rgb[vv[better], uu[better]]
         best[better] = facing[better]
     seen = np.isfinite(best)
-    if seen.any() and (~seen).any():
+    if unseen_colour is not None and (~seen).any():
+        colour[~seen] = unseen_colour(points[~seen])
+    elif seen.any() and (~seen).any():
         # Unseen surface: colour of the nearest seen surface point (mirror side for a symmetric object).
         # (A few thousand seen samples suffice; far queries into a full tree are slow.)
         seen_idx = np.nonzero(seen)[0]

@@ -102,9 +102,10 @@ class Models:
         return float(self.info[str(obj_id)]["diameter"]) / 1000.0
 
 
-def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, cache_dir: Path | None) -> dict | str:
+def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, cache_dir: Path | None,
+                 recon=None) -> dict | str:
     """The build's manifest (built now if missing and allowed), or an error string."""
-    from real2sim.config import BuildConfig
+    from real2sim.config import BuildConfig, ReconConfig
     from real2sim.errors import Real2SimError
     from real2sim.pipeline import build
 
@@ -115,7 +116,7 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, 
         try:
             capture = load_capture(vs.scene, im_ids=list(vs.im_ids))
             config = BuildConfig(capture=vs.scene, out=out, reconstructor=reconstructor, format="mjcf",
-                                 preview_image=False, cache_dir=cache_dir)
+                                 preview_image=False, cache_dir=cache_dir, recon=recon or ReconConfig())
             build(config, None, capture)
         except Real2SimError as exc:
             return str(exc)
@@ -215,7 +216,8 @@ def evaluate(config, progress=None) -> dict:
     done = 0
     for vs in single_sets + multi_sets:
         for method in methods:
-            manifests[(method, vs)] = ensure_build(vs, build_dir(method, vs), method, allow_build, config.cache_dir)
+            manifests[(method, vs)] = ensure_build(vs, build_dir(method, vs), method, allow_build, config.cache_dir,
+                                                        config.recon if method == config.reconstructor else None)
             done += 1
             if progress:
                 progress(done, total, f"{method} {vs.scene.name}/{vs.tag}")

@@ -71,18 +71,51 @@ def canonical_frame(mesh: trimesh.Trimesh) -> tuple[np.ndarray, float]:
     return mesh.bounds.mean(axis=0), float(mesh.extents.max())
 
 
+def voxel_centres(resolution: int) -> np.ndarray:
+    """(R, R, R, 3) float32 voxel centres of the canonical cube [-0.5, 0.5]³."""
+    ticks = (np.arange(resolution) + 0.5) / resolution - 0.5
+    return np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), axis=-1).astype(np.float32)
+
+
 def occupancy_grid(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
-    """(R, R, R) float32 occupancy of the canonicalised mesh at voxel centres of [-0.5, 0.5]³."""
+    """(R, R, R) float32 soft occupancy of the canonicalised mesh: clip(1 − d/v, 0, 1) at each voxel
+    centre, with d its signed distance to the surface (negative inside) and v the voxel side.
+
+    The 0.5 level lies half a voxel outside the surface, so a part thinner than a voxel (a plate, a
+    door) still occupies a layer of voxels; `backend.occupancy_mesh` extracts a higher level where
+    the shape allows it, which brings the surface back to within ~0.1 voxel.
+    """
     import open3d as o3d
 
     centre, extent = canonical_frame(mesh)
     v = (np.asarray(mesh.vertices) - centre) / extent
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    ticks = (np.arange(resolution) + 0.5) / resolution - 0.5
-    grid = np.stack(np.meshgrid(ticks, ticks, ticks, indexing="ij"), axis=-1).reshape(-1, 3).astype(np.float32)
-    occ = scene.compute_occupancy(o3d.core.Tensor(grid)).numpy()
+    grid = o3d.core.Tensor(voxel_centres(resolution).reshape(-1, 3))
+    signed = scene.compute_signed_distance(grid).numpy()
+    occ = np.clip(1.0 - signed * resolution, 0.0, 1.0)
     return occ.reshape(resolution, resolution, resolution).astype(np.float32)
+
+
+def colour_grid(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
+    """(3, R, R, R) uint8 colour of the surface point nearest to each voxel centre (the stage-2
+    appearance target), from the mesh's vertex colours (grey when it has none)."""
+    import open3d as o3d
+
+    centre, extent = canonical_frame(mesh)
+    v = (np.asarray(mesh.vertices) - centre) / extent
+    faces = np.asarray(mesh.faces)
+    colours = getattr(mesh.visual, "vertex_colors", None)
+    if colours is None or len(colours) != len(v):
+        colours = np.full((len(v), 4), 160, np.uint8)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
+    hit = scene.compute_closest_points(o3d.core.Tensor(voxel_centres(resolution).reshape(-1, 3)))
+    tri = faces[hit["primitive_ids"].numpy().astype(np.int64)]
+    uv = hit["primitive_uvs"].numpy()
+    bary = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+    rgb = np.einsum("nk,nkc->nc", bary, np.asarray(colours, np.float32)[tri][..., :3])
+    return np.clip(rgb, 0, 255).astype(np.uint8).T.reshape(3, resolution, resolution, resolution)
 
 
 def normalised_pose(T_cam_obj: np.ndarray, mesh: trimesh.Trimesh, centre_obs: np.ndarray, scale_obs: float):
@@ -97,7 +130,8 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
                   progress=None) -> dict[str, torch.Tensor]:
     """Training tensors from every scene of a BOP dataset: per (scene, object) up to 2 views.
 
-    Returns dict of tensors: occupancy (N, 1, R, R, R), rgb/mask/pointmap (N, 2, C, S, S),
+    Returns dict of tensors: occupancy (N, 1, R, R, R) soft, colour (N, 3, R, R, R) uint8,
+    rgb/mask/pointmap (N, 2, C, S, S),
     pose_raw (N, 2, 10) un-normalised, view_valid (N, 2) bool.
     """
     from PIL import Image
@@ -110,6 +144,7 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
     split = next(p for p in sorted(root.iterdir()) if p.is_dir() and p.name.startswith("test"))
     models: dict[int, trimesh.Trimesh] = {}  # obj_id → GT model [m], loaded once
     occ_cache: dict[int, np.ndarray] = {}
+    colour_cache: dict[int, np.ndarray] = {}
     samples = []
     scenes = sorted(p for p in split.iterdir() if (p / "scene_gt.json").is_file())
     for n_scene, scene in enumerate(scenes):
@@ -135,13 +170,14 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
                     mesh = trimesh.load(models_dir / f"obj_{obj_id:06d}.ply", force="mesh", process=False)
                     models[obj_id] = mesh.apply_scale(0.001)
                     occ_cache[obj_id] = occupancy_grid(mesh, cfg.resolution)
+                    colour_cache[obj_id] = colour_grid(mesh, cfg.resolution)
                 mesh = models[obj_id]
                 R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
                 pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
                                    torch.tensor(s, dtype=torch.float32))
                 per_object.setdefault(obj_id, []).append((inputs, pose))
         for obj_id, views in per_object.items():
-            samples.append((occ_cache[obj_id], views[:2]))
+            samples.append((occ_cache[obj_id], colour_cache[obj_id], views[:2]))
         if progress:
             progress(n_scene + 1, len(scenes))
     if not samples:
@@ -149,11 +185,13 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
     N, S = len(samples), cfg.crop
     out = {
         "occupancy": torch.zeros(N, 1, cfg.resolution, cfg.resolution, cfg.resolution),
+        "colour": torch.zeros(N, 3, cfg.resolution, cfg.resolution, cfg.resolution, dtype=torch.uint8),
         "rgb": torch.zeros(N, 2, 3, S, S), "mask": torch.zeros(N, 2, 1, S, S), "pointmap": torch.zeros(N, 2, 3, S, S),
         "pose_raw": torch.zeros(N, 2, 10), "view_valid": torch.zeros(N, 2, dtype=torch.bool),
     }
-    for i, (occ, views) in enumerate(samples):
+    for i, (occ, colour, views) in enumerate(samples):
         out["occupancy"][i, 0] = torch.from_numpy(occ)
+        out["colour"][i] = torch.from_numpy(colour)
         for v, (inputs, pose) in enumerate(views):
             for key in ("rgb", "mask", "pointmap"):
                 out[key][i, v] = torch.from_numpy(inputs[key])

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import torch
 from torch import nn
@@ -33,6 +34,12 @@ class RecGenConfig:
     cond_dropout: float = 0.1
     second_view_dropout: float = 0.33
     pose_loss_weight: float = 0.01
+    """α of L = L_CFM(S) + α·L_CFM(T) (the paper: 0.01)."""
+    appearance_depth: int = 3
+    """Stage-2 (appearance) transformer blocks; its width is `width`."""
+    dinov2: str | None = None
+    """Local path of a transformers DINOv2 checkpoint (e.g. facebook/dinov2-small saved with
+    `save_pretrained`): the frozen image encoder. None: a small CNN trained from scratch."""
 
     @property
     def latent_side(self) -> int:
@@ -40,7 +47,9 @@ class RecGenConfig:
 
 
 CONFIGS = {
-    "cpu-small": RecGenConfig(),
+    # α = 1: at 2.5–10 k samples and minutes of training the paper's 0.01 leaves the pose token
+    # untrained (held-out rotations stay at chance); the shape latent is learnt either way.
+    "cpu-small": RecGenConfig(pose_loss_weight=1.0),
     "gpu-paper": RecGenConfig(name="gpu-paper", resolution=64, crop=224, width=1024, depth=24, heads=16),
 }
 
@@ -102,7 +111,14 @@ class ConditionEncoder(nn.Module):
                 nn.Conv2d(64, d, 3, stride=2, padding=1),
             )
 
-        self.image = stem(3)
+        self.dinov2 = None
+        if cfg.dinov2:
+            backbone = load_dinov2(cfg.dinov2)
+            # a plain attribute: the frozen backbone is not part of the checkpoint's state dict
+            object.__setattr__(self, "dinov2", backbone)
+            self.image = nn.Linear(backbone.config.hidden_size, d)
+        else:
+            self.image = stem(3)
         self.mask = stem(1)
         self.pointmap = stem(3)
         patches = (cfg.crop // 8) ** 2
@@ -113,11 +129,44 @@ class ConditionEncoder(nn.Module):
     def forward(self, rgb, mask, pointmap, view_valid: torch.Tensor) -> torch.Tensor:
         """→ (B, V·P, D) tokens; tokens of absent views (view_valid False) become the null token."""
         B, V = rgb.shape[:2]
-        feats = (self.image(rgb.flatten(0, 1)) + self.mask(mask.flatten(0, 1)) + self.pointmap(pointmap.flatten(0, 1)))
+        feats = self.mask(mask.flatten(0, 1)) + self.pointmap(pointmap.flatten(0, 1))
+        feats = feats + (self._dinov2_features(rgb.flatten(0, 1), feats.shape[-1]) if self.dinov2 is not None
+                         else self.image(rgb.flatten(0, 1)))
         tokens = feats.flatten(2).transpose(1, 2).reshape(B, V, -1, feats.shape[1]) + self.position[:, None]
         tokens = tokens + self.view[:V][None]
         tokens = torch.where(view_valid[:, :, None, None], tokens, self.null[:, None])
         return tokens.flatten(1, 2)
+
+    def _dinov2_features(self, rgb: torch.Tensor, side: int) -> torch.Tensor:
+        """(N, 3, S, S) in [0, 1] → (N, D, S/8, S/8): DINOv2 patch tokens of the crop resized to
+        (S/8)·14 px, so that its 14 px patches fall on the same (S/8)² grid as the mask features."""
+        mean = torch.tensor([0.485, 0.456, 0.406], device=rgb.device).view(1, 3, 1, 1)
+        std = torch.tensor([0.229, 0.224, 0.225], device=rgb.device).view(1, 3, 1, 1)
+        x = nn.functional.interpolate(rgb, size=(side * 14, side * 14), mode="bilinear", align_corners=False)
+        with torch.no_grad():
+            hidden = self.dinov2(pixel_values=(x - mean) / std).last_hidden_state[:, -side * side:]
+        return self.image(hidden).transpose(1, 2).reshape(rgb.shape[0], -1, side, side)
+
+
+_DINOV2: dict[str, nn.Module] = {}
+
+
+def load_dinov2(path: str):
+    """A frozen DINOv2 (transformers) from a local directory, loaded once; no download."""
+    from real2sim.errors import Real2SimError
+
+    if path in _DINOV2:
+        return _DINOV2[path]
+    if not Path(path).is_dir():
+        raise Real2SimError(f"{path}: DINOv2 weights not found (a local transformers checkpoint directory)")
+    try:
+        from transformers import AutoModel
+    except ImportError as exc:
+        raise Real2SimError("the DINOv2 image encoder needs the transformers package") from exc
+    model = AutoModel.from_pretrained(path, local_files_only=True)
+    model.eval().requires_grad_(False)
+    _DINOV2[path] = model
+    return model
 
 
 # ------------------------------------------------------------------------------------ transformer
@@ -188,15 +237,88 @@ class FlowTransformer(nn.Module):
         return v_lat, v_pose
 
 
+class AppearanceFlow(nn.Module):
+    """Stage 2: rectified flow over per-voxel colour, conditioned on the structure and the pose.
+
+    One token per p³ patch of the R³ grid (p = R / r, the paper packs 2³ neighbourhoods): its
+    noisy colours (3·p³) and the structure's occupancy (p³) in. As in the paper, a convolutional
+    head with a skip connection from the voxels restores per-voxel detail: velocity =
+    conv(SiLU(unpack(tokens → F·p³) + conv(voxels))). The
+    stage-1 pose of each view, through a linear layer, is appended to that view's image + mask +
+    pointmap condition tokens (the paper's pose conditioning, which places a label on the right
+    side of a symmetric can). Colours are in [-1, 1].
+    """
+
+    def __init__(self, cfg: RecGenConfig):
+        super().__init__()
+        d, r = cfg.width, cfg.latent_side
+        self.cfg = cfg
+        self.patch = cfg.resolution // r
+        cells = self.patch**3
+        self.voxels_in = nn.Linear(4 * cells, d)
+        self.position = nn.Parameter(torch.randn(1, r**3, d) * 0.02)
+        self.pose_in = nn.Linear(POSE_DIM, d)
+        self.time = nn.Sequential(nn.Linear(d, d), nn.SiLU(), nn.Linear(d, d))
+        self.blocks = nn.ModuleList(Block(d, cfg.heads) for _ in range(cfg.appearance_depth))
+        self.norm = nn.LayerNorm(d, elementwise_affine=False)
+        features = 16
+        self.out = nn.Linear(d, features * cells)
+        self.skip = nn.Conv3d(4, features, 3, padding=1)
+        self.head = nn.Sequential(nn.SiLU(), nn.Conv3d(features, features, 3, padding=1), nn.SiLU(),
+                                  nn.Conv3d(features, 3, 3, padding=1))
+        self.condition = ConditionEncoder(cfg)
+
+    def _pack(self, grid: torch.Tensor) -> torch.Tensor:
+        """(B, C, R, R, R) → (B, r³, C·p³)."""
+        B, C, R = grid.shape[:3]
+        p, r = self.patch, R // self.patch
+        x = grid.reshape(B, C, r, p, r, p, r, p).permute(0, 2, 4, 6, 1, 3, 5, 7)
+        return x.reshape(B, r**3, C * p**3)
+
+    def _unpack(self, tokens: torch.Tensor, C: int) -> torch.Tensor:
+        """(B, r³, C·p³) → (B, C, R, R, R)."""
+        B, p = tokens.shape[0], self.patch
+        r = round(tokens.shape[1] ** (1 / 3))
+        x = tokens.reshape(B, r, r, r, C, p, p, p).permute(0, 4, 1, 5, 2, 6, 3, 7)
+        return x.reshape(B, C, r * p, r * p, r * p)
+
+    def conditions(self, batch: dict, pose: torch.Tensor, valid: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Image + mask + pointmap tokens of each view followed by its pose token, (B, V·(P+1), D),
+        and the first view's pose embedding (B, D) (zero when dropped)."""
+        B, V = pose.shape[:2]
+        tokens = self.condition(batch["rgb"], batch["mask"], batch["pointmap"], valid).reshape(B, V, -1, self.cfg.width)
+        embedded = self.pose_in(pose)
+        pose_tokens = torch.where(valid[..., None], embedded, self.condition.null[0])
+        first = torch.where(valid[:, :1], embedded[:, 0], torch.zeros(()))
+        return torch.cat([tokens, pose_tokens[:, :, None]], dim=2).flatten(1, 2), first
+
+    def forward(self, colour: torch.Tensor, occupancy: torch.Tensor, t: torch.Tensor, cond):
+        """colour (B, 3, R, R, R) noisy, occupancy (B, 1, R, R, R) in [0, 1], t (B,), cond from
+        `conditions` → velocity (B, 3, R, R, R)."""
+        cond, pose = cond
+        voxels = torch.cat([colour, occupancy], dim=1)
+        x = self.voxels_in(self._pack(voxels)) + self.position
+        # the pose also modulates every block (AdaLN, with the timestep): a small model finds it
+        # there much sooner than among the cross-attended tokens
+        temb = self.time(timestep_embedding(t, x.shape[-1])) + pose
+        for block in self.blocks:
+            x = block(x, cond, temb)
+        features = self._unpack(self.out(self.norm(x)), self.skip.out_channels)
+        return self.head(features + self.skip(voxels))
+
+
 class RecGen(nn.Module):
-    """Stage 1 of RecGen: VAE + flow transformer, with the rectified-flow loss and Euler sampler."""
+    """RecGen: stage 1 (VAE + flow transformer over shape latent and poses) and stage 2 (pose-
+    conditioned per-voxel appearance), with their rectified-flow losses and Euler samplers."""
 
     def __init__(self, cfg: RecGenConfig):
         super().__init__()
         self.cfg = cfg
         self.vae = StructureVAE(cfg)
         self.flow = FlowTransformer(cfg)
+        self.appearance = AppearanceFlow(cfg)
         self.register_buffer("latent_scale", torch.ones(()))  # latent std over the training set
+        self.register_buffer("appearance_steps", torch.zeros((), dtype=torch.long))  # 0: stage 2 untrained
 
     def conditions(self, batch: dict, drop: torch.Tensor | None = None) -> torch.Tensor:
         valid = batch["view_valid"]
@@ -272,3 +394,43 @@ class RecGen(nn.Module):
             x_lat = x_lat + v_lat / steps
             x_pose = x_pose + v_pose / steps
         return self.vae.decode(x_lat * self.latent_scale), x_pose
+
+    def appearance_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        """L_CFM of the voxel colours on and near the surface (soft occupancy > 0: inside and up to a
+        voxel outside, so colours interpolate cleanly at the extracted surface), conditioned on the
+        GT structure and poses (as the paper trains stage 2), with condition dropout."""
+        occupancy = batch["occupancy"]
+        x1 = batch["colour"].float() / 127.5 - 1.0
+        B, dev = x1.shape[0], x1.device
+        rand = lambda *shape: torch.rand(*shape, generator=generator, device=dev)  # noqa: E731
+        valid = batch["view_valid"].clone()
+        if valid.shape[1] > 1:
+            valid[:, 1:] &= ~(rand(B) < self.cfg.second_view_dropout)[:, None]
+        valid &= ~(rand(B) < self.cfg.cond_dropout)[:, None]
+        cond = self.appearance.conditions(batch, batch["pose"], valid)
+        t = rand(B)
+        noise = torch.randn(x1.shape, generator=generator, device=dev)
+        tt = t.view(B, 1, 1, 1, 1)
+        v = self.appearance(tt * x1 + (1 - tt) * noise, occupancy, t, cond)
+        weight = (occupancy > 0).float()
+        return (((v - (x1 - noise)) ** 2).mean(1, keepdim=True) * weight).sum() / weight.sum().clamp_min(1)
+
+    @torch.no_grad()
+    def sample_appearance(self, batch: dict, occupancy: torch.Tensor, pose: torch.Tensor, steps: int = 25,
+                          cfg_scale: float = 3.0, seed: int = 0) -> torch.Tensor:
+        """Voxel colours (B, 3, R, R, R) in [0, 1] for a structure (B, 1, R, R, R) in [0, 1] and
+        z-scored poses (B, V, 10), by Euler sampling with classifier-free guidance."""
+        B = occupancy.shape[0]
+        valid = batch["view_valid"]
+        cond = self.appearance.conditions(batch, pose, valid)
+        uncond = self.appearance.conditions(batch, pose, torch.zeros_like(valid))
+        g = torch.Generator().manual_seed(seed)
+        x = torch.randn(occupancy.shape[:1] + (3,) + occupancy.shape[2:], generator=g)
+        both = (torch.cat([cond[0], uncond[0]]), torch.cat([cond[1], uncond[1]]))
+        occ2 = torch.cat([occupancy, occupancy])
+        for i in range(steps):
+            t = torch.full((2 * B,), i / steps)
+            v = self.appearance(torch.cat([x, x]), occ2, t, both)
+            v = v[B:] + cfg_scale * (v[:B] - v[B:])
+            x = x + v / steps
+        return ((x + 1) / 2).clamp(0, 1)

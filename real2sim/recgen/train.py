@@ -1,4 +1,5 @@
-"""`real2sim train`: RecGen stage 1 on `real2sim synth` data — VAE first, then the flow transformer.
+"""`real2sim train`: RecGen on `real2sim synth` data — the structure VAE, then the stage-1 flow
+transformer, then the stage-2 appearance flow (each phase resumes where the last run stopped).
 
 RUN/ holds dataset.pt (the prepared tensors, reused), checkpoint.safetensors (weights, pose
 statistics, latent scale), config.json (model config, training arguments, steps done), state.pt
@@ -45,7 +46,13 @@ def load_checkpoint(path: Path) -> tuple[RecGen, PoseNormaliser]:
     tensors = load_file(str(path))
     normaliser = PoseNormaliser.from_state(tensors)
     model = RecGen(cfg)
-    model.load_state_dict({k: v for k, v in tensors.items() if not k.startswith("pose_")})
+    missing, unexpected = model.load_state_dict({k: v for k, v in tensors.items() if not k.startswith("pose_")},
+                                                strict=False)
+    # a checkpoint from before stage 2 existed has no appearance weights: stage 2 stays off
+    missing = [k for k in missing if not k.startswith("appearance")]
+    if missing or unexpected:
+        raise Real2SimError(f"{path}: checkpoint does not match its config.json "
+                            f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
     model.eval()
     return model, normaliser
 
@@ -66,7 +73,7 @@ def _plot(losses: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))
-    for phase in ("vae", "flow"):
+    for phase in ("vae", "flow", "appearance"):
         rows = [r for r in losses if r["phase"] == phase]
         if rows:
             ax.plot([r["step"] for r in rows], [r["loss"] for r in rows], label=phase)
@@ -77,12 +84,29 @@ def _plot(losses: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def train(config_name: str, data: Path, out: Path, vae_steps: int = 1500, flow_steps: int = 4000, batch: int = 32,
-          lr: float = 3e-4, seed: int = 0, log=print) -> dict:
-    """Train (or resume) a RecGen run; returns the final summary."""
+def _prepare(data: list[Path], cfg, seed: int, log) -> dict[str, torch.Tensor]:
+    """The training tensors of every dataset, concatenated."""
     from real2sim.recgen.data import build_dataset
 
+    parts = []
+    for root in data:
+        parts.append(build_dataset(Path(root), cfg, seed=seed, progress=lambda i, n, root=root: log(
+            f"preparing {root}: scene {i}/{n}") if i % 50 == 0 or i == n else None))
+    return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
+
+
+def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: int = 4000, batch: int = 32,
+          lr: float = 3e-4, seed: int = 0, appearance_steps: int = 0, dinov2: Path | None = None, log=print) -> dict:
+    """Train (or resume) a RecGen run; returns the final summary.
+
+    Phases: `vae_steps` structure VAE, `flow_steps` stage-1 flow, `appearance_steps` stage-2 flow.
+    `data`: one dataset directory or several (their samples are pooled). `dinov2`: a local
+    DINOv2 checkpoint to use as the frozen image encoder instead of the CNN.
+    """
     cfg = CONFIGS[config_name]
+    if dinov2 is not None:
+        cfg = dataclasses.replace(cfg, dinov2=str(Path(dinov2).resolve()))
+    data = [Path(d) for d in ([data] if isinstance(data, (str, Path)) else data)]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -92,70 +116,79 @@ def train(config_name: str, data: Path, out: Path, vae_steps: int = 1500, flow_s
     if dataset_path.is_file():
         tensors = torch.load(dataset_path)
     else:
-        tensors = build_dataset(Path(data), cfg, seed=seed,
-                                progress=lambda i, n: log(f"preparing data: scene {i}/{n}") if i % 20 == 0 or i == n else None)
+        tensors = _prepare(data, cfg, seed, log)
         torch.save(tensors, dataset_path)
+    n_samples = int(tensors["occupancy"].shape[0])
     valid = tensors["view_valid"]
     normaliser = PoseNormaliser.fit(tensors["pose_raw"][valid])
     tensors["pose"] = torch.where(valid[..., None], normaliser.normalise(tensors["pose_raw"]), torch.zeros(()))
     del tensors["pose_raw"]
     model = RecGen(cfg)
-    vae_opt = torch.optim.AdamW(model.vae.parameters(), lr=1e-3)
-    flow_opt = torch.optim.AdamW(model.flow.parameters(), lr=lr, weight_decay=0.0)
+    optimisers = {
+        "vae": torch.optim.AdamW(model.vae.parameters(), lr=1e-3),
+        "flow": torch.optim.AdamW(model.flow.parameters(), lr=lr, weight_decay=0.0),
+        "appearance": torch.optim.AdamW(model.appearance.parameters(), lr=lr, weight_decay=0.0),
+    }
     state_path = out / "state.pt"
     step, losses = 0, []
     if state_path.is_file():
         state = torch.load(state_path)
         model.load_state_dict(state["model"])
-        vae_opt.load_state_dict(state["vae_opt"])
-        flow_opt.load_state_dict(state["flow_opt"])
+        for name, opt in optimisers.items():
+            if f"{name}_opt" in state:
+                opt.load_state_dict(state[f"{name}_opt"])
         step, losses = state["step"], state["losses"]
         log(f"resuming {out} at step {step}")
     generator = torch.Generator().manual_seed(seed + step)
-    batches = _batches(tensors, min(batch, tensors["occupancy"].shape[0]), generator)
-    total = vae_steps + flow_steps
+    batches = _batches(tensors, min(batch, n_samples), generator)
+    phases = [("vae", vae_steps), ("flow", vae_steps + flow_steps), ("appearance", vae_steps + flow_steps + appearance_steps)]
+    total = phases[-1][1]
 
     def checkpoint():
-        torch.save({"model": model.state_dict(), "vae_opt": vae_opt.state_dict(), "flow_opt": flow_opt.state_dict(),
+        torch.save({"model": model.state_dict(), **{f"{k}_opt": o.state_dict() for k, o in optimisers.items()},
                     "step": step, "losses": losses}, state_path)
         save_checkpoint(out / "checkpoint.safetensors", model, normaliser,
-                        {"training": {"config": config_name, "data": str(data), "vae_steps": vae_steps,
-                                      "flow_steps": flow_steps, "batch": batch, "lr": lr, "seed": seed,
-                                      "steps_done": step, "samples": int(tensors["occupancy"].shape[0])}})
+                        {"training": {"config": config_name, "data": [str(d) for d in data], "vae_steps": vae_steps,
+                                      "flow_steps": flow_steps, "appearance_steps": appearance_steps, "batch": batch,
+                                      "lr": lr, "seed": seed, "steps_done": step, "samples": n_samples,
+                                      "seconds": round(time.perf_counter() - t0, 1)}})
         with open(out / "losses.csv", "w") as f:
             f.write("step,phase,loss\n" + "".join(f"{r['step']},{r['phase']},{r['loss']:.6g}\n" for r in losses))
         _plot(losses, out / "losses.png")
 
     model.train()
     while step < total:
+        phase = next(name for name, end in phases if step < end)
         b = next(batches)
-        if step < vae_steps:
+        if phase == "vae":
             loss = model.vae.loss(b["occupancy"])
-            vae_opt.zero_grad()
-            loss.backward()
-            vae_opt.step()
-            phase = "vae"
-        else:
+        elif phase == "flow":
             if "latent" not in tensors:  # the VAE is frozen from here: encode the data once
                 model.vae.eval()
                 with torch.no_grad():
                     means = torch.cat([model.vae.encode(tensors["occupancy"][i:i + 64])[0]
-                                       for i in range(0, tensors["occupancy"].shape[0], 64)])
-                model.latent_scale.fill_(float(means.std().clamp_min(1e-3)))
+                                       for i in range(0, n_samples, 64)])
+                if step == vae_steps:  # (a resumed run keeps the scale it was trained with)
+                    model.latent_scale.fill_(float(means.std().clamp_min(1e-3)))
                 tensors["latent"] = means
-                batches = _batches(tensors, min(batch, tensors["occupancy"].shape[0]), generator)
+                batches = _batches(tensors, min(batch, n_samples), generator)
                 b = next(batches)
             loss, _ = model.flow_loss(b, generator)
-            flow_opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.flow.parameters(), 1.0)
-            flow_opt.step()
-            phase = "flow"
+        else:
+            loss = model.appearance_loss(b, generator)
+        opt = optimisers[phase]
+        opt.zero_grad()
+        loss.backward()
+        if phase != "vae":
+            torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], 1.0)
+        opt.step()
         step += 1
+        if phase == "appearance":
+            model.appearance_steps += 1
         if step % 25 == 0 or step == total:
             losses.append({"step": step, "phase": phase, "loss": float(loss.detach())})
         if step % 250 == 0 or step == total:
             log(f"step {step}/{total} {phase} loss {float(loss.detach()):.4f} ({time.perf_counter() - t0:.0f} s)")
             checkpoint()
-    return {"steps": step, "seconds": time.perf_counter() - t0, "samples": int(tensors["occupancy"].shape[0]),
+    return {"steps": step, "seconds": time.perf_counter() - t0, "samples": n_samples,
             "final_loss": losses[-1]["loss"] if losses else None}

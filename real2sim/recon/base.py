@@ -64,6 +64,8 @@ class Reconstruction:
         selected: name of the chosen hypothesis.
         points_world: (N, 3) fused observed points used [m].
         hypothesis_meshes: hypothesis name → its mesh in the world frame [m] (for inspection).
+        appearance: (R, R, R, 3) uint8 colours at the voxel centres of the canonical cube
+            [-0.5, 0.5]³ (RecGen stage 2), for surface no view shows; None = nearest seen colour.
     """
 
     mesh: trimesh.Trimesh
@@ -73,6 +75,16 @@ class Reconstruction:
     selected: str
     points_world: np.ndarray
     hypothesis_meshes: dict[str, trimesh.Trimesh] = dataclasses.field(default_factory=dict)
+    appearance: np.ndarray | None = None
+
+    def appearance_at(self, points_world: np.ndarray) -> np.ndarray:
+        """(N, 3) RGB 0–255 of the generated appearance at world points (trilinear over voxels)."""
+        from scipy.ndimage import map_coordinates
+
+        R = self.appearance.shape[0]
+        index = ((self.T_world_obj.inverse().apply(points_world) + 0.5) * R - 0.5).T
+        return np.stack([map_coordinates(self.appearance[..., c].astype(np.float32), index, order=1, mode="nearest")
+                         for c in range(3)], axis=1)
 
     def T_world_body(self) -> np.ndarray:
         """(4, 4) rigid body pose: T_world_obj without its scale (the body mesh is in metres)."""

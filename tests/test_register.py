@@ -1,0 +1,57 @@
+"""Pose refinement of a generated shape (recon.register): recovers a pose that is a quarter turn off."""
+
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from real2sim.geometry.sim3 import Sim3
+from real2sim.recon.base import Observation
+from real2sim.recon.register import Scorer, cube_rotations, refine
+from real2sim.recon.select import FreeSpace
+
+
+def _observe(mesh_world: trimesh.Trimesh, eye) -> Observation:
+    from real2sim.synth.render import PosedObject, look_at, render_view
+
+    w, h = 160, 120
+    K = np.array([[150.0, 0, w / 2], [0, 150.0, h / 2], [0, 0, 1]])
+    view = render_view([PosedObject(1, "obj", mesh_world, np.eye(4), np.array([0.7, 0.4, 0.2]))], 1.0, K,
+                       look_at(np.asarray(eye, float), np.array([0, 0, 0.04])), w, h)
+    mask = view["instances"][0]["mask_visib"]
+    return Observation(0, view["rgb"], view["depth"], K, view["T_world_cam"], mask, np.zeros_like(mask))
+
+
+def test_cube_rotations_are_the_24_proper_ones():
+    R = cube_rotations()
+    assert R.shape == (24, 3, 3)
+    assert np.allclose(np.linalg.det(R), 1.0)
+    assert len({tuple(np.round(r).astype(int).ravel()) for r in R}) == 24
+
+
+def test_refine_recovers_a_quarter_turn_and_scale():
+    # an L-shaped block (no symmetry), canonical: inside [-0.5, 0.5]^3
+    a = trimesh.creation.box((1.0, 0.4, 0.3))
+    b = trimesh.creation.box((0.3, 0.6, 0.3))
+    b.apply_translation((0.35, 0.4, 0.0))
+    canonical = trimesh.boolean.union([a, b])
+    canonical.apply_translation(-canonical.bounds.mean(axis=0))
+    canonical.apply_scale(1.0 / canonical.extents.max())
+    yaw = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    truth = Sim3(yaw, np.array([0.0, 0.0, 0.3 * 0.15 / 2]), 0.15)
+    world = canonical.copy().apply_transform(truth.as_matrix())
+    observations = [_observe(world, (0.0, -0.45, 0.35)), _observe(world, (0.4, 0.25, 0.3))]
+    points = []
+    for obs in observations:
+        from real2sim.geometry.pointmap import masked_points
+
+        pts, _ = masked_points(obs.depth, obs.K, obs.mask)
+        points.append(pts @ obs.T_world_cam[:3, :3].T + obs.T_world_cam[:3, 3])
+    scorer = Scorer(np.vstack(points), FreeSpace(observations, 0.008), trim=0.1, free_space_weight=0.1)
+    quarter = Rotation.from_euler("z", 90, degrees=True).as_matrix()
+    start = Sim3(truth.R @ quarter, truth.t + np.array([0.01, -0.01, 0.0]), truth.s * 0.9)
+    result = refine(canonical, start, scorer)
+    surface = trimesh.sample.sample_surface_even(canonical, 2000, seed=1)[0]
+    error = np.linalg.norm(result.T_world_obj.apply(surface) - truth.apply(surface), axis=1).mean()
+    assert error < 0.05 * 0.15, error  # within 5% of the object's size (ADD: no symmetry here)
+    assert abs(result.T_world_obj.s / truth.s - 1) < 0.05, result.T_world_obj.s
+    assert result.score <= scorer(start.apply(surface))[0]
