@@ -197,7 +197,7 @@ def train_main(config: TrainConfig) -> int:
             return 2
     try:
         summary = train(config.config, config.data, config.out, config.vae_steps, config.flow_steps, config.batch,
-                        config.lr, config.seed, config.appearance_steps, config.dinov2,
+                        config.lr, config.seed, config.appearance_steps, config.dinov2, config.device,
                         log=lambda msg: print(msg, file=sys.stderr, flush=True))
     except (Real2SimError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)

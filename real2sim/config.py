@@ -221,3 +221,5 @@ class TrainConfig:
     dinov2: Path | None = None
     """A local transformers DINOv2 checkpoint directory: the frozen image encoder (default: a small
     CNN trained from scratch). Nothing is downloaded."""
+    device: str | None = None
+    """torch device (default: cuda when available, else cpu)."""

@@ -225,3 +225,30 @@ def test_dinov2_image_encoder_from_a_local_checkpoint(tmp_path):
     torch.testing.assert_close(model.sample(small, steps=2)[1], loaded.sample(small, steps=2)[1])
     with pytest.raises(Real2SimError, match="DINOv2 weights not found"):
         RecGen(dataclasses.replace(TINY, dinov2=str(tmp_path / "absent")))
+
+
+def test_train_cli_writes_a_resumable_run(tmp_path):
+    """`real2sim synth` → `real2sim train` (all three phases) → resume → a loadable checkpoint."""
+    import json
+
+    import yaml
+
+    from conftest import REPO
+    from real2sim.cli import main
+    from real2sim.recgen.train import load_checkpoint
+
+    spec = yaml.safe_load((REPO / "scenes" / "recgen_train.yaml").read_text())
+    spec["image"] = {"width": 160, "height": 120, "fx": 150.0, "fy": 150.0}
+    spec["distractors"]["count"] = [1, 2]
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
+    data, run = tmp_path / "data", tmp_path / "run"
+    assert main(["synth", str(tmp_path / "spec.yaml"), "--out", str(data), "--scenes", "1", "--seed", "3"]) == 0
+    args = ["train", "--data", str(data), "--out", str(run), "--vae-steps", "2", "--flow-steps", "2", "--batch", "2"]
+    assert main(args + ["--appearance-steps", "1"]) == 0
+    assert main(args + ["--appearance-steps", "3"]) == 0  # resumes: two more stage-2 steps
+    config = json.loads((run / "config.json").read_text())
+    assert config["training"]["steps_done"] == 7 and config["model"]["name"] == "cpu-small"
+    assert (run / "losses.png").stat().st_size > 0 and (run / "state.pt").is_file()
+    model, _ = load_checkpoint(run / "checkpoint.safetensors")
+    assert int(model.appearance_steps) == 3
+    assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(run)]) == 2

@@ -374,17 +374,18 @@ class RecGen(nn.Module):
         r, C = self.cfg.latent_side, self.cfg.latent_channels
         lat, pose = [], []
         for k in range(num_samples):
-            g = torch.Generator().manual_seed(seed + k)
+            g = torch.Generator().manual_seed(seed + k)  # on the CPU: the same samples on any device
             lat.append(torch.randn((B, C, r, r, r), generator=g))
             pose.append(torch.randn((B, V, POSE_DIM), generator=g))
-        x_lat, x_pose = torch.cat(lat), torch.cat(pose)
+        dev = batch["rgb"].device
+        x_lat, x_pose = torch.cat(lat).to(dev), torch.cat(pose).to(dev)
         n = x_lat.shape[0]
         cond = self.conditions(batch).repeat(num_samples, 1, 1)
-        uncond = self.conditions(batch, torch.ones(B, dtype=torch.bool)).repeat(num_samples, 1, 1)
+        uncond = self.conditions(batch, torch.ones(B, dtype=torch.bool, device=dev)).repeat(num_samples, 1, 1)
         guided = cfg_scale != 1.0
         both = torch.cat([cond, uncond]) if guided else cond
         for i in range(steps):
-            t = torch.full((both.shape[0],), i / steps)
+            t = torch.full((both.shape[0],), i / steps, device=dev)
             xl = torch.cat([x_lat, x_lat]) if guided else x_lat
             xp = torch.cat([x_pose, x_pose]) if guided else x_pose
             v_lat, v_pose = self.flow(xl, xp, t, both)
@@ -425,11 +426,11 @@ class RecGen(nn.Module):
         cond = self.appearance.conditions(batch, pose, valid)
         uncond = self.appearance.conditions(batch, pose, torch.zeros_like(valid))
         g = torch.Generator().manual_seed(seed)
-        x = torch.randn(occupancy.shape[:1] + (3,) + occupancy.shape[2:], generator=g)
+        x = torch.randn(occupancy.shape[:1] + (3,) + occupancy.shape[2:], generator=g).to(occupancy.device)
         both = (torch.cat([cond[0], uncond[0]]), torch.cat([cond[1], uncond[1]]))
         occ2 = torch.cat([occupancy, occupancy])
         for i in range(steps):
-            t = torch.full((2 * B,), i / steps)
+            t = torch.full((2 * B,), i / steps, device=occupancy.device)
             v = self.appearance(torch.cat([x, x]), occ2, t, both)
             v = v[B:] + cfg_scale * (v[:B] - v[B:])
             x = x + v / steps

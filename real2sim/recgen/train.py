@@ -25,7 +25,7 @@ def save_checkpoint(path: Path, model: RecGen, normaliser: PoseNormaliser, extra
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tensors = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    tensors = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     tensors.update(normaliser.state())
     save_file(tensors, str(path))
     config = {"model": dataclasses.asdict(model.cfg), **(extra or {})}
@@ -96,12 +96,14 @@ def _prepare(data: list[Path], cfg, seed: int, log) -> dict[str, torch.Tensor]:
 
 
 def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: int = 4000, batch: int = 32,
-          lr: float = 3e-4, seed: int = 0, appearance_steps: int = 0, dinov2: Path | None = None, log=print) -> dict:
+          lr: float = 3e-4, seed: int = 0, appearance_steps: int = 0, dinov2: Path | None = None,
+          device: str | None = None, log=print) -> dict:
     """Train (or resume) a RecGen run; returns the final summary.
 
     Phases: `vae_steps` structure VAE, `flow_steps` stage-1 flow, `appearance_steps` stage-2 flow.
     `data`: one dataset directory or several (their samples are pooled). `dinov2`: a local
-    DINOv2 checkpoint to use as the frozen image encoder instead of the CNN.
+    DINOv2 checkpoint to use as the frozen image encoder instead of the CNN. `device`: default
+    cuda when available, else cpu (the dataset stays in host memory; batches move).
     """
     cfg = CONFIGS[config_name]
     if dinov2 is not None:
@@ -123,6 +125,7 @@ def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: 
     normaliser = PoseNormaliser.fit(tensors["pose_raw"][valid])
     tensors["pose"] = torch.where(valid[..., None], normaliser.normalise(tensors["pose_raw"]), torch.zeros(()))
     del tensors["pose_raw"]
+    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model = RecGen(cfg)
     optimisers = {
         "vae": torch.optim.AdamW(model.vae.parameters(), lr=1e-3),
@@ -132,14 +135,21 @@ def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: 
     state_path = out / "state.pt"
     step, losses = 0, []
     if state_path.is_file():
-        state = torch.load(state_path)
+        state = torch.load(state_path, map_location="cpu")
         model.load_state_dict(state["model"])
         for name, opt in optimisers.items():
             if f"{name}_opt" in state:
                 opt.load_state_dict(state[f"{name}_opt"])
         step, losses = state["step"], state["losses"]
         log(f"resuming {out} at step {step}")
-    generator = torch.Generator().manual_seed(seed + step)
+    model.to(device)
+    for opt in optimisers.values():  # (optimiser state loaded on the CPU follows its parameters)
+        for st in opt.state.values():
+            for k, v in st.items():
+                if torch.is_tensor(v) and k != "step":
+                    st[k] = v.to(device)
+    generator = torch.Generator().manual_seed(seed + step)  # batch order, on the CPU
+    noise = torch.Generator(device=device).manual_seed(seed + step)  # the losses' draws
     batches = _batches(tensors, min(batch, n_samples), generator)
     phases = [("vae", vae_steps), ("flow", vae_steps + flow_steps), ("appearance", vae_steps + flow_steps + appearance_steps)]
     total = phases[-1][1]
@@ -159,23 +169,23 @@ def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: 
     model.train()
     while step < total:
         phase = next(name for name, end in phases if step < end)
-        b = next(batches)
+        b = {k: v.to(device) for k, v in next(batches).items()}
         if phase == "vae":
             loss = model.vae.loss(b["occupancy"])
         elif phase == "flow":
             if "latent" not in tensors:  # the VAE is frozen from here: encode the data once
                 model.vae.eval()
                 with torch.no_grad():
-                    means = torch.cat([model.vae.encode(tensors["occupancy"][i:i + 64])[0]
+                    means = torch.cat([model.vae.encode(tensors["occupancy"][i:i + 64].to(device))[0].cpu()
                                        for i in range(0, n_samples, 64)])
                 if step == vae_steps:  # (a resumed run keeps the scale it was trained with)
                     model.latent_scale.fill_(float(means.std().clamp_min(1e-3)))
                 tensors["latent"] = means
                 batches = _batches(tensors, min(batch, n_samples), generator)
-                b = next(batches)
-            loss, _ = model.flow_loss(b, generator)
+                b = {k: v.to(device) for k, v in next(batches).items()}
+            loss, _ = model.flow_loss(b, noise)
         else:
-            loss = model.appearance_loss(b, generator)
+            loss = model.appearance_loss(b, noise)
         opt = optimisers[phase]
         opt.zero_grad()
         loss.backward()
