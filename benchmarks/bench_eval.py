@@ -4,7 +4,8 @@
         [--reconstructor geometric|recgen] [--no-refine]
 
 Generates each set (`real2sim synth scenes/<set>.yaml --scenes N --seed 0`, reused when present),
-evaluates the reconstructor (default geometric; with the naive and oracle baselines) and prints
+evaluates the reconstructor (default geometric, with the naive and oracle baselines; another
+reconstructor with the oracle only) and prints
 one table per set (DIR/<set>/eval[_recgen[_raw]]/table.md). Builds are cached there, so a rerun
 only scores. `--no-refine`: RecGen's poses as sampled (`--recon.refine False`).
 """
@@ -44,7 +45,9 @@ def main() -> None:
     parser.add_argument("--no-refine", action="store_true")
     args = parser.parse_args()
     run = "eval" if args.reconstructor == "geometric" else f"eval_{args.reconstructor}" + ("_raw" if args.no_refine else "")
-    extra = ["--reconstructor", args.reconstructor, "--baselines", "naive", "oracle"]
+    # (the naive baseline is the same for every reconstructor: built with the geometric run only)
+    baselines = ["naive", "oracle"] if args.reconstructor == "geometric" else ["oracle"]
+    extra = ["--reconstructor", args.reconstructor, "--baselines", *baselines]
     if args.no_refine:
         extra += ["--recon.refine", "False"]
     for name in args.sets:

@@ -58,9 +58,28 @@ def _obs_digest(observations: list[Observation]) -> str:
     return digest(*parts)
 
 
+_WEIGHT_DIGESTS: dict[tuple, str] = {}
+
+
+def _weights_digest(config: BuildConfig) -> str:
+    """Digest of the learned reconstructor's weights (a retrained checkpoint at the same path is a
+    different reconstructor); '' for reconstructors without weights."""
+    if config.reconstructor != "recgen":
+        return ""
+    from real2sim.recgen.backend import WEIGHTS
+
+    path = Path(config.recon.checkpoint or WEIGHTS)
+    files = [f for f in (path, path.with_name("config.json")) if f.is_file()]
+    key = tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files)
+    if key not in _WEIGHT_DIGESTS:
+        _WEIGHT_DIGESTS[key] = digest(*[f.read_bytes() for f in files])
+    return _WEIGHT_DIGESTS[key]
+
+
 def object_cache_key(observations: list[Observation], config: BuildConfig) -> str:
-    """Cache key of an object's reconstruction + texture: its observations and the configs used."""
-    return digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor,
+    """Cache key of an object's reconstruction + texture: its observations, the configs used and
+    the reconstructor's weights."""
+    return digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor, _weights_digest(config),
                   dataclasses.asdict(config.recon), dataclasses.asdict(config.assets))
 
 

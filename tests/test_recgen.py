@@ -252,3 +252,22 @@ def test_train_cli_writes_a_resumable_run(tmp_path):
     model, _ = load_checkpoint(run / "checkpoint.safetensors")
     assert int(model.appearance_steps) == 3
     assert main(["train", "--data", str(tmp_path / "nothing"), "--out", str(run)]) == 2
+
+
+def test_build_cache_key_follows_the_checkpoint_contents(tmp_path):
+    """Retraining into the same run directory must not reuse reconstructions of the old weights."""
+    import os
+
+    from real2sim.config import BuildConfig, ReconConfig
+    from real2sim.pipeline import object_cache_key
+    from real2sim.recgen.train import save_checkpoint
+
+    ckpt = tmp_path / "run" / "checkpoint.safetensors"
+    model, norm = RecGen(TINY), PoseNormaliser(torch.zeros(10), torch.ones(10))
+    save_checkpoint(ckpt, model, norm)
+    config = BuildConfig(capture=tmp_path, reconstructor="recgen", recon=ReconConfig(checkpoint=ckpt))
+    first = object_cache_key([], config)
+    model.latent_scale.fill_(2.0)
+    save_checkpoint(ckpt, model, norm)
+    os.utime(ckpt, ns=(1, 1))  # whatever the clock says
+    assert object_cache_key([], config) != first
