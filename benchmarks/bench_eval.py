@@ -7,7 +7,7 @@ Generates each set (`real2sim synth scenes/<set>.yaml --scenes N --seed 0`, reus
 evaluates the reconstructor (default geometric, with the naive and oracle baselines; another
 reconstructor with the oracle only) and prints
 one table per set (DIR/<set>/eval[_recgen[_raw]]/table.md). Builds are cached there, so a rerun
-only scores. `--no-refine`: RecGen's poses as sampled (`--recon.refine False`).
+only scores. `--no-refine`: RecGen's poses as sampled (`--recon.no-refine`).
 """
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def main() -> None:
     baselines = ["naive", "oracle"] if args.reconstructor == "geometric" else ["oracle"]
     extra = ["--reconstructor", args.reconstructor, "--baselines", *baselines]
     if args.no_refine:
-        extra += ["--recon.refine", "False"]
+        extra += ["--recon.no-refine"]
     for name in args.sets:
         data = ensure_set(name, args.out, args.scenes)
         t = time.perf_counter()

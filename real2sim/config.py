@@ -52,8 +52,10 @@ class ReconConfig:
     refine: bool = True
     """--reconstructor recgen: register each sample's pose to the observations (cube-rotation
     starts + ICP + scale search) before choosing; off = the model's poses as sampled."""
-    appearance: bool = True
-    """--reconstructor recgen: stage-2 colours for unseen surface (when the checkpoint has stage 2)."""
+    appearance: bool = False
+    """--reconstructor recgen: stage-2 colours for surface no view sees (when the checkpoint has
+    stage 2). Off by default: the shipped stage 2 is further from the truth on held-out data than
+    copying the nearest seen colour (README, RecGen)."""
     appearance_steps: int = 25
     """--reconstructor recgen: Euler steps of the stage-2 sampler."""
 

@@ -182,7 +182,8 @@ def test_recgen_backend_runs_through_the_build(tmp_path):
     capture = make_capture(tmp_path)
     out = tmp_path / "out"
     assert main(["build", str(capture), "--out", str(out), "--reconstructor", "recgen", "--recon.checkpoint", str(ckpt),
-                 "--recon.samples", "2", "--recon.steps", "2", "--no-cache", "--no-preview-image"]) == 0
+                 "--recon.samples", "2", "--recon.steps", "2", "--recon.appearance", "--recon.appearance-steps",
+                 "2", "--no-cache", "--no-preview-image"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     assert len(manifest["objects"]) == 2
     for obj in manifest["objects"]:

@@ -95,12 +95,21 @@ def _prepare(data: list[Path], cfg, seed: int, log) -> dict[str, torch.Tensor]:
     return {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
 
 
-def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: int = 4000, batch: int = 32,
-          lr: float = 3e-4, seed: int = 0, appearance_steps: int = 0, dinov2: Path | None = None,
-          device: str | None = None, log=print) -> dict:
-    """Train (or resume) a RecGen run; returns the final summary.
+def train(*args, **kwargs) -> dict:
+    """Train (or resume) a RecGen run (see `_train`); returns the final summary."""
+    # Denormals flushed to zero: tiny activations late in training are otherwise ~100x slower on
+    # the CPU. The flag is process-wide (numpy and scipy too), so it is restored afterwards.
+    torch.set_flush_denormal(True)
+    try:
+        return _train(*args, **kwargs)
+    finally:
+        torch.set_flush_denormal(False)
 
-    Phases: `vae_steps` structure VAE, `flow_steps` stage-1 flow, `appearance_steps` stage-2 flow.
+
+def _train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: int = 4000, batch: int = 32,
+           lr: float = 3e-4, seed: int = 0, appearance_steps: int = 0, dinov2: Path | None = None,
+           device: str | None = None, log=print) -> dict:
+    """Phases: `vae_steps` structure VAE, `flow_steps` stage-1 flow, `appearance_steps` stage-2 flow.
     `data`: one dataset directory or several (their samples are pooled). `dinov2`: a local
     DINOv2 checkpoint to use as the frozen image encoder instead of the CNN. `device`: default
     cuda when available, else cpu (the dataset stays in host memory; batches move).
@@ -112,7 +121,6 @@ def train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps: 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
-    torch.set_flush_denormal(True)  # tiny activations late in training are otherwise ~100x slower on CPU
     t0 = time.perf_counter()
     dataset_path = out / "dataset.pt"
     if dataset_path.is_file():
