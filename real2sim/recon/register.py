@@ -15,10 +15,9 @@ import itertools
 
 import numpy as np
 import trimesh
-from scipy.spatial import cKDTree
 
 from real2sim.geometry.sim3 import Sim3
-from real2sim.recon.select import FreeSpace
+from real2sim.recon.select import FreeSpace, trimmed_distance
 
 SCALES = (0.8, 0.9, 1.1, 1.25)
 """Scale factors tried around the best rigid result."""
@@ -60,9 +59,7 @@ class Scorer:
         self.size = max(float(np.linalg.norm(np.ptp(points_world, axis=0))), 0.01)
 
     def __call__(self, surface_world: np.ndarray) -> tuple[float, float, float]:
-        d, _ = cKDTree(surface_world).query(self.points)
-        d = np.sort(d)
-        alignment = float(d[: max(1, int(np.ceil(len(d) * (1 - self.trim))))].mean())
+        alignment = trimmed_distance(self.points, surface_world, self.trim)
         bad = (self.free_space.margin(surface_world) > 0) | (surface_world[:, 2] < -self.support_tolerance)
         violation = float(bad.mean())
         return alignment + self.weight * violation * self.size, alignment, violation

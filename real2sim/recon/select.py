@@ -20,11 +20,17 @@ def alignment_score(points: np.ndarray, mesh: trimesh.Trimesh, trim: float = 0.1
     Returns:
         distance [m].
     """
-    from scipy.spatial import cKDTree
-
     surface, _ = trimesh.sample.sample_surface_even(mesh, samples, seed=0) if len(mesh.faces) else (mesh.vertices, None)
     if len(surface) < 10:
         surface = mesh.vertices
+    return trimmed_distance(points, surface, trim)
+
+
+def trimmed_distance(points: np.ndarray, surface: np.ndarray, trim: float) -> float:
+    """Trimmed mean (largest `trim` fraction dropped) of distances from points (N, 3) to their
+    nearest surface sample (M, 3) [m]."""
+    from scipy.spatial import cKDTree
+
     d, _ = cKDTree(surface).query(points)
     d = np.sort(d)
     keep = max(1, int(np.ceil(len(d) * (1.0 - trim))))
