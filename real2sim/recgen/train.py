@@ -144,7 +144,13 @@ def _train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps:
     step, losses = 0, []
     if state_path.is_file():
         state = torch.load(state_path, map_location="cpu")
-        model.load_state_dict(state["model"])
+        try:
+            model.load_state_dict(state["model"])
+        except RuntimeError as exc:
+            from real2sim.errors import Real2SimError
+
+            raise Real2SimError(f"{state_path}: this run was trained with another --config or --dinov2; "
+                                "resume it with the same ones (or use a new --out)") from exc
         for name, opt in optimisers.items():
             if f"{name}_opt" in state:
                 opt.load_state_dict(state[f"{name}_opt"])
