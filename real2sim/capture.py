@@ -6,7 +6,9 @@ Every unit conversion from BOP millimetres to metres happens here and nowhere el
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import math
 import re
 from pathlib import Path
 
@@ -50,11 +52,15 @@ class ObjectInfo:
     key: str
     id: int
     name: str
+    """Display name (capture.json `name`, or obj_<id>)."""
+    safe_name: str = ""
+    """Sanitised name, unique in the capture (case-insensitively): files, MJCF, USD prims, report keys."""
     density: float | None = None
     friction: float | None = None
+    mass: float | None = None
     static: bool = False
     parent: str | None = None
-    joint: dict | None = None
+    joint: dict | str | None = None
 
 
 @dataclasses.dataclass
@@ -64,19 +70,97 @@ class Capture:
     views: list[View]
     objects: dict[str, ObjectInfo]
     skipped: dict[str, tuple[str, str]] = dataclasses.field(default_factory=dict)
-    """Objects of the capture that no view shows with valid depth: key → (name, reason)."""
+    """Objects of the capture that no view shows with valid depth: key → (safe name, reason)."""
 
     @property
     def multi_view(self) -> bool:
         return len(self.views) > 1
 
 
-def sanitize_name(name: str) -> str:
-    """A name safe for files, XML and USD prims: [A-Za-z0-9_], not starting with a digit."""
+MAX_NAME_LENGTH = 48
+RESERVED_NAMES = frozenset({"support", "world", "floor", "ground"})
+"""Names the exporters use themselves (MJCF geoms/bodies, USD prims)."""
+
+
+def sanitize_name(name: str, max_length: int = MAX_NAME_LENGTH) -> str:
+    """A name safe for files, XML and USD prims: [A-Za-z0-9_], not starting with a digit, at most
+    max_length characters (a longer one keeps its start and gets a stable 8-digit hash of the whole)."""
     clean = re.sub(r"[^A-Za-z0-9_]", "_", name.strip()) or "object"
     if clean[0].isdigit():
         clean = "_" + clean
+    if len(clean) > max_length:
+        clean = clean[: max_length - 9] + "_" + hashlib.sha1(name.encode()).hexdigest()[:8]
     return clean
+
+
+def unique_names(names: list[str]) -> list[str]:
+    """sanitize_name of each, made unique case-insensitively (case-insensitive file systems) and
+    distinct from RESERVED_NAMES by a _2, _3, ... suffix."""
+    taken = {n.lower() for n in RESERVED_NAMES}
+    out = []
+    for name in names:
+        base = sanitize_name(name)
+        candidate, i = base, 1
+        while candidate.lower() in taken:
+            i += 1
+            suffix = f"_{i}"
+            candidate = base[: MAX_NAME_LENGTH - len(suffix)] + suffix
+        taken.add(candidate.lower())
+        out.append(candidate)
+    return out
+
+
+# ---------------------------------------------------------------------------- value checks
+# Every value read from a capture's JSON files is checked here for type, finiteness and range,
+# before any work, with a message naming the file, the key and the value.
+
+
+def _number(path: Path, where: str, value: object, low: float | None = None, high: float | None = None,
+            low_open: bool = True) -> float:
+    """A finite JSON number (not a bool or a string) within (low, high] (or [low, high] with low_open=False)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CaptureError(f"{path}: {where} must be a number, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise CaptureError(f"{path}: {where} must be a finite number, got {value!r}")
+    if low is not None and (number <= low if low_open else number < low):
+        raise CaptureError(f"{path}: {where} must be {'>' if low_open else '≥'} {low:g}, got {value!r}")
+    if high is not None and number > high:
+        raise CaptureError(f"{path}: {where} must be ≤ {high:g}, got {value!r}")
+    return number
+
+
+def _numbers(path: Path, where: str, value: object, count: int) -> np.ndarray:
+    """A list of `count` finite JSON numbers."""
+    if not isinstance(value, (list, tuple)) or len(value) != count:
+        raise CaptureError(f"{path}: {where} must be a list of {count} numbers, got {_short(value)}")
+    return np.array([_number(path, f"{where}[{i}]", v) for i, v in enumerate(value)], dtype=float)
+
+
+def _short(value: object, limit: int = 60) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _image_id(path: Path, key: str) -> int:
+    """A BOP image id key ("0", "000000" and " 12" are integers; "a", "-1" and "1.5" are not)."""
+    text = str(key).strip()
+    if not text.isdigit():
+        raise CaptureError(f"{path}: image id {key!r} is not a non-negative integer")
+    return int(text)
+
+
+def by_image_id(path: Path, mapping: object) -> dict[int, object]:
+    """A BOP per-image mapping (scene_camera.json, scene_gt.json) keyed by integer image id."""
+    if not isinstance(mapping, dict):
+        raise CaptureError(f"{path}: expected {{\"<im_id>\": ...}}, got {type(mapping).__name__}")
+    out: dict[int, object] = {}
+    for key, value in mapping.items():
+        im_id = _image_id(path, key)
+        if im_id in out:
+            raise CaptureError(f"{path}: image id {im_id} appears twice (keys {key!r} and another)")
+        out[im_id] = value
+    return out
 
 
 def _read_json(path: Path) -> object:
@@ -110,40 +194,55 @@ def _find_image(folder: Path, im_id: int) -> Path:
     raise CaptureError(f"{folder / (stem + '.png')}: file not found")
 
 
-def _parse_camera(path: Path, im_id: str, entry: object) -> tuple[np.ndarray, float, np.ndarray | None]:
+def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, float, np.ndarray | None]:
+    """(K (3, 3) [px], depth_scale [mm per unit], T_world_cam (4, 4) [m] or None) of one view."""
     if not isinstance(entry, dict) or "cam_K" not in entry:
         raise CaptureError(f"{path}: view {im_id} has no intrinsics (cam_K)")
-    try:
-        K = np.asarray(entry["cam_K"], dtype=float).reshape(3, 3)
-        depth_scale = float(entry.get("depth_scale", 1.0))
-    except (TypeError, ValueError):
-        raise CaptureError(f"{path}: view {im_id}: cam_K must be 9 numbers") from None
+    K = _numbers(path, f"view {im_id}: cam_K", entry["cam_K"], 9).reshape(3, 3)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise CaptureError(f"{path}: view {im_id}: focal lengths in cam_K must be positive")
-    if depth_scale <= 0:
-        raise CaptureError(f"{path}: view {im_id}: depth_scale must be positive, got {depth_scale}")
+        raise CaptureError(f"{path}: view {im_id}: focal lengths in cam_K must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
+        raise CaptureError(f"{path}: view {im_id}: cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1], got {K.ravel().tolist()}")
+    depth_scale = _number(path, f"view {im_id}: depth_scale", entry.get("depth_scale", 1.0), low=0.0)
+    has_R, has_t = "cam_R_w2c" in entry, "cam_t_w2c" in entry
+    if has_R != has_t:
+        raise CaptureError(f"{path}: view {im_id}: cam_R_w2c and cam_t_w2c come together (only {'cam_R_w2c' if has_R else 'cam_t_w2c'} given)")
     T_world_cam = None
-    if "cam_R_w2c" in entry and "cam_t_w2c" in entry:
-        try:
-            R = np.asarray(entry["cam_R_w2c"], dtype=float).reshape(3, 3)
-            t = np.asarray(entry["cam_t_w2c"], dtype=float).reshape(3) / 1000.0
-        except (TypeError, ValueError):
-            raise CaptureError(f"{path}: view {im_id}: cam_R_w2c / cam_t_w2c must be 9 / 3 numbers") from None
+    if has_R:
+        R = _numbers(path, f"view {im_id}: cam_R_w2c", entry["cam_R_w2c"], 9).reshape(3, 3)
+        t = _numbers(path, f"view {im_id}: cam_t_w2c", entry["cam_t_w2c"], 3) / 1000.0
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
+            raise CaptureError(f"{path}: view {im_id}: cam_R_w2c is not a rotation matrix (R Rᵀ ≠ I or det ≤ 0)")
+        u, _, vt = np.linalg.svd(R)  # exactly orthonormal from here on
         T_cam_world = np.eye(4)
-        T_cam_world[:3, :3] = R
+        T_cam_world[:3, :3] = u @ vt
         T_cam_world[:3, 3] = t
         T_world_cam = np.linalg.inv(T_cam_world)
     return K, depth_scale, T_world_cam
 
 
-def _read_depth(path: Path, depth_scale: float, max_depth: float) -> np.ndarray:
+def _read_depth(path: Path, depth_scale: float, max_depth: float, depth_8bit_mm: float | None = None) -> np.ndarray:
+    """Depth [m] of a 16-bit (value × depth_scale = mm), float (same) or, when depth_8bit_mm says what a
+    unit is, 8-bit image; 0 where there is no measurement (0, saturated, non-finite, beyond max_depth)."""
     raw = _read_image(path)
     if raw.ndim != 2:
         raise CaptureError(f"{path}: depth must be a single-channel image, got shape {raw.shape}")
-    if not np.issubdtype(raw.dtype, np.integer):
-        raise CaptureError(f"{path}: depth must be an integer image (uint16), got {raw.dtype}")
-    depth = raw.astype(np.float32) * (depth_scale / 1000.0)
-    invalid = (raw == 0) | (raw >= SATURATED_DEPTH) | (depth > max_depth)
+    if raw.dtype in (np.uint8, np.bool_):
+        if depth_8bit_mm is None:
+            raise CaptureError(f"{path}: 8-bit depth image (depth must be 16-bit or float; if 8-bit is meant, "
+                               "say what one unit is with --capture-options.depth-8bit-mm MM)")
+        mm = raw.astype(np.float32) * depth_8bit_mm
+        invalid = (raw == 0) | (raw == 255)
+    elif np.issubdtype(raw.dtype, np.integer):
+        mm = raw.astype(np.float32) * depth_scale
+        invalid = (raw <= 0) | (raw >= SATURATED_DEPTH)
+    elif np.issubdtype(raw.dtype, np.floating):
+        mm = np.nan_to_num(raw.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0) * depth_scale
+        invalid = ~np.isfinite(raw) | (raw <= 0)
+    else:
+        raise CaptureError(f"{path}: depth must be a 16-bit or float image, got {raw.dtype}")
+    depth = mm / 1000.0
+    invalid |= depth > max_depth
     depth[invalid] = 0.0
     return depth
 
@@ -167,54 +266,58 @@ def _read_capture_json(root: Path) -> dict:
     return data
 
 
-def im_ids_in(cameras: dict) -> list[int]:
-    """Sorted integer image ids of a scene_camera.json mapping (ValueError if one is not an integer)."""
-    return sorted(int(k) for k in cameras)
+def read_scene_camera(root: Path) -> dict[int, dict]:
+    """scene_camera.json of a capture, keyed by integer image id (BOP ids: "000000" is image 0)."""
+    path = Path(root) / "scene_camera.json"
+    cameras = by_image_id(path, _read_json(path))
+    if not cameras:
+        raise CaptureError(f"{path}: no views")
+    return cameras  # type: ignore[return-value]
 
 
-def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = None) -> Capture:
+def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = None,
+                 depth_8bit_mm: float | None = None) -> Capture:
     """Read a capture directory (a BOP scene folder or a label-image capture).
 
     Args:
+        max_depth: depths beyond this are no measurement [m].
         im_ids: read only these views (default: all), e.g. one image of a BOP test scene.
+        depth_8bit_mm: accept 8-bit depth images, one unit being this many millimetres.
 
     Raises:
-        CaptureError: naming the file and the problem.
+        CaptureError: naming the file, the key and the value at fault.
     """
     root = Path(root)
     if not root.is_dir():
         raise CaptureError(f"{root}: capture directory not found")
     camera_path = root / "scene_camera.json"
-    cameras = _read_json(camera_path)
-    if not isinstance(cameras, dict) or not cameras:
-        raise CaptureError(f"{camera_path}: no views")
+    cameras = read_scene_camera(root)
     bop = (root / "mask_visib").is_dir()
     if not bop and not (root / "labels").is_dir():
         raise CaptureError(f"{root}: no masks (expected mask_visib/ with scene_gt.json, or labels/)")
-    scene_gt = _read_json(root / "scene_gt.json") if bop else {}
+    scene_gt = by_image_id(root / "scene_gt.json", _read_json(root / "scene_gt.json")) if bop else {}
     meta = _read_capture_json(root).get("objects", {})
 
-    try:
-        requested, im_ids = im_ids, im_ids_in(cameras)
-        if requested is not None:
-            missing = sorted(set(requested) - set(im_ids))
-            if missing:
-                raise CaptureError(f"{camera_path}: no view {missing[0]}")
-            im_ids = sorted(requested)
-    except ValueError:
-        raise CaptureError(f"{camera_path}: image ids must be integers") from None
+    available = sorted(cameras)
+    if im_ids is not None:
+        missing = sorted(set(im_ids) - set(available))
+        if missing:
+            raise CaptureError(f"{camera_path}: no view {missing[0]}")
+        available = sorted(im_ids)
     views: list[View] = []
     seen_keys: dict[str, int] = {}
-    for im_id in im_ids:
-        K, depth_scale, T_world_cam = _parse_camera(camera_path, str(im_id), cameras[str(im_id)])
+    for im_id in available:
+        K, depth_scale, T_world_cam = _parse_camera(camera_path, im_id, cameras[im_id])
         rgb_path = _find_image(root / "rgb", im_id)
         rgb = _read_image(rgb_path)
         if rgb.ndim == 2:
             rgb = np.repeat(rgb[..., None], 3, axis=2)
-        rgb = np.ascontiguousarray(rgb[..., :3]).astype(np.uint8)
+        if rgb.ndim != 3 or rgb.dtype != np.uint8:
+            raise CaptureError(f"{rgb_path}: colour must be an 8-bit RGB image, got {rgb.dtype} of shape {rgb.shape}")
+        rgb = np.ascontiguousarray(rgb[..., :3])
         shape = rgb.shape[:2]
         depth_path = _find_image(root / "depth", im_id)
-        depth = _read_depth(depth_path, depth_scale, max_depth)
+        depth = _read_depth(depth_path, depth_scale, max_depth, depth_8bit_mm)
         if depth.shape != shape:
             raise CaptureError(
                 f"{depth_path}: depth size {depth.shape[1]}x{depth.shape[0]} != rgb size {shape[1]}x{shape[0]}"
@@ -222,15 +325,15 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
         masks: dict[str, np.ndarray] = {}
         mask_files: dict[str, Path] = {}
         if bop:
-            instances = scene_gt.get(str(im_id)) if isinstance(scene_gt, dict) else None
+            instances = scene_gt.get(im_id)
             if not isinstance(instances, list):
-                raise CaptureError(f"{root / 'scene_gt.json'}: no entry for image {im_id}")
+                raise CaptureError(f"{root / 'scene_gt.json'}: no list of instances for image {im_id}")
             per_obj_count: dict[int, int] = {}
             for gt_idx, inst in enumerate(instances):
-                try:
-                    obj_id = int(inst["obj_id"])
-                except (KeyError, TypeError, ValueError):
-                    raise CaptureError(f"{root / 'scene_gt.json'}: image {im_id} instance {gt_idx} has no obj_id") from None
+                obj_id = inst.get("obj_id") if isinstance(inst, dict) else None
+                if isinstance(obj_id, bool) or not isinstance(obj_id, int) or obj_id < 0:
+                    raise CaptureError(f"{root / 'scene_gt.json'}: image {im_id} instance {gt_idx}: obj_id must be "
+                                       f"a non-negative integer, got {_short(obj_id)}")
                 n = per_obj_count.get(obj_id, 0)
                 per_obj_count[obj_id] = n + 1
                 key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
@@ -245,8 +348,10 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
                 labels = labels[..., 0]
             if labels.shape != shape:
                 raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} != rgb size {shape[1]}x{shape[0]}")
+            if not np.issubdtype(labels.dtype, np.integer):
+                raise CaptureError(f"{path}: labels must be an integer image (uint8/uint16), got {labels.dtype}")
             for value in np.unique(labels):
-                if value == 0:
+                if value <= 0:
                     continue
                 key = str(int(value))
                 masks[key] = labels == value
@@ -260,39 +365,45 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
                 raise CaptureError(
                     f"{camera_path}: {len(views)} views but view {view.im_id} has no extrinsics (cam_R_w2c, cam_t_w2c)"
                 )
-    objects: dict[str, ObjectInfo] = {}
-    for key, obj_id in sorted(seen_keys.items(), key=lambda kv: (kv[1], kv[0])):
-        info = meta.get(key, meta.get(str(obj_id), {}))
-        if not isinstance(info, dict):
-            raise CaptureError(f"{root / 'capture.json'}: objects.{key} must be an object")
-        name = str(info.get("name") or f"obj_{obj_id}")
-        if "_" in key and key not in meta:
-            name = f"{name}_{key.split('_')[1]}"
-        parent = info.get("parent")
-        objects[key] = ObjectInfo(
-            key=key,
-            id=obj_id,
-            name=name,
-            density=_positive(info, "density", root),
-            friction=_positive(info, "friction", root),
-            static=bool(info.get("static", False)),
-            parent=str(parent) if parent is not None else None,
-            joint=info.get("joint"),
-        )
+    objects = _object_infos(root / "capture.json", meta, seen_keys)
     skipped = _check_objects(root, views, objects)
     return Capture(root=root, name=root.name, views=views, objects=objects, skipped=skipped)
 
 
-def _positive(info: dict, field: str, root: Path) -> float | None:
-    if info.get(field) is None:
-        return None
-    try:
-        value = float(info[field])
-    except (TypeError, ValueError):
-        value = -1.0
-    if value <= 0:
-        raise CaptureError(f"{root / 'capture.json'}: {field} must be a positive number, got {info[field]!r}")
-    return value
+def _object_infos(path: Path, meta: dict, seen_keys: dict[str, int]) -> dict[str, ObjectInfo]:
+    """One checked ObjectInfo per object seen in the masks, from its capture.json entry."""
+    fields = []
+    for key, obj_id in sorted(seen_keys.items(), key=lambda kv: (kv[1], kv[0])):
+        info = meta.get(key, meta.get(str(obj_id), {}))
+        if not isinstance(info, dict):
+            raise CaptureError(f"{path}: objects.{key} must be an object, got {_short(info)}")
+        where = f"objects.{key}"
+        name = info.get("name")
+        if name is not None and (not isinstance(name, str) or not name.strip()):
+            raise CaptureError(f"{path}: {where}.name must be a non-empty string, got {_short(name)}")
+        name = name.strip() if name else f"obj_{obj_id}"
+        if "_" in key and key not in meta:
+            name = f"{name}_{key.split('_')[1]}"
+        static = info.get("static", False)
+        if not isinstance(static, bool):
+            raise CaptureError(f"{path}: {where}.static must be true or false, got {_short(static)}")
+        parent = info.get("parent")
+        if parent is not None and (isinstance(parent, bool) or not isinstance(parent, (str, int))):
+            raise CaptureError(f"{path}: {where}.parent must be an object id, got {_short(parent)}")
+        joint = info.get("joint")
+        if joint is not None and not isinstance(joint, (dict, str)):
+            raise CaptureError(f"{path}: {where}.joint must be an object or a string, got {_short(joint)}")
+        optional = {f: None if info.get(f) is None else _number(path, f"{where}.{f}", info[f], 0.0, high)
+                    for f, high in (("density", MAX_DENSITY), ("friction", MAX_FRICTION), ("mass", MAX_MASS))}
+        fields.append(dict(key=key, id=obj_id, name=name, static=static,
+                           parent=None if parent is None else str(parent), joint=joint, **optional))
+    safe = unique_names([f["name"] for f in fields])
+    return {f["key"]: ObjectInfo(safe_name=n, **f) for f, n in zip(fields, safe)}
+
+
+MAX_DENSITY = 1e5  # kg/m^3 (osmium is 22 590)
+MAX_FRICTION = 10.0
+MAX_MASS = 1e4  # kg
 
 
 def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]) -> dict[str, tuple[str, str]]:
@@ -302,20 +413,29 @@ def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]
     """
     if not objects:
         raise CaptureError(f"{root}: no labelled objects in any mask")
+    path = root / "capture.json"
+    for key, info in objects.items():
+        if info.parent == key:
+            raise CaptureError(f"{path}: objects.{key}.parent is the object itself")
+        if info.parent is not None and info.parent not in objects:
+            raise CaptureError(f"{path}: objects.{key}.parent {info.parent!r} is not an object of the capture")
+    for key, info in objects.items():
+        chain, node = [key], info.parent
+        while node is not None:
+            if node in chain:
+                cycle = " → ".join(chain[chain.index(node):] + [node])
+                raise CaptureError(f"{path}: objects.{key}.parent: the parents form a cycle ({cycle})")
+            chain.append(node)
+            node = objects[node].parent
     skipped = {}
     for key, info in list(objects.items()):
         files = [v.mask_files[key] for v in views if key in v.masks]
         if not any(v.masks[key].any() for v in views if key in v.masks):
-            skipped[key] = (info.name, f"{files[0]}: empty mask for object {key}")
+            skipped[key] = (info.safe_name, f"{files[0]}: empty mask for object {key}")
         elif not any((v.masks[key] & (v.depth > 0)).any() for v in views if key in v.masks):
-            skipped[key] = (info.name, f"{files[0]}: mask of object {key} has no valid depth")
+            skipped[key] = (info.safe_name, f"{files[0]}: mask of object {key} has no valid depth")
     if len(skipped) == len(objects):
         raise CaptureError(next(iter(skipped.values()))[1] + " (no object is visible with valid depth)")
-    for key, info in objects.items():
-        if info.parent is not None and info.parent not in objects:
-            raise CaptureError(
-                f"{root / 'capture.json'}: objects.{key}.parent {info.parent!r} is not an object of the capture"
-            )
     for key in skipped:
         del objects[key]
     return skipped

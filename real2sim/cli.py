@@ -5,6 +5,7 @@ Exit codes: 0 ok, 1 build failed or (--strict) unstable, 2 bad input.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 from pathlib import Path
 
@@ -66,8 +67,13 @@ def _summary(console, report: dict, strict: bool) -> int:
             table.add_row(name, f"[red]failed: {o.get('error', '')}", "-", "-", "-")
             continue
         status = "[green]stable" if o.get("stable") else "[yellow]unstable"
-        table.add_row(name, status, f"{1000 * o['drift']:.1f}", f"{o['rotation_deg']:.2f}",
-                      f"{sum(o['timings'].values()):.1f}")
+        if o.get("static"):
+            status = "[green]static"
+        elif o.get("welded_to"):
+            status += f" (welded to {o['welded_to']})"
+        drift, rotation = o.get("drift"), o.get("rotation_deg")
+        table.add_row(name, status, "-" if drift is None else f"{1000 * drift:.1f}",
+                      "-" if rotation is None else f"{rotation:.2f}", f"{sum(o.get('timings', {}).values()):.1f}")
     console.print(table)
     if report["warnings"]:
         console.print(f"[yellow]MuJoCo warnings: {report['warnings']}")
@@ -79,15 +85,37 @@ def _summary(console, report: dict, strict: bool) -> int:
     return 0
 
 
+class _Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that the build cleans up like on Ctrl-C."""
+
+
+def _raise_terminated(signum, frame):
+    raise _Terminated
+
+
 def build_main(config: BuildConfig) -> int:
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    try:
+        return _build_main(config)
+    except (KeyboardInterrupt, _Terminated) as exc:
+        print("error: build interrupted; its workers were stopped and nothing was written", file=sys.stderr)
+        return 130 if isinstance(exc, KeyboardInterrupt) else 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _build_main(config: BuildConfig) -> int:
     from rich.console import Console
 
     from real2sim.capture import load_capture
-    from real2sim.pipeline import build
+    from real2sim.pipeline import build, output_path
 
     console = Console(stderr=True)
     try:
-        config.formats()
+        config.check()
+        out = output_path(config)  # unusable --out: before any work
         if config.preview and "mjcf" not in config.formats():
             raise Real2SimError("--preview needs the MJCF output (--format mjcf or mjcf,usd)")
         if config.reconstructor == "recgen":
@@ -96,9 +124,10 @@ def build_main(config: BuildConfig) -> int:
             checkpoint = config.recon.checkpoint or WEIGHTS
             if not Path(checkpoint).is_file():
                 raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
-        capture = load_capture(config.capture, config.capture_options.max_depth)  # bad input: before any display
+        capture = load_capture(config.capture, config.capture_options.max_depth,  # bad input: before any display
+                               depth_8bit_mm=config.capture_options.depth_8bit_mm)
         with RichProgress(console) as progress:
-            report = build(config, progress, capture)
+            report = build(dataclasses.replace(config, out=out), progress, capture)
     except CaptureError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -117,6 +146,9 @@ def build_main(config: BuildConfig) -> int:
 def preview_main(config: PreviewConfig) -> int:
     from real2sim.preview import serve
 
+    if not 0 <= config.port <= 65535:
+        print(f"error: --port: must be 0-65535 (0 = any free port), got {config.port}", file=sys.stderr)
+        return 2
     try:
         serve(config.build, config.host, config.port, out=lambda msg: print(msg, file=sys.stderr, flush=True))
     except Real2SimError as exc:

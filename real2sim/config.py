@@ -13,6 +13,9 @@ import tyro
 class CaptureConfig:
     max_depth: float = 5.0
     """Depths beyond this are treated as no measurement [m]."""
+    depth_8bit_mm: float | None = None
+    """Accept 8-bit depth images, one unit being this many millimetres (default: 8-bit depth is an
+    error, since it usually means a visualisation was saved instead of the depth)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,7 +102,10 @@ class BuildConfig:
     format: str = "mjcf"
     """Comma-separated outputs: mjcf, usd (e.g. mjcf,usd)."""
     out: Path | None = None
-    """Output directory (default: out/<capture name>)."""
+    """Output directory (default: out/<capture name>). Only a previous build is replaced (atomically);
+    any other existing file or folder is an error unless --force."""
+    force: bool = False
+    """Replace an existing --out that is not a real2sim build (never the capture itself)."""
     reconstructor: Literal["geometric", "naive", "recgen"] = "geometric"
     """Reconstruction backend: geometric (CPU amodal completion), naive (convex hull of the visible points),
     recgen (the learned RecGen model, --recon.checkpoint)."""
@@ -124,6 +130,26 @@ class BuildConfig:
     recon: ReconConfig = ReconConfig()
     assets: AssetConfig = AssetConfig()
     verify: VerifyConfig = VerifyConfig()
+
+    def check(self) -> None:
+        """Every numeric option finite and in range (Real2SimError naming the flag)."""
+        from real2sim.errors import Real2SimError
+
+        self.formats()
+        positive = {"workers": self.workers, "capture-options.max-depth": self.capture_options.max_depth,
+                    "capture-options.depth-8bit-mm": self.capture_options.depth_8bit_mm,
+                    "assets.density": self.assets.density, "assets.friction": self.assets.friction,
+                    "assets.target-faces": self.assets.target_faces, "assets.texture-size": self.assets.texture_size,
+                    "assets.coacd-threshold": self.assets.coacd_threshold,
+                    "assets.coacd-max-hulls": self.assets.coacd_max_hulls,
+                    "assets.coacd-timeout": self.assets.coacd_timeout, "verify.duration": self.verify.duration,
+                    "support.thickness": self.support.thickness,
+                    "support.ransac-threshold": self.support.ransac_threshold}
+        for flag, value in positive.items():
+            if value is not None and not (value > 0 and value != float("inf")):
+                raise Real2SimError(f"--{flag}: must be a positive finite number, got {value}")
+        if not 0 <= self.preview_port <= 65535:
+            raise Real2SimError(f"--preview-port: must be 0-65535, got {self.preview_port}")
 
     def formats(self) -> tuple[str, ...]:
         names = tuple(f.strip().lower() for f in self.format.split(",") if f.strip())
@@ -196,7 +222,7 @@ class PreviewConfig:
     host: str = "127.0.0.1"
     """Interface to serve on; 0.0.0.0 exposes the scene to the network (a warning is printed)."""
     port: int = 8080
-    """Port to serve on."""
+    """Port to serve on (1-65535; 0 picks a free one and prints it). A port in use is an error."""
 
 
 @dataclasses.dataclass(frozen=True)

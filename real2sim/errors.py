@@ -27,3 +27,8 @@ class BuildError(Real2SimError):
 
 class SpecError(Real2SimError):
     """A synthetic-scene spec is missing or has a bad field (bad input: exit code 2)."""
+
+
+class OutputError(Real2SimError):
+    """The output location cannot be used: it holds files real2sim did not write, is the capture,
+    or is not writable (bad input: exit code 2; nothing is touched)."""

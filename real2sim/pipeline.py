@@ -4,12 +4,10 @@ from __future__ import annotations
 
 import concurrent.futures as futures
 import dataclasses
-import json
 import multiprocessing
 import os
 import re
 import shutil
-import tempfile
 import time
 import traceback
 from pathlib import Path
@@ -20,6 +18,9 @@ from real2sim.assets.cache import Cache, default_cache_dir, digest
 from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
 from real2sim.config import BuildConfig
 from real2sim.errors import BuildError, Real2SimError
+from real2sim.mujoco_setup import load_mujoco
+from real2sim.outdir import GENERATOR, Staging, check_output, write_json
+from real2sim.processes import init_pool_worker, kill_pool
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
@@ -128,13 +129,15 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
         timings["collision"] = time.perf_counter() - t
         t = stage("physics")
         density = info.density or config.assets.density
+        if info.mass is not None:  # a weighed object: its density follows from the reconstructed volume
+            density = info.mass / body_mesh.volume
         friction = info.friction or config.assets.friction
         mass = mass_properties(body_mesh, density, friction)
         timings["physics"] = time.perf_counter() - t
         obj = SceneObject(
             key=key,
             id=info.id,
-            name=sanitize_name(info.name),
+            name=info.safe_name,
             display_name=info.name,
             parent=info.parent,
             static=info.static,
@@ -165,17 +168,6 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
     except Exception as exc:  # isolate: one object never sinks the scene
         tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
         return ObjectResult(key, False, error=f"{type(exc).__name__}: {exc} ({tb})", timings=timings)
-
-
-def _unique_names(objects: list[SceneObject]) -> None:
-    seen: set[str] = {"support"}
-    for obj in objects:
-        name, i = obj.name, 1
-        while name in seen:
-            i += 1
-            name = f"{obj.name}_{i}"
-        obj.name = name
-        seen.add(name)
 
 
 def _rest_on_support(scene: Scene) -> None:
@@ -216,10 +208,12 @@ def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndar
         progress.finish(key, results[key])
     if remote:
         ctx = multiprocessing.get_context("fork")
-        manager = ctx.Manager()
-        queue = manager.Queue()
-        with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            pending = {pool.submit(build_object, key, *jobs[key][:2], config, cache_root, queue, jobs[key][2]): key
+        queue = ctx.Queue()  # progress events; inherited by the forked workers
+        # Workers die with the build (parent-death signal) and are killed if it is interrupted.
+        pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                                           initargs=(os.getpid(), queue))
+        try:
+            pending = {pool.submit(_build_in_worker, key, *jobs[key][:2], config, cache_root, jobs[key][2]): key
                        for key in remote}
             for key in remote:
                 progress.start(key, jobs[key][0].name)
@@ -234,8 +228,25 @@ def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndar
                         results[key] = ObjectResult(key, False, error=f"worker crashed: {exc}")
                     progress.finish(key, results[key])
             progress.drain(queue)
-        manager.shutdown()
+        except BaseException:
+            kill_pool(pool)
+            raise
+        pool.shutdown()
+        queue.close()
     return [results[k] for k in jobs]
+
+
+_worker_events = None
+
+
+def _init_worker(parent_pid: int, events) -> None:
+    global _worker_events
+    init_pool_worker(parent_pid)
+    _worker_events = events
+
+
+def _build_in_worker(key, info, observations, config, cache_root, recon_key) -> ObjectResult:
+    return build_object(key, info, observations, config, cache_root, _worker_events, recon_key)
 
 
 class _NoProgress:
@@ -250,6 +261,17 @@ class _NoProgress:
     def stage(self, text): ...
 
 
+def output_path(config: BuildConfig) -> Path:
+    """Where the build goes (default out/<capture name>), checked before any work.
+
+    Raises:
+        OutputError: it holds files real2sim did not write (without --force), is the capture or
+            contains it, or cannot be written.
+    """
+    out = Path(config.out) if config.out else Path("out") / Path(config.capture).name
+    return check_output(out, config.capture, config.force)
+
+
 def build(config: BuildConfig, progress=None, capture: Capture | None = None) -> dict:
     """Build the digital twin of config.capture into config.out (atomically).
 
@@ -258,6 +280,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
 
     Raises:
         CaptureError: bad input (nothing is written).
+        OutputError: the output location cannot be used (nothing is touched).
         BuildError: no object could be built (nothing is written).
     """
     from real2sim.export.mjcf import write_mjcf, write_object_assets
@@ -269,17 +292,18 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
 
+    out = output_path(config)
     t = time.perf_counter()
     progress.stage("reading capture")
     if capture is None:
-        capture = load_capture(config.capture, config.capture_options.max_depth)
+        capture = load_capture(config.capture, config.capture_options.max_depth,
+                               depth_8bit_mm=config.capture_options.depth_8bit_mm)
     timings["load_capture"] = time.perf_counter() - t
     t = time.perf_counter()
     progress.stage("estimating support plane")
     support = estimate_support(capture, config.support)
     timings["support"] = time.perf_counter() - t
 
-    out = Path(config.out) if config.out else Path("out") / capture.name
     cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
     t = time.perf_counter()
     results = _run_objects(capture, config, support.T_world_capture, cache_root, progress)
@@ -295,7 +319,6 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
     if not built:
         detail = "; ".join(f"{k}: {v}" for k, v in failures.items())
         raise BuildError(f"{config.capture}: no object could be built ({detail})")
-    _unique_names(built)
 
     cameras = []
     for view in capture.views:
@@ -315,9 +338,8 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
     _rest_on_support(scene)
     T_estimated = {o.name: o.T_world_body.copy() for o in built}
 
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
-    try:
+    with Staging(out) as staging:
+        tmp = staging.path
         t = time.perf_counter()
         progress.stage("writing assets")
         for obj in built:
@@ -343,6 +365,10 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         if stability is None:
             stability = check_stability(xml, config.verify)
             scene_cache.put("verify", key, stability)
+        for root in scene.roots():  # a static object is held in place: stable by construction
+            if root.static:
+                stability["objects"][root.name] = {"static": True, "stable": True, "drift": 0.0, "rotation_deg": 0.0,
+                                                   "initial_penetration": 0.0}
         for obj in scene.objects:  # a welded part moves with its root: report the root's numbers
             parent = scene.parent_of(obj)
             if parent is not None:
@@ -361,7 +387,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         if config.preview_image:
             t = time.perf_counter()
             progress.stage("rendering preview.png")
-            key = digest("preview-v1", scene_key, capture.views[0].im_id, capture.views[0].rgb)
+            key = digest("preview-v2", scene_key, capture.views[0].im_id, capture.views[0].rgb)
             png = scene_cache.get("verify", key)
             if png is not None:
                 (tmp / "preview.png").write_bytes(png)
@@ -378,21 +404,18 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         timings["total"] = time.perf_counter() - t_start
         manifest = _manifest(capture, scene, support, T_estimated, formats)
         report = _report(capture, results, failures, stability, usd_issues, timings, scene)
-        (tmp / "manifest.json").write_text(json.dumps(manifest, indent=2))
-        (tmp / "report.json").write_text(json.dumps(report, indent=2))
-        _replace_dir(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        write_json(tmp / "manifest.json", manifest)
+        write_json(tmp / "report.json", report)
+        staging.commit()
     report["out"] = str(out)
     return report
 
 
 def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str]) -> Path:
     """Write the MJCF; an object whose assets MuJoCo refuses is dropped (reported), not the scene."""
-    import mujoco
-
     from real2sim.export.mjcf import write_mjcf
+
+    mujoco = load_mujoco()
 
     for _ in range(len(scene.objects) + 1):
         xml = write_mjcf(tmp, scene)
@@ -419,25 +442,13 @@ def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str]) -> Path:
 
 def _files_digest(root: Path) -> str:
     """Digest of the MJCF and asset files written so far (what MuJoCo will load), with MuJoCo's version."""
-    import mujoco
-
+    mujoco = load_mujoco()
     parts: list = [mujoco.__version__]
     for path in sorted(p for p in root.rglob("*") if p.is_file() and p.suffix in (".xml", ".obj", ".png", ".mtl")):
         if path.name == "preview.png":
             continue
         parts += [path.relative_to(root).as_posix(), path.read_bytes()]
     return digest(*parts)
-
-
-def _replace_dir(tmp: Path, out: Path) -> None:
-    """Atomically put tmp at out (an existing out is swapped away, then removed)."""
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        os.replace(out, old)
-        os.replace(tmp, out)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        os.replace(tmp, out)
 
 
 def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, formats) -> dict:
@@ -480,6 +491,7 @@ def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, format
             "texture_seen_fraction": obj.info["texture_seen_fraction"],
         })
     return {
+        "generator": GENERATOR,
         "format_version": 1,
         "capture": str(capture.root),
         "formats": list(formats),
@@ -502,7 +514,7 @@ def _report(capture, results, failures, stability, usd_issues, timings, scene) -
             entry["error"] = failures[r.key]
         if r.key in names:
             entry.update(stability["objects"].get(names[r.key], {}))
-        per_object[names.get(r.key, capture.objects[r.key].name)] = entry
+        per_object[names.get(r.key, capture.objects[r.key].safe_name)] = entry
     for key, (name, reason) in capture.skipped.items():
         per_object[name] = {"key": key, "built": False, "error": reason, "timings": {}}
     return {

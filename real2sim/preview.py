@@ -103,8 +103,11 @@ class ScenePreview:
     """
 
     def __init__(self, build_dir: Path, host: str = "127.0.0.1", port: int = 8080, point_stride: int = 3):
-        import mujoco
         import viser
+
+        from real2sim.mujoco_setup import load_mujoco
+
+        mujoco = load_mujoco()
 
         t0 = time.perf_counter()
         self.build = BuildDir(build_dir)
@@ -115,6 +118,11 @@ class ScenePreview:
         self.data = mujoco.MjData(self.model)
         self._mujoco = mujoco
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        if port != 0 and self.server.get_port() != port:  # viser quietly moves on to the next free port
+            taken = self.server.get_port()
+            self.server.stop()
+            raise Real2SimError(f"port {port} on {host} is in use (the next free one is {taken}); choose another "
+                                "--port, or --port 0 for any free port")
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_default_lights(True, cast_shadow=True)
         self.frames: dict[str, object] = {}

@@ -11,12 +11,12 @@ import trimesh
 from real2sim.assets.physics import MassProperties
 from real2sim.assets.texture import TexturedMesh
 
-TEMPLATES = Path(__file__).resolve().parent.parent / "templates"
-
-
 def template_path(*parts: str) -> Path:
-    """A file under templates/ (installed editable, or shipped beside the package)."""
-    path = TEMPLATES.joinpath(*parts)
+    """A file of the scene templates: the package real2sim.templates (the repository's templates/
+    folder, installed into a wheel or mapped in place by an editable install)."""
+    from importlib.resources import files
+
+    path = Path(str(files("real2sim.templates").joinpath(*parts)))
     if not path.is_file():
         from real2sim.errors import ExportError
 

@@ -2,19 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 
 from real2sim.config import VerifyConfig
-
-
-def _mujoco():
-    os.environ.setdefault("MUJOCO_GL", "osmesa")
-    import mujoco
-
-    return mujoco
+from real2sim.mujoco_setup import load_mujoco as _mujoco
 
 
 def free_bodies(model) -> dict[str, int]:
@@ -155,6 +148,13 @@ def render_preview(xml_path: Path, out_png: Path, camera: str | None, reference_
     mujoco.mj_forward(model, data)
     if reference_rgb is not None:
         height, width = reference_rgb.shape[:2]
+    # The offscreen framebuffer is bounded (visual/global offwidth x offheight): a wider capture is
+    # rendered, and shown, scaled down to fit, with the camera's field of view unchanged.
+    fit = min(1.0, model.vis.global_.offwidth / width, model.vis.global_.offheight / height)
+    if fit < 1.0:
+        width, height = max(1, int(width * fit)), max(1, int(height * fit))
+        if reference_rgb is not None:
+            reference_rgb = np.asarray(Image.fromarray(reference_rgb[..., :3]).resize((width, height), Image.LANCZOS))
     with mujoco.Renderer(model, height=height, width=width) as renderer:
         if camera is not None:
             renderer.update_scene(data, camera=camera)

@@ -1,4 +1,4 @@
-"""Child-process entry point for CoACD: `python -m real2sim.assets.coacd_worker IN.npz OUT.npz PARAMS_JSON`.
+"""Child-process entry point for CoACD: `python -m real2sim.assets.coacd_worker IN.npz OUT.npz PARAMS_JSON [PARENT_PID]`.
 
 Kept separate so that a crash inside the native library cannot take the build down.
 """
@@ -11,6 +11,10 @@ import numpy as np
 
 def main() -> None:
     src, dst, params = sys.argv[1], sys.argv[2], json.loads(sys.argv[3])
+    if len(sys.argv) > 4:
+        from real2sim.processes import die_with_parent
+
+        die_with_parent(int(sys.argv[4]))
     import coacd
 
     coacd.set_log_level("error")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -50,7 +51,8 @@ def run_coacd_isolated(vertices: np.ndarray, faces: np.ndarray, params: dict, ti
     with tempfile.TemporaryDirectory(prefix="real2sim-coacd-") as tmp:
         src, dst = Path(tmp) / "in.npz", Path(tmp) / "out.npz"
         np.savez(src, vertices=vertices, faces=faces)
-        cmd = [sys.executable, "-m", "real2sim.assets.coacd_worker", str(src), str(dst), json.dumps(params)]
+        cmd = [sys.executable, "-m", "real2sim.assets.coacd_worker", str(src), str(dst), json.dumps(params),
+               str(os.getpid())]  # the child dies with this process (processes.die_with_parent)
         try:
             proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -95,24 +97,29 @@ def decompose(mesh: trimesh.Trimesh, threshold: float, max_hulls: int, timeout: 
         "mcts_nodes": 12,
         "seed": 0,
     }
-    key = digest(np.round(unit, 5), mesh.faces, json.dumps(params, sort_keys=True))
-    cached = cache.get("coacd", key)  # (unit-cube hulls, fidelity)
+    # The timeout is part of the key: a run that timed out is cached as such (a warm build never
+    # repeats it), and a longer --assets.coacd-timeout tries again.
+    key = digest("coacd-v2", np.round(unit, 5), mesh.faces, json.dumps(params, sort_keys=True), float(timeout))
+    cached = cache.get("coacd", key)  # {"parts": unit-cube hulls or None (fallback), "fidelity", "message"}
     if cached is not None:
-        parts, fidelity = cached
-        hulls = _hulls(parts, centre, scale)
+        if cached["parts"] is None:
+            return CollisionResult([mesh.convex_hull], cached["fidelity"], "convex_hull", cached["message"])
+        hulls = _hulls(cached["parts"], centre, scale)
         if hulls:
-            return CollisionResult(hulls, fidelity, "coacd-cached")
+            return CollisionResult(hulls, cached["fidelity"], "coacd-cached")
     try:
         parts = run_coacd_isolated(unit, np.asarray(mesh.faces), params, timeout)
+        hulls = _hulls(parts, centre, scale)
+        message = "" if hulls else "CoACD gave only slivers"
     except RuntimeError as exc:
-        hulls = [mesh.convex_hull]
-        return CollisionResult(hulls, collision_fidelity(mesh, hulls), "convex_hull", str(exc))
-    hulls = _hulls(parts, centre, scale)
+        parts, hulls, message = None, [], str(exc)
     if not hulls:
         hulls = [mesh.convex_hull]
-        return CollisionResult(hulls, collision_fidelity(mesh, hulls), "convex_hull", "CoACD gave only slivers")
+        fidelity = collision_fidelity(mesh, hulls)
+        cache.put("coacd", key, {"parts": None, "fidelity": fidelity, "message": message})
+        return CollisionResult(hulls, fidelity, "convex_hull", message)
     fidelity = collision_fidelity(mesh, hulls)
-    cache.put("coacd", key, (parts, fidelity))
+    cache.put("coacd", key, {"parts": parts, "fidelity": fidelity, "message": ""})
     return CollisionResult(hulls, fidelity, "coacd")
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from real2sim.capture import CaptureError, im_ids_in, load_capture, load_ground_truth
+from real2sim.capture import CaptureError, load_capture, load_ground_truth, read_scene_camera
 from real2sim.eval import metrics
 from real2sim.geometry.pointmap import masked_points
 
@@ -66,13 +66,13 @@ def list_scenes(split_dir: Path, only: tuple[str, ...] = (), limit: int | None =
 
 
 def view_sets(scene: Path, views: int, max_images: int | None) -> list[ViewSet]:
-    cams = json.loads((scene / "scene_camera.json").read_text())
-    ids = im_ids_in(cams)
+    cams = read_scene_camera(scene)
+    ids = sorted(cams)
     if max_images:
         ids = ids[:max_images]
     if views == 1:
         return [ViewSet(scene, (i,)) for i in ids]
-    if not all("cam_R_w2c" in cams[str(i)] for i in ids):
+    if not all("cam_R_w2c" in cams[i] for i in ids):
         return []
     return [ViewSet(scene, tuple(ids[k:k + 2])) for k in range(0, len(ids) - 1, 2)]
 

@@ -81,7 +81,9 @@ def write_usd(out: Path, scene: Scene) -> Path:
     support.AddScaleOp().Set(Gf.Vec3f(*map(float, half)))
     support.CreateDisplayColorAttr([(0.42, 0.39, 0.35)])
     UsdPhysics.CollisionAPI.Apply(support.GetPrim())
-    support_phys = _physics_material(stage, f"{looks}/SupportPhysics", scene.support_friction)
+    physics = "/World/PhysicsMaterials"  # apart from /World/Looks: no object name can collide with these
+    UsdGeom.Scope.Define(stage, physics)
+    support_phys = _physics_material(stage, f"{physics}/support", scene.support_friction)
     UsdShade.MaterialBindingAPI.Apply(support.GetPrim()).Bind(
         support_phys, UsdShade.Tokens.weakerThanDescendants, "physics"
     )
@@ -109,7 +111,7 @@ def write_usd(out: Path, scene: Scene) -> Path:
         st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(vis.uv_faces, dtype=np.int32).ravel()))
         UsdShade.MaterialBindingAPI.Apply(visual.GetPrim()).Bind(_visual_material(stage, obj, looks))
 
-        phys_mat = _physics_material(stage, f"{looks}/{obj.name}_physics", obj.mass.friction)
+        phys_mat = _physics_material(stage, f"{physics}/{obj.name}", obj.mass.friction)
         UsdGeom.Scope.Define(stage, f"{root}/collision")
         for i, hull in enumerate(obj.hulls):
             mesh = _mesh(stage, f"{root}/collision/hull_{i}", hull.vertices, hull.faces)
@@ -124,8 +126,9 @@ def write_usd(out: Path, scene: Scene) -> Path:
         if parent is None:
             continue
         UsdGeom.Scope.Define(stage, "/World/Joints")
-        # a welded part: a fixed joint holding it where it was reconstructed relative to its parent
-        joint = UsdPhysics.FixedJoint.Define(stage, f"/World/Joints/weld_{obj.name}_to_{parent.name}")
+        # a welded part (one parent each: the part's name keeps joint names unique): a fixed joint
+        # holding it where it was reconstructed relative to its parent
+        joint = UsdPhysics.FixedJoint.Define(stage, f"/World/Joints/weld_{obj.name}")
         joint.CreateBody0Rel().SetTargets([Sdf.Path(f"/World/Objects/{parent.name}")])
         joint.CreateBody1Rel().SetTargets([Sdf.Path(f"/World/Objects/{obj.name}")])
         T = np.linalg.inv(parent.T_world_body) @ obj.T_world_body

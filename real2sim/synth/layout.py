@@ -144,8 +144,9 @@ def _mjcf(items: list[_Item], table_half: float) -> str:
 
 def settle(items: list[_Item], table_size: float, max_time: float = 3.0) -> tuple[list[_Item], float]:
     """Simulate until at rest; returns the items still on the table and the deepest contact [m]."""
-    import mujoco
+    from real2sim.mujoco_setup import load_mujoco
 
+    mujoco = load_mujoco()
     model = mujoco.MjModel.from_xml_string(_mjcf(items, table_size / 2))
     data = mujoco.MjData(model)
     steps_at_rest = 0

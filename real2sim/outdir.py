@@ -1,0 +1,192 @@
+"""The build's output folder: only a previous build is ever replaced, the new one appears atomically,
+and nothing of a build that died is left behind."""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import math
+import os
+import re
+import secrets
+import shutil
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from real2sim.errors import OutputError
+
+GENERATOR = "real2sim"
+BUILD_ENTRIES = frozenset({"scene.xml", "scene.usda", "objects", "assets", "manifest.json", "report.json",
+                           "preview.png", "urdf"})
+"""What a build writes at its top level; a folder holding anything else is not replaced without --force."""
+PARTIAL_MARK = ".real2sim-partial"
+"""File inside a folder that is being written (removed just before it is renamed into place)."""
+_STAGING = re.compile(r"\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[0-9a-f]+")
+
+
+def is_build(path: Path) -> bool:
+    """A folder real2sim wrote: a manifest.json of ours (current, or a 0.1 one without the generator key)."""
+    try:
+        manifest = json.loads((Path(path) / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return False
+    if not isinstance(manifest, dict):
+        return False
+    return manifest.get("generator") == GENERATOR or {"format_version", "objects", "T_world_capture"} <= set(manifest)
+
+
+def check_output(out: Path, capture_root: Path, force: bool = False) -> Path:
+    """The absolute output path, if building into it loses nothing the user has; else OutputError.
+
+    Replaceable: a missing path, an empty folder, or a previous build holding only what builds write;
+    with force also any other folder or file. Never the capture or a folder that contains it.
+    """
+    out = Path(os.path.abspath(out))
+    capture = Path(capture_root).resolve()
+    target = out.resolve()
+    if target == capture or target in capture.parents:
+        raise OutputError(f"{out}: is the capture {'folder' if target == capture else 'folder’s parent'}; choose another --out")
+    if os.path.lexists(out):
+        problem = _not_replaceable(out)
+        if problem and not force:
+            raise OutputError(f"{out}: {problem}; choose another --out or pass --force")
+    _check_writable(out.parent)
+    return out
+
+
+def _not_replaceable(out: Path) -> str:
+    """Why replacing `out` could lose the user's files ('' when it cannot)."""
+    if out.is_symlink():
+        return "exists (a symbolic link) and is not a real2sim build"
+    if not out.is_dir():
+        return "exists (a file) and is not a real2sim build"
+    entries = sorted(p.name for p in out.iterdir())
+    if not entries:
+        return ""
+    if not is_build(out):
+        return "exists and is not a real2sim build"
+    foreign = [e for e in entries if e not in BUILD_ENTRIES]
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        return f"is a real2sim build with files it did not write ({shown})"
+    return ""
+
+
+def _check_writable(folder: Path) -> None:
+    """The nearest existing ancestor of folder must be a directory we can create entries in."""
+    existing = folder
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise OutputError(f"{existing}: not a directory (on the --out path)")
+    try:
+        probe = tempfile.mkdtemp(prefix=".real2sim-probe-", dir=existing)
+        os.rmdir(probe)
+    except OSError as exc:
+        raise OutputError(f"{existing}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def remove_stale(parent: Path) -> list[Path]:
+    """Remove the staging folders of builds that died (killed mid-write) in parent; returns them."""
+    removed = []
+    if not parent.is_dir():
+        return removed
+    for path in parent.iterdir():
+        match = _STAGING.fullmatch(path.name)
+        if not match or not path.is_dir() or _pid_alive(int(match["pid"])):
+            continue
+        if (path / PARTIAL_MARK).exists() or is_build(path):
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+    return removed
+
+
+class Staging:
+    """A temporary folder beside `out` that becomes `out` in one rename when complete.
+
+    The previous content of `out` stays in place until then (swapped atomically where the kernel
+    can, renameat2 RENAME_EXCHANGE); on any error the temporary folder is removed. The folder's
+    permissions follow the umask (mkdtemp alone gives 0700).
+    """
+
+    def __init__(self, out: Path):
+        self.out = Path(out)
+        self.out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(self.out.parent)
+        tag = f"{os.getpid()}-{secrets.token_hex(4)}"
+        self.path = self.out.parent / f".{self.out.name}.tmp-{tag}"
+        self.path.mkdir()
+        (self.path / PARTIAL_MARK).touch()
+        umask = os.umask(0o022)
+        os.umask(umask)
+        os.chmod(self.path, 0o777 & ~umask)
+        self._old = self.out.parent / f".{self.out.name}.old-{tag}"
+
+    def __enter__(self) -> Staging:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is not None:
+            shutil.rmtree(self.path, ignore_errors=True)
+
+    def commit(self) -> None:
+        """Put the staged folder at `out`; the previous `out` (if any) is removed afterwards."""
+        (self.path / PARTIAL_MARK).unlink()
+        if not os.path.lexists(self.out) or (self.out.is_dir() and not self.out.is_symlink() and not any(self.out.iterdir())):
+            os.replace(self.path, self.out)
+            return
+        if _exchange(self.path, self.out):
+            old = self.path
+        else:
+            os.replace(self.out, self._old)
+            os.replace(self.path, self.out)
+            old = self._old
+        if old.is_dir() and not old.is_symlink():
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            old.unlink(missing_ok=True)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Atomically swap two paths (Linux renameat2 RENAME_EXCHANGE); False where unsupported."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        renameat2 = libc.renameat2
+    except (OSError, AttributeError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    return renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+
+
+def strict_json(value):
+    """value with NaN/±inf as null and numpy scalars/arrays as Python numbers/lists (valid JSON)."""
+    if isinstance(value, dict):
+        return {str(k): strict_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [strict_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return strict_json(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def write_json(path: Path, value) -> None:
+    """Write strict JSON (no NaN / Infinity, which strict parsers reject), indented."""
+    Path(path).write_text(json.dumps(strict_json(value), indent=2, allow_nan=False))

@@ -1,0 +1,45 @@
+"""Child processes that never outlive the build that started them (Linux parent-death signal)."""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+
+PR_SET_PDEATHSIG = 1
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Have the kernel SIGKILL this process when its parent dies (SIGKILL of the build included).
+
+    Args:
+        parent_pid: the pid the parent had when it started this process; if the parent is already
+            gone (it died before this call), exit at once.
+    """
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):  # not glibc Linux: the parent's cleanup still ends its children
+        pass
+    if os.getppid() != parent_pid:
+        os._exit(1)
+
+
+def init_pool_worker(parent_pid: int) -> None:
+    """Initializer of build pool workers: die with the build; Ctrl-C is the build's to handle (it
+    ends its workers itself), so a worker does not turn it into a half-finished object."""
+    die_with_parent(parent_pid)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def kill_pool(pool) -> None:
+    """End a concurrent.futures.ProcessPoolExecutor now: its workers are killed, pending work dropped."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in processes:
+        try:
+            proc.kill()
+        except (OSError, ValueError):
+            pass
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.join(timeout=5)

@@ -1,0 +1,1 @@
+"""MJCF and USD scene templates (installed as the data package real2sim.templates; see setup.py)."""
