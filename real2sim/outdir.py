@@ -135,12 +135,13 @@ class Staging:
         os.umask(umask)
         os.chmod(self.path, 0o777 & ~umask)
         self._old = self.out.parent / f".{self.out.name}.old-{tag}"
+        self.committed = False
 
     def __enter__(self) -> Staging:
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is not None:
+        if not self.committed:  # an error, Ctrl-C, or a forgotten commit: nothing half-written stays
             shutil.rmtree(self.path, ignore_errors=True)
 
     def commit(self) -> None:
@@ -148,6 +149,7 @@ class Staging:
         (self.path / PARTIAL_MARK).unlink()
         if not os.path.lexists(self.out) or (self.out.is_dir() and not self.out.is_symlink() and not any(self.out.iterdir())):
             os.replace(self.path, self.out)
+            self.committed = True
             return
         if _exchange(self.path, self.out):
             old = self.path
@@ -155,6 +157,7 @@ class Staging:
             os.replace(self.out, self._old)
             os.replace(self.path, self.out)
             old = self._old
+        self.committed = True
         if old.is_dir() and not old.is_symlink():
             shutil.rmtree(old, ignore_errors=True)
         else:

@@ -103,8 +103,6 @@ class ScenePreview:
     """
 
     def __init__(self, build_dir: Path, host: str = "127.0.0.1", port: int = 8080, point_stride: int = 3):
-        import viser
-
         from real2sim.mujoco_setup import load_mujoco
 
         mujoco = load_mujoco()
@@ -117,12 +115,7 @@ class ScenePreview:
             raise Real2SimError(f"{self.build.scene_xml}: MuJoCo cannot load it ({str(exc).splitlines()[0]})") from None
         self.data = mujoco.MjData(self.model)
         self._mujoco = mujoco
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
-        if port != 0 and self.server.get_port() != port:  # viser quietly moves on to the next free port
-            taken = self.server.get_port()
-            self.server.stop()
-            raise Real2SimError(f"port {port} on {host} is in use (the next free one is {taken}); choose another "
-                                "--port, or --port 0 for any free port")
+        self.server = start_server(host, port)
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_default_lights(True, cast_shadow=True)
         self.frames: dict[str, object] = {}
@@ -398,6 +391,23 @@ class ScenePreview:
         self._stop.set()
         self._thread.join(timeout=2)
         self.server.stop()
+
+
+def start_server(host: str, port: int):
+    """A viser server on exactly host:port (port 0: any free port, see get_port()).
+
+    Raises:
+        Real2SimError: the port is in use (viser itself would quietly move on to the next one).
+    """
+    import viser
+
+    server = viser.ViserServer(host=host, port=port, verbose=False)
+    if port != 0 and server.get_port() != port:
+        taken = server.get_port()
+        server.stop()
+        raise Real2SimError(f"port {port} on {host} is in use (the next free one is {taken}); choose another "
+                            "--port, or --port 0 for any free port")
+    return server
 
 
 def serve(build_dir: Path, host: str = "127.0.0.1", port: int = 8080, out=print) -> None:

@@ -95,6 +95,38 @@ def test_second_build_hits_cache(example_build, tmp_path):
     assert not (tmp_path / "again" / "scene.usda").exists()  # only what --format asked for
 
 
+def test_installed_wheel_builds_the_example(example_build, tmp_path):
+    """`pip install` of a wheel (not editable) carries the templates and builds MJCF + USD."""
+    import shutil
+
+    _, cache = example_build
+    src = tmp_path / "src"  # a copy: building a wheel writes build/ and *.egg-info beside the sources
+    src.mkdir()
+    for name in ("pyproject.toml", "setup.py", "README.md"):
+        shutil.copy(REPO / name, src / name)
+    for name in ("real2sim", "templates"):
+        shutil.copytree(REPO / name, src / name, ignore=shutil.ignore_patterns("__pycache__"))
+    pip = [sys.executable, "-m", "pip", "-q", "--disable-pip-version-check"]
+    subprocess.run(pip + ["wheel", str(src), "--no-deps", "--no-build-isolation", "-w", str(tmp_path / "dist")],
+                   check=True, capture_output=True, timeout=300)
+    wheel = next((tmp_path / "dist").glob("real2sim-*.whl"))
+    site = tmp_path / "site"
+    subprocess.run(pip + ["install", "--no-deps", "--no-index", "--target", str(site), str(wheel)], check=True,
+                   capture_output=True, timeout=300)
+    env = dict(os.environ, PYTHONPATH=str(site), MUJOCO_GL="osmesa", REAL2SIM_CACHE=str(cache))
+    where = subprocess.run([sys.executable, "-c", "import real2sim; print(real2sim.__file__)"], env=env,
+                           cwd=tmp_path, capture_output=True, text=True, check=True).stdout
+    assert where.startswith(str(site)), where  # the wheel's copy, not the checkout
+    assert (site / "real2sim" / "py.typed").is_file()
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, str(site / "bin" / "real2sim"), "build", str(EXAMPLE), "--format",
+                           "mjcf,usd", "--out", str(out)], env=env, cwd=tmp_path, capture_output=True, text=True,
+                          timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert (out / "scene.xml").is_file() and (out / "scene.usda").is_file()
+    assert json.loads((out / "report.json").read_text())["stable"]
+
+
 def test_corrupt_depth_exit_2_one_line_no_output(tmp_path):
     scene = make_capture(tmp_path)
     (scene / "depth" / "000000.png").write_bytes(b"\x89PNG garbage")

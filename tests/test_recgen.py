@@ -13,6 +13,16 @@ from real2sim.recgen.pose import PoseNormaliser, decode_pose, encode_pose, matri
 TINY = RecGenConfig(name="test", resolution=8, crop=32, width=32, depth=2, heads=2)
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """These models are tiny: one thread is as fast, and torch's thread pool spinning against other
+    work on a loaded 2-core machine made the learning tests 3-6x slower (minutes instead of seconds)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def _batch(B=4, V=2, cfg=TINY, seed=0):
     g = torch.Generator().manual_seed(seed)
     S, R = cfg.crop, cfg.resolution
@@ -139,9 +149,9 @@ def test_stage2_overfits_and_uses_the_pose():
     torch.manual_seed(0)
     cfg = dataclasses.replace(TINY, cond_dropout=0.0, second_view_dropout=0.0)
     model = RecGen(cfg)
-    b = _batch(cfg=cfg)
+    b = _batch(V=1, cfg=cfg)  # one view: the pose of that view is what differs
     for key in ("rgb", "mask", "pointmap"):
-        b[key] = b[key][:1].expand_as(b[key]).clone()  # identical views: only the pose differs
+        b[key] = b[key][:1].expand_as(b[key]).clone()  # identical images: only the pose differs
     b["occupancy"] = torch.ones_like(b["occupancy"])
     b["colour"] = torch.zeros_like(b["colour"])
     b["colour"][0, 0] = b["colour"][1, 1] = b["colour"][2, 2] = 255  # red, green, blue, black

@@ -1,0 +1,63 @@
+"""A build that is killed, terminated or interrupted leaves no process of its own and no folder."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from conftest import EXAMPLE
+
+
+def session_processes(sid: int) -> list[tuple[int, str]]:
+    """(pid, state) of every process in session sid (from /proc)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = open(f"/proc/{entry}/stat").read()
+        except OSError:
+            continue
+        fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
+        state, session = fields[0], int(fields[3])
+        if session == sid:
+            out.append((int(entry), state))
+    return out
+
+
+def alive(sid: int) -> list[int]:
+    return [pid for pid, state in session_processes(sid) if state not in ("Z", "X")]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+@pytest.mark.parametrize("how, code", [("SIGKILL", -9), ("SIGTERM", 143), ("Ctrl-C", 130)])
+def test_killed_build_leaves_no_process_and_no_folder(how, code, tmp_path):
+    out = tmp_path / "twin"
+    env = dict(os.environ, MUJOCO_GL="osmesa", REAL2SIM_CACHE=str(tmp_path / "cache"))
+    proc = subprocess.Popen([sys.executable, "-m", "real2sim.cli", "build", str(EXAMPLE), "--out", str(out),
+                             "--workers", "2"], start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env=env, cwd=tmp_path)
+    try:
+        deadline = time.time() + 120
+        while len([p for p in alive(proc.pid) if p != proc.pid]) < 2:  # both pool workers at work
+            assert proc.poll() is None and time.time() < deadline, proc.stderr.read().decode()[-2000:]
+            time.sleep(0.1)
+        time.sleep(1.0)
+        if how == "Ctrl-C":  # the terminal sends SIGINT to the whole foreground process group
+            os.killpg(proc.pid, signal.SIGINT)
+        else:
+            os.kill(proc.pid, getattr(signal, how))
+        assert proc.wait(timeout=60) == code, proc.stderr.read().decode()[-2000:]
+        deadline = time.time() + 10
+        while alive(proc.pid) and time.time() < deadline:
+            time.sleep(0.1)
+        assert alive(proc.pid) == [], session_processes(proc.pid)
+        assert not out.exists() and not list(tmp_path.glob(".twin.*"))
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
