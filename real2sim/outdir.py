@@ -41,13 +41,16 @@ def check_output(out: Path, capture_root: Path, force: bool = False) -> Path:
     """The absolute output path, if building into it loses nothing the user has; else OutputError.
 
     Replaceable: a missing path, an empty folder, or a previous build holding only what builds write;
-    with force also any other folder or file. Never the capture or a folder that contains it.
+    with force also any other folder or file. Never the capture, a folder that contains it, or a
+    path inside it.
     """
     out = Path(os.path.abspath(out))
     capture = Path(capture_root).resolve()
     target = out.resolve()
     if target == capture or target in capture.parents:
         raise OutputError(f"{out}: is the capture {'folder' if target == capture else 'folder’s parent'}; choose another --out")
+    if capture in target.parents:  # the input stays as it was: nothing is added to it either
+        raise OutputError(f"{out}: is inside the capture folder {capture}; choose another --out")
     if os.path.lexists(out):
         problem = _not_replaceable(out)
         if problem and not force:

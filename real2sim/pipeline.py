@@ -268,7 +268,7 @@ def output_path(config: BuildConfig) -> Path:
         OutputError: it holds files real2sim did not write (without --force), is the capture or
             contains it, or cannot be written.
     """
-    out = Path(config.out) if config.out else Path("out") / Path(config.capture).name
+    out = Path(config.out) if config.out else Path("out") / Path(config.capture).resolve().name
     return check_output(out, config.capture, config.force)
 
 

@@ -169,6 +169,7 @@ def user_folder(tmp_path: Path) -> Path:
     ("the capture", False, "is the capture folder"),
     ("the capture", True, "is the capture folder"),
     ("above the capture", True, "is the capture folder’s parent"),
+    ("inside the capture", True, "is inside the capture folder"),
     ("cwd", False, "exists and is not a real2sim build"),
     ("under a file", False, "not a directory"),
     ("unwritable", False, "cannot write there"),
@@ -183,7 +184,8 @@ def test_out_that_would_lose_user_files_is_refused(where, force, fragment, captu
     (built / "notes.txt").write_text("mine")
     monkeypatch.chdir(folder)
     out = {"user folder": folder, "user file": tmp_path / "results.csv", "the capture": capture,
-           "above the capture": tmp_path, "cwd": Path("."), "under a file": tmp_path / "results.csv" / "out",
+           "above the capture": tmp_path,
+           "inside the capture": capture / "twin", "cwd": Path("."), "under a file": tmp_path / "results.csv" / "out",
            "unwritable": Path("/proc/real2sim-test/out"), "build with user files": built}[where]
     before = tree_digest(tmp_path)
     args = ["build", str(capture), "--out", str(out), "--cache-dir", str(tmp_path / "cache")]

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 
 from real2sim.eval.metrics import OCCLUSION_BINS, bin_name, summarise
+from real2sim.outdir import write_json
 
 PAPER_REFERENCE = {  # DESIGN §9: HB, 1 view
     "RecGen (paper, HB)": {"cd_norm": 0.032, "add_sb": 0.049, "add_sb@0.1": 0.950, "add_sb@0.05": 0.738, "dre@0.05": 0.515},
@@ -126,7 +126,7 @@ def plot_objects(results: dict, path: Path) -> None:
 
 def write_all(results: dict, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(results, indent=2))
+    write_json(out / "results.json", results)  # strict JSON: an empty bin's NaN is null
     fields = ["scene", "views", "im_ids", "key", "obj_id", "object", "method", "occlusion", "bin", "failed",
               "add_sb", "cd_norm", "dre", "diameter_gt", "diameter_pred", "adds_gt_to_pred", "error"]
     with open(out / "results.csv", "w", newline="") as f:
