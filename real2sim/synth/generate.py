@@ -13,8 +13,7 @@ import colorsys
 import dataclasses
 import json
 import multiprocessing
-import shutil
-import tempfile
+import os
 import time
 from concurrent import futures
 from pathlib import Path
@@ -24,6 +23,8 @@ import trimesh
 
 from real2sim.capture import write_bop_scene
 from real2sim.errors import SpecError
+from real2sim.outdir import Staging
+from real2sim.processes import init_pool_worker, kill_pool
 from real2sim.synth import library
 from real2sim.synth.layout import Instance, ModelSource, make_layout
 from real2sim.synth.render import Lighting, PosedObject, Support, look_at, render_view
@@ -165,11 +166,10 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
         raise SpecError(f"--scenes must be at least 1, got {scenes}")
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise SpecError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
     t0 = time.perf_counter()
     results = []
-    try:
+    with Staging(out) as staging:  # atomic: the dataset appears complete or not at all
+        tmp = staging.path
         ids = list(range(1, scenes + 1))
         if workers <= 1 or scenes == 1:
             for scene_id in ids:
@@ -178,12 +178,18 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
                     progress(len(results), scenes, sum(r["views"] for r in results))
         else:
             ctx = multiprocessing.get_context("fork")
-            with futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_pool_worker,
+                                               initargs=(os.getpid(),))  # workers die with this process
+            try:
                 pending = [pool.submit(_scene_job, spec, tmp, scene_id, seed) for scene_id in ids]
                 for fut in futures.as_completed(pending):
                     results.append(fut.result())
                     if progress:
                         progress(len(results), scenes, sum(r["views"] for r in results))
+            except BaseException:
+                kill_pool(pool)
+                raise
+            pool.shutdown()
         results.sort(key=lambda r: r["scene_id"])
         infos = {}
         for r in results:
@@ -199,10 +205,5 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
                    "objects": sum(r["objects"] for r in results), "seconds": elapsed,
                    "views_per_second": n_views / elapsed, "workers": workers}
         (tmp / "synth.json").write_text(json.dumps(summary, indent=2))
-        if out.exists():
-            shutil.rmtree(out)
-        tmp.rename(out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+        staging.commit()
     return summary
