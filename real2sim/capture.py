@@ -9,6 +9,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import os
 import re
 from pathlib import Path
 
@@ -119,14 +120,17 @@ def _number(path: Path, where: str, value: object, low: float | None = None, hig
             low_open: bool = True) -> float:
     """A finite JSON number (not a bool or a string) within (low, high] (or [low, high] with low_open=False)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise CaptureError(f"{path}: {where} must be a number, got {value!r}")
-    number = float(value)
+        raise CaptureError(f"{path}: {where} must be a number, got {_short(value)}")
+    try:
+        number = float(value)
+    except OverflowError:  # a JSON integer beyond float range
+        number = math.inf
     if not math.isfinite(number):
-        raise CaptureError(f"{path}: {where} must be a finite number, got {value!r}")
+        raise CaptureError(f"{path}: {where} must be a finite number, got {_short(value)}")
     if low is not None and (number <= low if low_open else number < low):
-        raise CaptureError(f"{path}: {where} must be {'>' if low_open else '≥'} {low:g}, got {value!r}")
+        raise CaptureError(f"{path}: {where} must be {'>' if low_open else '≥'} {low:g}, got {_short(value)}")
     if high is not None and number > high:
-        raise CaptureError(f"{path}: {where} must be ≤ {high:g}, got {value!r}")
+        raise CaptureError(f"{path}: {where} must be ≤ {high:g}, got {_short(value)}")
     return number
 
 
@@ -145,8 +149,8 @@ def _short(value: object, limit: int = 60) -> str:
 def _image_id(path: Path, key: str) -> int:
     """A BOP image id key ("0", "000000" and " 12" are integers; "a", "-1" and "1.5" are not)."""
     text = str(key).strip()
-    if not text.isdigit():
-        raise CaptureError(f"{path}: image id {key!r} is not a non-negative integer")
+    if not (text.isascii() and text.isdigit()) or len(text) > 18:
+        raise CaptureError(f"{path}: image id {_short(key)} is not a non-negative integer")
     return int(text)
 
 
@@ -168,11 +172,18 @@ def _read_json(path: Path) -> object:
         raise CaptureError(f"{path}: file not found")
     try:
         return json.loads(path.read_text())
+    except RecursionError:
+        raise CaptureError(f"{path}: not readable JSON (nested too deeply)") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CaptureError(f"{path}: not readable JSON ({exc})") from None
 
 
-def _read_image(path: Path) -> np.ndarray:
+COLOUR_MODES = ("RGB", "RGBA", "RGBX", "L", "LA", "P", "PA", "CMYK", "YCbCr", "1")
+
+
+def _read_image(path: Path, kind: str = "raw") -> np.ndarray:
+    """An image as an array: kind 'raw' keeps the stored values (depth, labels), 'colour' is (H, W, 3)
+    uint8 RGB (grey, alpha, palette and CMYK converted), 'mask' resolves a palette to grey levels."""
     from PIL import Image
 
     if not path.is_file():
@@ -180,7 +191,15 @@ def _read_image(path: Path) -> np.ndarray:
     try:
         with Image.open(path) as im:
             im.load()
+            if kind == "colour":
+                if im.mode not in COLOUR_MODES:
+                    raise CaptureError(f"{path}: colour must be an 8-bit image (RGB, grey, palette), got mode {im.mode}")
+                im = im.convert("RGB")
+            elif kind == "mask" and im.mode in ("P", "PA", "LA"):
+                im = im.convert("L")
             return np.array(im)
+    except CaptureError:
+        raise
     except Exception as exc:  # PIL raises many types for corrupt files
         raise CaptureError(f"{path}: unreadable image ({type(exc).__name__})") from None
 
@@ -194,6 +213,11 @@ def _find_image(folder: Path, im_id: int) -> Path:
     raise CaptureError(f"{folder / (stem + '.png')}: file not found")
 
 
+MAX_PIXELS = 1e6  # intrinsics [px]
+MIN_DEPTH_SCALE, MAX_DEPTH_SCALE = 1e-6, 1e4  # [mm per depth unit]
+MAX_DISTANCE = 1e3  # camera positions [m]
+
+
 def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, float, np.ndarray | None]:
     """(K (3, 3) [px], depth_scale [mm per unit], T_world_cam (4, 4) [m] or None) of one view."""
     if not isinstance(entry, dict) or "cam_K" not in entry:
@@ -203,7 +227,11 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
         raise CaptureError(f"{path}: view {im_id}: focal lengths in cam_K must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
         raise CaptureError(f"{path}: view {im_id}: cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1], got {K.ravel().tolist()}")
-    depth_scale = _number(path, f"view {im_id}: depth_scale", entry.get("depth_scale", 1.0), low=0.0)
+    if np.abs(K[:2]).max() > MAX_PIXELS or min(K[0, 0], K[1, 1]) < 1.0:
+        raise CaptureError(f"{path}: view {im_id}: cam_K entries must lie within 1-{MAX_PIXELS:g} px (focal lengths) "
+                           f"and ±{MAX_PIXELS:g} px, got {K[:2].ravel().tolist()}")
+    depth_scale = _number(path, f"view {im_id}: depth_scale", entry.get("depth_scale", 1.0), low=MIN_DEPTH_SCALE,
+                          high=MAX_DEPTH_SCALE, low_open=False)
     has_R, has_t = "cam_R_w2c" in entry, "cam_t_w2c" in entry
     if has_R != has_t:
         raise CaptureError(f"{path}: view {im_id}: cam_R_w2c and cam_t_w2c come together (only {'cam_R_w2c' if has_R else 'cam_t_w2c'} given)")
@@ -211,6 +239,9 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
     if has_R:
         R = _numbers(path, f"view {im_id}: cam_R_w2c", entry["cam_R_w2c"], 9).reshape(3, 3)
         t = _numbers(path, f"view {im_id}: cam_t_w2c", entry["cam_t_w2c"], 3) / 1000.0
+        if np.abs(t).max() > MAX_DISTANCE:
+            raise CaptureError(f"{path}: view {im_id}: cam_t_w2c must lie within ±{MAX_DISTANCE * 1000:g} mm, "
+                               f"got {(t * 1000).tolist()}")
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
             raise CaptureError(f"{path}: view {im_id}: cam_R_w2c is not a rotation matrix (R Rᵀ ≠ I or det ≤ 0)")
         u, _, vt = np.linalg.svd(R)  # exactly orthonormal from here on
@@ -248,7 +279,7 @@ def _read_depth(path: Path, depth_scale: float, max_depth: float, depth_8bit_mm:
 
 
 def _binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    mask = _read_image(path)
+    mask = _read_image(path, "mask")
     if mask.ndim == 3:
         mask = mask[..., 0]
     if mask.shape != shape:
@@ -258,7 +289,7 @@ def _binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
 
 def _read_capture_json(root: Path) -> dict:
     path = root / "capture.json"
-    if not path.exists():
+    if not os.path.lexists(path):  # a dangling link is reported by _read_json, not taken as absent
         return {}
     data = _read_json(path)
     if not isinstance(data, dict) or not isinstance(data.get("objects", {}), dict):
@@ -309,12 +340,7 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
     for im_id in available:
         K, depth_scale, T_world_cam = _parse_camera(camera_path, im_id, cameras[im_id])
         rgb_path = _find_image(root / "rgb", im_id)
-        rgb = _read_image(rgb_path)
-        if rgb.ndim == 2:
-            rgb = np.repeat(rgb[..., None], 3, axis=2)
-        if rgb.ndim != 3 or rgb.dtype != np.uint8:
-            raise CaptureError(f"{rgb_path}: colour must be an 8-bit RGB image, got {rgb.dtype} of shape {rgb.shape}")
-        rgb = np.ascontiguousarray(rgb[..., :3])
+        rgb = np.ascontiguousarray(_read_image(rgb_path, "colour"))
         shape = rgb.shape[:2]
         depth_path = _find_image(root / "depth", im_id)
         depth = _read_depth(depth_path, depth_scale, max_depth, depth_8bit_mm)
@@ -371,39 +397,76 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
 
 
 def _object_infos(path: Path, meta: dict, seen_keys: dict[str, int]) -> dict[str, ObjectInfo]:
-    """One checked ObjectInfo per object seen in the masks, from its capture.json entry."""
+    """One checked ObjectInfo per object seen in the masks, from its capture.json entry.
+
+    Every entry of capture.json is checked, also those of objects these views do not show.
+    """
+    entries = {}
+    for key, info in meta.items():
+        if not OBJECT_KEY.fullmatch(str(key)):
+            raise CaptureError(f"{path}: objects key {_short(key)} is not an object id (an obj_id such as \"3\", "
+                               "or \"3_1\" for its second instance)")
+        entries[key] = _object_fields(path, f"objects.{key}", info)
     fields = []
     for key, obj_id in sorted(seen_keys.items(), key=lambda kv: (kv[1], kv[0])):
-        info = meta.get(key, meta.get(str(obj_id), {}))
-        if not isinstance(info, dict):
-            raise CaptureError(f"{path}: objects.{key} must be an object, got {_short(info)}")
-        where = f"objects.{key}"
-        name = info.get("name")
-        if name is not None and (not isinstance(name, str) or not name.strip()):
-            raise CaptureError(f"{path}: {where}.name must be a non-empty string, got {_short(name)}")
-        name = name.strip() if name else f"obj_{obj_id}"
+        entry = dict(entries.get(key, entries.get(str(obj_id), {})))
+        name = entry.pop("name", None) or f"obj_{obj_id}"
         if "_" in key and key not in meta:
             name = f"{name}_{key.split('_')[1]}"
-        static = info.get("static", False)
-        if not isinstance(static, bool):
-            raise CaptureError(f"{path}: {where}.static must be true or false, got {_short(static)}")
-        parent = info.get("parent")
-        if parent is not None and (isinstance(parent, bool) or not isinstance(parent, (str, int))):
-            raise CaptureError(f"{path}: {where}.parent must be an object id, got {_short(parent)}")
-        joint = info.get("joint")
-        if joint is not None and not isinstance(joint, (dict, str)):
-            raise CaptureError(f"{path}: {where}.joint must be an object or a string, got {_short(joint)}")
-        optional = {f: None if info.get(f) is None else _number(path, f"{where}.{f}", info[f], 0.0, high)
-                    for f, high in (("density", MAX_DENSITY), ("friction", MAX_FRICTION), ("mass", MAX_MASS))}
-        fields.append(dict(key=key, id=obj_id, name=name, static=static,
-                           parent=None if parent is None else str(parent), joint=joint, **optional))
+        fields.append(dict(key=key, id=obj_id, name=name, **entry))
     safe = unique_names([f["name"] for f in fields])
     return {f["key"]: ObjectInfo(safe_name=n, **f) for f, n in zip(fields, safe)}
 
 
-MAX_DENSITY = 1e5  # kg/m^3 (osmium is 22 590)
-MAX_FRICTION = 10.0
-MAX_MASS = 1e4  # kg
+OBJECT_KEY = re.compile(r"(0|[1-9][0-9]{0,17})(_[1-9][0-9]{0,5})?")
+PHYSICAL_RANGES = {"density": (1e-2, 1e5), "friction": (1e-4, 10.0), "mass": (1e-6, 1e4)}
+"""capture.json hints: [kg/m^3] (aerogel to twice osmium), sliding friction coefficient, [kg]."""
+JOINT_TYPES = ("slide", "hinge", "fixed")
+
+
+def _object_fields(path: Path, where: str, info: object) -> dict:
+    """The checked ObjectInfo fields of one capture.json entry (name only when given)."""
+    if not isinstance(info, dict):
+        raise CaptureError(f"{path}: {where} must be an object, got {_short(info)}")
+    out: dict = {}
+    name = info.get("name")
+    if name is not None:
+        if not isinstance(name, str) or not name.strip():
+            raise CaptureError(f"{path}: {where}.name must be a non-empty string, got {_short(name)}")
+        out["name"] = name.strip()
+    static = info.get("static", False)
+    if not isinstance(static, bool):
+        raise CaptureError(f"{path}: {where}.static must be true or false, got {_short(static)}")
+    out["static"] = static
+    parent = info.get("parent")
+    if parent is not None and (isinstance(parent, bool) or not isinstance(parent, (str, int))):
+        raise CaptureError(f"{path}: {where}.parent must be an object id, got {_short(parent)}")
+    out["parent"] = None if parent is None else str(parent)
+    out["joint"] = _joint(path, f"{where}.joint", info.get("joint"))
+    for field, (low, high) in PHYSICAL_RANGES.items():
+        value = info.get(field)
+        out[field] = None if value is None else _number(path, f"{where}.{field}", value, low, high, low_open=False)
+    return out
+
+
+def _joint(path: Path, where: str, joint: object) -> dict | str | None:
+    """A joint hint: "fixed" / "auto", or {type, axis (3), pos (3) [m], range (2), value} (each optional)."""
+    if joint is None or joint in ("fixed", "auto"):
+        return joint
+    if not isinstance(joint, dict):
+        raise CaptureError(f"{path}: {where} must be \"fixed\", \"auto\" or an object, got {_short(joint)}")
+    if "type" in joint and joint["type"] not in JOINT_TYPES:
+        raise CaptureError(f"{path}: {where}.type must be one of {', '.join(JOINT_TYPES)}, got {_short(joint['type'])}")
+    for field, count in (("axis", 3), ("pos", 3), ("range", 2)):
+        if field in joint:
+            _numbers(path, f"{where}.{field}", joint[field], count)
+    if "axis" in joint and not np.linalg.norm(joint["axis"]) > 0:
+        raise CaptureError(f"{path}: {where}.axis must not be zero")
+    if "range" in joint and joint["range"][0] > joint["range"][1]:
+        raise CaptureError(f"{path}: {where}.range must be [low, high] with low ≤ high, got {joint['range']}")
+    if "value" in joint:
+        _number(path, f"{where}.value", joint["value"])
+    return joint
 
 
 def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]) -> dict[str, tuple[str, str]]:

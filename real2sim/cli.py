@@ -32,7 +32,9 @@ class RichProgress:
         self.scene_task = self.progress.add_task("scene", total=None, stage="")
         return self
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:  # the error is the one line the user gets, not a half-drawn progress display
+            self.progress.live.transient = True
         self.progress.stop()
 
     def stage(self, text: str) -> None:

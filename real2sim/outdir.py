@@ -4,6 +4,7 @@ and nothing of a build that died is left behind."""
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import json
 import math
 import os
@@ -19,8 +20,8 @@ from real2sim.errors import OutputError
 
 GENERATOR = "real2sim"
 BUILD_ENTRIES = frozenset({"scene.xml", "scene.usda", "objects", "assets", "manifest.json", "report.json",
-                           "preview.png", "urdf"})
-"""What a build writes at its top level; a folder holding anything else is not replaced without --force."""
+                           "preview.png"})
+"""What a 0.1 build (whose manifest has no file list) writes at its top level."""
 PARTIAL_MARK = ".real2sim-partial"
 """File inside a folder that is being written (removed just before it is renamed into place)."""
 _STAGING = re.compile(r"\.(?P<name>.+)\.(?:tmp|old)-(?P<pid>\d+)-[0-9a-f]+")
@@ -70,21 +71,41 @@ def _not_replaceable(out: Path) -> str:
         return ""
     if not is_build(out):
         return "exists and is not a real2sim build"
-    foreign = [e for e in entries if e not in BUILD_ENTRIES]
+    written = json.loads((out / "manifest.json").read_text()).get("files")
+    if not isinstance(written, dict):  # a 0.1 build: only its top-level names can be checked
+        foreign = [e for e in entries if e not in BUILD_ENTRIES]
+        changed: list[str] = []
+    else:
+        present = file_digests(out)
+        foreign = sorted(set(present) - set(written))
+        changed = sorted(f for f in set(present) & set(written) if present[f] != written[f])
     if foreign:
-        shown = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
-        return f"is a real2sim build with files it did not write ({shown})"
+        return f"is a real2sim build with files it did not write ({_some(foreign)})"
+    if changed:
+        return f"is a real2sim build whose files were changed since ({_some(changed)})"
     return ""
+
+
+def _some(names: list[str]) -> str:
+    return ", ".join(names[:3]) + (", ..." if len(names) > 3 else "")
+
+
+def file_digests(root: Path) -> dict[str, str]:
+    """relative path → SHA-256 of every file under root but manifest.json (which lists them)."""
+    out = {}
+    for path in sorted(Path(root).rglob("*")):
+        rel = path.relative_to(root).as_posix()
+        if rel not in ("manifest.json", PARTIAL_MARK) and (path.is_file() or path.is_symlink()):
+            out[rel] = hashlib.sha256(path.read_bytes() if path.is_file() else b"symlink").hexdigest()
+    return out
 
 
 def _check_writable(folder: Path) -> None:
     """The nearest existing ancestor of folder must be a directory we can create entries in."""
     existing = folder
-    while not existing.exists():
-        if existing.parent == existing:
-            break
+    while not os.path.lexists(existing) and existing.parent != existing:
         existing = existing.parent
-    if not existing.is_dir():
+    if not existing.is_dir():  # a file, or a link to nothing
         raise OutputError(f"{existing}: not a directory (on the --out path)")
     try:
         probe = tempfile.mkdtemp(prefix=".real2sim-probe-", dir=existing)
@@ -128,6 +149,7 @@ class Staging:
 
     def __init__(self, out: Path):
         self.out = Path(out)
+        self._made = [p for p in [self.out.parent, *self.out.parent.parents] if not os.path.lexists(p)]
         self.out.parent.mkdir(parents=True, exist_ok=True)
         remove_stale(self.out.parent)
         tag = f"{os.getpid()}-{secrets.token_hex(4)}"
@@ -146,6 +168,11 @@ class Staging:
     def __exit__(self, exc_type, exc, tb) -> None:
         if not self.committed:  # an error, Ctrl-C, or a forgotten commit: nothing half-written stays
             shutil.rmtree(self.path, ignore_errors=True)
+            for parent in self._made:  # nor the parent folders made for it (deepest first)
+                try:
+                    parent.rmdir()
+                except OSError:
+                    break
 
     def commit(self) -> None:
         """Put the staged folder at `out`; the previous `out` (if any) is removed afterwards."""

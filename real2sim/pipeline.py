@@ -19,7 +19,7 @@ from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
 from real2sim.config import BuildConfig
 from real2sim.errors import BuildError, Real2SimError
 from real2sim.mujoco_setup import load_mujoco
-from real2sim.outdir import GENERATOR, Staging, check_output, write_json
+from real2sim.outdir import GENERATOR, Staging, check_output, file_digests, write_json
 from real2sim.processes import init_pool_worker, kill_pool
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
@@ -344,7 +344,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         progress.stage("writing assets")
         for obj in built:
             write_object_assets(tmp, obj)
-        xml = _loadable_mjcf(tmp, scene, failures)
+        xml = _loadable_mjcf(tmp, scene, failures, out)
         progress.stage("resolving interpenetration")
         scene_cache = Cache(Path(cache_root) if cache_root else None)
         key = digest("offsets-v1", _files_digest(tmp), config.verify.max_penetration)
@@ -404,15 +404,16 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         timings["total"] = time.perf_counter() - t_start
         manifest = _manifest(capture, scene, support, T_estimated, formats)
         report = _report(capture, results, failures, stability, usd_issues, timings, scene)
-        write_json(tmp / "manifest.json", manifest)
         write_json(tmp / "report.json", report)
+        manifest["files"] = file_digests(tmp)  # what a rebuild may replace: these files, unchanged
+        write_json(tmp / "manifest.json", manifest)
         staging.commit()
     report["out"] = str(out)
     return report
 
 
-def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str]) -> Path:
-    """Write the MJCF; an object whose assets MuJoCo refuses is dropped (reported), not the scene."""
+def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path) -> Path:
+    """Write the MJCF; an object whose assets or body MuJoCo refuses is dropped (reported), not the scene."""
     from real2sim.export.mjcf import write_mjcf
 
     mujoco = load_mujoco()
@@ -424,20 +425,22 @@ def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str]) -> Path:
             return xml
         except ValueError as exc:
             message = str(exc).splitlines()[0]
+            element = re.search(r"Element name '([^']*)'", str(exc))  # a body (e.g. its inertia)
             culprits = [o for o in scene.objects
-                        if re.search(rf"(?<![A-Za-z0-9_]){re.escape(o.name)}_(collision_\d+|visual)\b", str(exc))]
+                        if re.search(rf"(?<![A-Za-z0-9_]){re.escape(o.name)}_(collision_\d+|visual)\b", str(exc))
+                        or (element is not None and element[1] == o.name)]
             if not culprits:
-                raise BuildError(f"{xml}: MuJoCo cannot load the scene ({message})") from None
+                raise BuildError(f"{out / 'scene.xml'}: MuJoCo cannot load the scene ({message})") from None
             for obj in culprits:
                 for part in scene.subtree(obj):
                     if part in scene.objects:
-                        failures[part.key] = f"MuJoCo rejected its assets: {message}"
+                        failures[part.key] = f"MuJoCo rejected it: {message}"
                         scene.objects.remove(part)
                         shutil.rmtree(tmp / "assets" / part.name, ignore_errors=True)
                         (tmp / "objects" / f"{part.name}.xml").unlink(missing_ok=True)
             if not scene.objects:
-                raise BuildError(f"{xml}: MuJoCo rejected every object ({message})") from None
-    raise BuildError(f"{tmp}: no loadable MJCF")
+                raise BuildError(f"{out / 'scene.xml'}: MuJoCo rejected every object ({message})") from None
+    raise BuildError(f"{out / 'scene.xml'}: no loadable MJCF")
 
 
 def _files_digest(root: Path) -> str:

@@ -23,8 +23,8 @@ def tree_digest(root: Path) -> str:
     """Digest of every path, mode and content under root."""
     h = hashlib.sha256()
     for path in sorted(root.rglob("*")):
-        h.update(str(path.relative_to(root)).encode() + oct(path.stat().st_mode).encode())
-        if path.is_file():
+        h.update(str(path.relative_to(root)).encode() + oct(path.lstat().st_mode).encode())
+        if path.is_file() and not path.is_symlink():
             h.update(path.read_bytes())
     return h.hexdigest()
 
@@ -55,6 +55,11 @@ def raw_camera(text_of_K: str):
     return lambda c: (c / "scene_camera.json").write_text('{"0": {"cam_K": ' + text_of_K + ', "depth_scale": 0.1}}')
 
 
+def raw_camera_scale(text: str):
+    return lambda c: (c / "scene_camera.json").write_text(
+        '{"0": {"cam_K": [300, 0, 160, 0, 300, 120, 0, 0, 1], "depth_scale": ' + text + '}}')
+
+
 def eight_bit_depth(c):
     raw = np.array(Image.open(c / "depth" / "000000.png"))
     Image.fromarray((raw // 40).clip(0, 255).astype(np.uint8)).save(c / "depth" / "000000.png")
@@ -71,7 +76,7 @@ BAD_CAPTURES = {
     "cam_K last row": (camera(lambda v: v["cam_K"].__setitem__(8, 0)), "cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1]"),
     "depth_scale NaN": (camera(lambda v: v.update(depth_scale=float("nan"))), "view 0: depth_scale must be a finite number, got nan"),
     "depth_scale abc": (camera(lambda v: v.update(depth_scale="abc")), "view 0: depth_scale must be a number, got 'abc'"),
-    "depth_scale 0": (camera(lambda v: v.update(depth_scale=0)), "view 0: depth_scale must be > 0, got 0"),
+    "depth_scale 0": (camera(lambda v: v.update(depth_scale=0)), "view 0: depth_scale must be ≥ 1e-06, got 0"),
     "depth_scale bool": (camera(lambda v: v.update(depth_scale=True)), "depth_scale must be a number, got True"),
     # extrinsics
     "R not a rotation": (camera(lambda v: v.update(cam_R_w2c=ROTATION_2X, cam_t_w2c=[0, 0, 0])), "cam_R_w2c is not a rotation matrix"),
@@ -85,13 +90,13 @@ BAD_CAPTURES = {
     "density nan string": (obj("1", density="nan"), "capture.json: objects.1.density must be a number, got 'nan'"),
     "density NaN": (obj("1", density=float("nan")), "objects.1.density must be a finite number, got nan"),
     "density true": (obj("1", density=True), "objects.1.density must be a number, got True"),
-    "density negative": (obj("1", density=-5), "objects.1.density must be > 0, got -5"),
+    "density negative": (obj("1", density=-5), "objects.1.density must be ≥ 0.01, got -5"),
     "friction nan string": (obj("2", friction="nan"), "objects.2.friction must be a number, got 'nan'"),
     "friction huge": (obj("2", friction=1e6), "objects.2.friction must be ≤ 10"),
-    "mass zero": (obj("3", mass=0), "objects.3.mass must be > 0, got 0"),
+    "mass zero": (obj("3", mass=0), "objects.3.mass must be ≥ 1e-06, got 0"),
     "static string": (obj("1", static="false"), "objects.1.static must be true or false, got 'false'"),
     "name not a string": (obj("1", name=42), "objects.1.name must be a non-empty string, got 42"),
-    "joint number": (obj("2", parent="1", joint=5), "objects.2.joint must be an object or a string, got 5"),
+    "joint number": (obj("2", parent="1", joint=5), "objects.2.joint must be \"fixed\", \"auto\" or an object, got 5"),
     # part hierarchy
     "parent itself": (obj("1", parent="1"), "objects.1.parent is the object itself"),
     "parent cycle": (lambda c: (obj("1", parent="2")(c), obj("2", parent="1")(c)), "the parents form a cycle (1 → 2 → 1)"),
@@ -99,6 +104,21 @@ BAD_CAPTURES = {
     "parent bool": (obj("1", parent=True), "objects.1.parent must be an object id, got True"),
     # images
     "8-bit depth": (eight_bit_depth, "depth/000000.png: 8-bit depth image"),
+    # found by a hostile-input pass: overflow, far-away cameras, tiny masses, unused entries, joints
+    "depth_scale 1e400 integer": (raw_camera_scale("1" + "0" * 400), "depth_scale must be a finite number"),
+    "cam_K 1e308": (camera(lambda v: v["cam_K"].__setitem__(1, 1e308)), "cam_K entries must lie within"),
+    "fx tiny": (camera(lambda v: v["cam_K"].__setitem__(0, 1e-300)), "cam_K entries must lie within"),
+    "camera 1e308 m away": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1], cam_t_w2c=[1e308, 0, 0])), "cam_t_w2c must lie within"),
+    "superscript id": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update({"²": d["0"]})), "image id '²' is not a non-negative integer"),
+    "nested JSON": (lambda c: (c / "scene_camera.json").write_text("[" * 100000 + "]" * 100000), "not readable JSON (nested too deeply)"),
+    "mass 1e-300": (obj("1", mass=1e-300), "objects.1.mass must be ≥ 1e-06"),
+    "unused entry": (obj("99", density=-5), "objects.99.density must be ≥ 0.01"),
+    "unused garbage": (lambda c: edit_json(c / "capture.json", lambda d: d["objects"].update({"99": "garbage"})), "objects.99 must be an object, got 'garbage'"),
+    "key not an id": (obj("01", density=2), "objects key '01' is not an object id"),
+    "joint type": (obj("2", parent="1", joint={"type": "teleport"}), "objects.2.joint.type must be one of slide, hinge, fixed"),
+    "joint axis": (obj("2", parent="1", joint={"type": "hinge", "axis": "zz"}), "objects.2.joint.axis must be a list of 3 numbers"),
+    "dangling capture.json": (lambda c: ((c / "capture.json").unlink(), (c / "capture.json").symlink_to(c / "gone.json")), "capture.json: file not found"),
+    "RGB 16-bit": (lambda c: Image.fromarray(np.zeros((240, 320), np.uint16)).save(c / "rgb" / "000000.png"), "rgb/000000.png: colour must be an 8-bit image"),
     "objects not a dict": (lambda c: (c / "capture.json").write_text('{"objects": [1, 2]}'), "capture.json: expected"),
 }
 
@@ -338,3 +358,47 @@ def test_preview_port_out_of_range_busy_or_any(tmp_path, capsys):
         assert server.get_port() > 0
     finally:
         server.stop()
+
+
+def test_rebuild_refuses_a_build_with_added_or_changed_files(capture, tmp_path, capsys):
+    out = tmp_path / "twin"
+    assert build_quick(capture, out) == 0
+    extra = out / "assets" / "my_texture.png"
+    extra.write_bytes(b"mine")
+    assert build_quick(capture, out) == 2
+    assert "files it did not write (assets/my_texture.png)" in capsys.readouterr().err
+    extra.unlink()
+    scene = out / "scene.xml"
+    scene.write_text(scene.read_text().replace("<mujoco", "<mujoco ", 1))  # a hand edit
+    assert build_quick(capture, out) == 2
+    assert "files were changed since (scene.xml)" in capsys.readouterr().err
+    assert build_quick(capture, out, "--force") == 0
+
+
+def test_out_under_a_dangling_link_is_refused_before_work(capture, tmp_path, capsys):
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    assert main(["build", str(capture), "--out", str(tmp_path / "dangling" / "x")]) == 2
+    assert "dangling: not a directory" in capsys.readouterr().err
+
+
+def test_staging_removes_the_parents_it_made(tmp_path):
+    from real2sim.outdir import Staging
+
+    with Staging(tmp_path / "a" / "b" / "twin"):
+        assert (tmp_path / "a" / "b").is_dir()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_grey_alpha_colour_and_palette_masks_are_read_by_their_meaning(capture):
+    from real2sim.capture import load_capture
+
+    rgb = Image.open(capture / "rgb" / "000000.png").convert("LA")
+    rgb.save(capture / "rgb" / "000000.png")
+    path = capture / "mask_visib" / "000000_000000.png"
+    mask = np.array(Image.open(path)) > 0
+    palette = Image.fromarray((~mask).astype(np.uint8), mode="P")  # index 0 = the object, drawn white
+    palette.putpalette([255, 255, 255, 0, 0, 0])
+    palette.save(path)
+    cap = load_capture(capture)
+    assert cap.views[0].rgb.shape == (240, 320, 3) and cap.views[0].rgb.dtype == np.uint8
+    np.testing.assert_array_equal(cap.views[0].masks["1"], mask)
