@@ -41,8 +41,8 @@ def is_build(path: Path) -> bool:
 def check_output(out: Path, capture_root: Path, force: bool = False) -> Path:
     """The absolute output path, if building into it loses nothing the user has; else OutputError.
 
-    Replaceable: a missing path, an empty folder, or a previous build holding only what builds write;
-    with force also any other folder or file. Never the capture, a folder that contains it, or a
+    Replaceable: a missing path, an empty folder, or a previous build exactly as it was written (the
+    files its manifest lists, unchanged); with force also any other folder or file. Never the capture, a folder that contains it, or a
     path inside it.
     """
     out = Path(os.path.abspath(out))
