@@ -187,6 +187,10 @@ def _read_image(path: Path, kind: str = "raw") -> np.ndarray:
     from PIL import Image
 
     if not path.is_file():
+        if path.is_dir():
+            raise CaptureError(f"{path}: is a folder, not an image")
+        if os.path.lexists(path):
+            raise CaptureError(f"{path}: a link to nothing (or a loop of links), not an image")
         raise CaptureError(f"{path}: file not found")
     try:
         with Image.open(path) as im:
@@ -205,12 +209,14 @@ def _read_image(path: Path, kind: str = "raw") -> np.ndarray:
 
 
 def _find_image(folder: Path, im_id: int) -> Path:
+    """folder/<im_id:06d>.<png|jpg|...>: exactly one of them."""
     stem = f"{im_id:06d}"
-    for suffix in IMAGE_SUFFIXES:
-        path = folder / f"{stem}{suffix}"
-        if path.is_file():
-            return path
-    raise CaptureError(f"{folder / (stem + '.png')}: file not found")
+    found = [folder / f"{stem}{suffix}" for suffix in IMAGE_SUFFIXES if os.path.lexists(folder / f"{stem}{suffix}")]
+    if len(found) > 1:
+        raise CaptureError(f"{found[0]}: {' and '.join(p.name for p in found)} both exist for image {im_id}; keep one")
+    if not found:
+        raise CaptureError(f"{folder / (stem + '.png')}: file not found")
+    return found[0]
 
 
 MAX_PIXELS = 1e6  # intrinsics [px]
@@ -375,7 +381,8 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
             if labels.shape != shape:
                 raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} != rgb size {shape[1]}x{shape[0]}")
             if not np.issubdtype(labels.dtype, np.integer):
-                raise CaptureError(f"{path}: labels must be an integer image (uint8/uint16), got {labels.dtype}")
+                raise CaptureError(f"{path}: labels must be an integer image (uint8/uint16; values ≤ 0 unlabelled), "
+                                   f"got {labels.dtype}")
             for value in np.unique(labels):
                 if value <= 0:
                     continue
@@ -431,8 +438,8 @@ def _object_fields(path: Path, where: str, info: object) -> dict:
     out: dict = {}
     name = info.get("name")
     if name is not None:
-        if not isinstance(name, str) or not name.strip():
-            raise CaptureError(f"{path}: {where}.name must be a non-empty string, got {_short(name)}")
+        if not isinstance(name, str) or not any(c.isprintable() and not c.isspace() for c in name):
+            raise CaptureError(f"{path}: {where}.name must be a string with a visible character, got {_short(name)}")
         out["name"] = name.strip()
     static = info.get("static", False)
     if not isinstance(static, bool):

@@ -60,6 +60,17 @@ def raw_camera_scale(text: str):
         '{"0": {"cam_K": [300, 0, 160, 0, 300, 120, 0, 0, 1], "depth_scale": ' + text + '}}')
 
 
+def nan_background_depth(c):
+    """A float depth image whose table (everything outside the masks) is NaN: no support to find."""
+    raw = np.array(Image.open(c / "depth" / "000000.png")).astype(np.float32)
+    objects = np.zeros(raw.shape, bool)
+    for mask in (c / "mask_visib").glob("*.png"):
+        objects |= np.array(Image.open(mask)) > 0
+    raw[~objects] = np.nan
+    (c / "depth" / "000000.png").unlink()
+    Image.fromarray(raw).save(c / "depth" / "000000.tif")
+
+
 def eight_bit_depth(c):
     raw = np.array(Image.open(c / "depth" / "000000.png"))
     Image.fromarray((raw // 40).clip(0, 255).astype(np.uint8)).save(c / "depth" / "000000.png")
@@ -95,7 +106,7 @@ BAD_CAPTURES = {
     "friction huge": (obj("2", friction=1e6), "objects.2.friction must be ≤ 10"),
     "mass zero": (obj("3", mass=0), "objects.3.mass must be ≥ 1e-06, got 0"),
     "static string": (obj("1", static="false"), "objects.1.static must be true or false, got 'false'"),
-    "name not a string": (obj("1", name=42), "objects.1.name must be a non-empty string, got 42"),
+    "name not a string": (obj("1", name=42), "objects.1.name must be a string with a visible character, got 42"),
     "joint number": (obj("2", parent="1", joint=5), "objects.2.joint must be \"fixed\", \"auto\" or an object, got 5"),
     # part hierarchy
     "parent itself": (obj("1", parent="1"), "objects.1.parent is the object itself"),
@@ -118,6 +129,10 @@ BAD_CAPTURES = {
     "joint type": (obj("2", parent="1", joint={"type": "teleport"}), "objects.2.joint.type must be one of slide, hinge, fixed"),
     "joint axis": (obj("2", parent="1", joint={"type": "hinge", "axis": "zz"}), "objects.2.joint.axis must be a list of 3 numbers"),
     "dangling capture.json": (lambda c: ((c / "capture.json").unlink(), (c / "capture.json").symlink_to(c / "gone.json")), "capture.json: file not found"),
+    "name zero-width space": (obj("1", name="\u200b"), "objects.1.name must be a string with a visible character"),
+    "two depth files": (lambda c: (c / "depth" / "000000.jpg").write_bytes(b"x"), "000000.png and 000000.jpg both exist for image 0"),
+    "mask is a folder": (lambda c: ((c / "mask_visib" / "000000_000001.png").unlink(), (c / "mask_visib" / "000000_000001.png").mkdir()), "000000_000001.png: is a folder, not an image"),
+    "table depth NaN": (nan_background_depth, "depth/000000.tif: too few valid unlabelled depth points"),
     "RGB 16-bit": (lambda c: Image.fromarray(np.zeros((240, 320), np.uint16)).save(c / "rgb" / "000000.png"), "rgb/000000.png: colour must be an 8-bit image"),
     "objects not a dict": (lambda c: (c / "capture.json").write_text('{"objects": [1, 2]}'), "capture.json: expected"),
 }

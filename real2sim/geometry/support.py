@@ -87,6 +87,12 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
     return normal, d, inliers
 
 
+def _depth_files(capture: Capture) -> str:
+    """The depth image(s) a support-plane failure is about, for its message."""
+    files = [str(v.depth_file or capture.root) for v in capture.views]
+    return files[0] + (f" (and {len(files) - 1} more views)" if len(files) > 1 else "")
+
+
 def estimate_support(capture: Capture, config: SupportConfig, seed: int = 0) -> Support:
     """RANSAC the support plane among unlabelled points near the objects and build the world frame.
 
@@ -99,7 +105,8 @@ def estimate_support(capture: Capture, config: SupportConfig, seed: int = 0) -> 
     radius = float(np.percentile(np.linalg.norm(obj_pts - centroid, axis=1), 99)) + 0.4
     near = free[np.linalg.norm(free - centroid, axis=1) < radius]
     if len(near) < 50:
-        raise CaptureError(f"{capture.root}: too few unlabelled depth points around the objects to find the support plane")
+        raise CaptureError(f"{_depth_files(capture)}: too few valid unlabelled depth points around the objects "
+                           f"({len(near)}) to find the support plane")
 
     best = None
     remaining = near
@@ -119,7 +126,7 @@ def estimate_support(capture: Capture, config: SupportConfig, seed: int = 0) -> 
             best = (normal, d, inliers, remaining[inliers])
         remaining = remaining[~inliers]
     if best is None:
-        raise CaptureError(f"{capture.root}: no support plane found below the objects (RANSAC on unlabelled depth)")
+        raise CaptureError(f"{_depth_files(capture)}: no support plane found below the objects (RANSAC on unlabelled depth)")
     normal, d, inliers, plane_pts = best
 
     first = capture.views[0]
