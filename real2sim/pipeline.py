@@ -334,6 +334,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         support_friction=config.assets.friction,
         cameras=cameras,
         T_world_capture=support.T_world_capture,
+        display_name=capture.name,
     )
     _rest_on_support(scene)
     T_estimated = {o.name: o.T_world_body.copy() for o in built}

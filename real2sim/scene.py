@@ -71,6 +71,8 @@ class Scene:
     support_friction: float
     cameras: list[CameraView]
     T_world_capture: np.ndarray
+    display_name: str = ""
+    """The capture's own name (the MJCF model name); `name` is its sanitised form."""
 
     def support_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Centre (3,) and half-size (3,) of the static support box (top face at z = 0) [m]."""

@@ -73,6 +73,41 @@ def test_mjcf_steps_without_warnings_and_is_stable(example_build):
     assert {"objects", "verify", "total"} <= set(report["timings"])
 
 
+ROBOT = """<mujoco model="arm">
+  <default>
+    <default class="visual"><geom type="capsule" contype="0" conaffinity="0" group="2"/></default>
+    <default class="collision"><geom type="capsule" group="3"/></default>
+  </default>
+  <worldbody>
+    <body name="arm_base" pos="0.5 0 0.05">
+      <geom class="visual" size="0.03" fromto="0 0 0 0 0 0.3"/>
+      <geom class="collision" size="0.03" fromto="0 0 0 0 0 0.3"/>
+    </body>
+  </worldbody>
+</mujoco>
+"""
+
+
+def test_scene_composes_with_a_menagerie_style_robot(example_build, tmp_path):
+    """A wrapper that <include>s the scene and a robot with its own visual/collision classes compiles:
+    real2sim's default classes are namespaced (r2s_visual, r2s_collision)."""
+    import shutil
+
+    import mujoco
+
+    out, _ = example_build
+    twin = tmp_path / "twin"
+    shutil.copytree(out, twin)
+    (twin / "arm.xml").write_text(ROBOT)
+    (twin / "with_arm.xml").write_text('<mujoco model="twin_with_arm">\n  <include file="scene.xml"/>\n'
+                                       '  <include file="arm.xml"/>\n</mujoco>\n')
+    model = mujoco.MjModel.from_xml_path(str(twin / "with_arm.xml"))
+    assert model.body("arm_base").id > 0 and model.body("cracker_box").id > 0
+    assert model.geom("cracker_box_visual").group[0] == 2 and model.geom("cracker_box_collision_0").group[0] == 3
+    assert model.geom("cracker_box_visual").contype[0] == 0
+    assert 'model="000001"' in (out / "scene.xml").read_text()  # the capture's name, not "_000001"
+
+
 def test_usd_passes_validators_with_rigid_bodies(example_build):
     from pxr import Usd, UsdGeom, UsdPhysics
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import string
 from pathlib import Path
+from xml.sax.saxutils import escape as xml_escape
 
 import numpy as np
 from PIL import Image
@@ -58,11 +59,11 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
         f'    <material name="{n}" texture="{n}" specular="0.2" shininess="0.2"/>',
         f'    <mesh name="{n}_visual" file="{n}/{n}.obj"/>',
     ]
-    geoms = [f'{indent}  <geom name="{n}_visual" class="visual" mesh="{n}_visual" material="{n}"/>']
+    geoms = [f'{indent}  <geom name="{n}_visual" class="r2s_visual" mesh="{n}_visual" material="{n}"/>']
     for i in range(len(obj.hulls)):
         assets.append(f'    <mesh name="{n}_collision_{i}" file="{n}/{n}_collision_{i}.obj"/>')
         geoms.append(
-            f'{indent}  <geom name="{n}_collision_{i}" class="collision" mesh="{n}_collision_{i}" '
+            f'{indent}  <geom name="{n}_collision_{i}" class="r2s_collision" mesh="{n}_collision_{i}" '
             f'friction="{fr:.4g} 0.005 0.0001"/>'
         )
     joint = [] if obj.static or T_parent is not None else [f'{indent}  <freejoint name="{n}_free"/>']
@@ -94,7 +95,7 @@ def scene_xml(scene: Scene) -> str:
     includes = "".join(f'  <include file="objects/{o.name}.xml"/>\n' for o in scene.roots())
     template = string.Template(template_path("mjcf", "scene.xml").read_text())
     return template.substitute(
-        model=scene.name,
+        model=xml_escape(scene.display_name or scene.name, {'"': "&quot;"}),
         support_pos=_f(centre),
         support_size=_f(half),
         support_friction=f"{scene.support_friction:.4g}",

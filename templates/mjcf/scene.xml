@@ -10,10 +10,10 @@
   </visual>
 
   <default>
-    <default class="visual">
+    <default class="r2s_visual">
       <geom type="mesh" contype="0" conaffinity="0" group="2"/>
     </default>
-    <default class="collision">
+    <default class="r2s_collision">
       <geom type="mesh" group="3" condim="4" solref="0.004 1"/>
     </default>
   </default>
