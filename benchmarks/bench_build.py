@@ -76,7 +76,8 @@ def main() -> None:
               f"warnings {report['warnings']} usd issues {len(report['usd_validation'])}")
         for name, o in report["objects"].items():
             if o.get("built"):
-                print(f"  {name:16s} drift {1000 * o['drift']:.2f} mm  rotation {o['rotation_deg']:.2f} deg")
+                drift, rotation = (float("nan") if o.get(k) is None else o[k] for k in ("drift", "rotation_deg"))
+                print(f"  {name:16s} drift {1000 * drift:.2f} mm  rotation {rotation:.2f} deg")
         for label, out in (("geometric", tmp / "cold"), ("naive", tmp / "naive")):
             errs = centre_errors(scene, out)
             hits = sum(e < 0.15 for e in errs.values())

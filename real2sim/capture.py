@@ -136,6 +136,8 @@ def _number(path: Path, where: str, value: object, low: float | None = None, hig
 
 def _numbers(path: Path, where: str, value: object, count: int) -> np.ndarray:
     """A list of `count` finite JSON numbers."""
+    if isinstance(value, (list, tuple)) and value and all(isinstance(row, (list, tuple)) for row in value):
+        value = [v for row in value for v in row]  # a nested matrix, e.g. [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
     if not isinstance(value, (list, tuple)) or len(value) != count:
         raise CaptureError(f"{path}: {where} must be a list of {count} numbers, got {_short(value)}")
     return np.array([_number(path, f"{where}[{i}]", v) for i, v in enumerate(value)], dtype=float)
@@ -363,6 +365,8 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
             per_obj_count: dict[int, int] = {}
             for gt_idx, inst in enumerate(instances):
                 obj_id = inst.get("obj_id") if isinstance(inst, dict) else None
+                if isinstance(obj_id, float) and obj_id.is_integer():  # 5.0, as some converters write it
+                    obj_id = int(obj_id)
                 if isinstance(obj_id, bool) or not isinstance(obj_id, int) or obj_id < 0:
                     raise CaptureError(f"{root / 'scene_gt.json'}: image {im_id} instance {gt_idx}: obj_id must be "
                                        f"a non-negative integer, got {_short(obj_id)}")
@@ -378,6 +382,8 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
             labels = _read_image(path)
             if labels.ndim == 3:
                 labels = labels[..., 0]
+            if labels.dtype == np.bool_:  # a 1-bit label image: object 1
+                labels = labels.astype(np.uint8)
             if labels.shape != shape:
                 raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} != rgb size {shape[1]}x{shape[0]}")
             if not np.issubdtype(labels.dtype, np.integer):

@@ -11,7 +11,9 @@ import os
 import re
 import secrets
 import shutil
+import socket
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -131,9 +133,17 @@ def remove_stale(parent: Path) -> list[Path]:
         return removed
     for path in parent.iterdir():
         match = _STAGING.fullmatch(path.name)
-        if not match or not path.is_dir() or _pid_alive(int(match["pid"])):
+        if not match or not path.is_dir() or path.is_symlink() or _pid_alive(int(match["pid"])):
             continue
-        if (path / PARTIAL_MARK).exists() or is_build(path):
+        # A pid means something on this host only: a staging folder of another machine or container
+        # sharing the disk is left alone (its marker names its host), and an unmarked one (a swapped-out
+        # previous build) is removed only when it is a day old.
+        mark = path / PARTIAL_MARK
+        if mark.is_file():
+            stale = mark.read_text().strip() in ("", socket.gethostname())
+        else:
+            stale = is_build(path) and time.time() - path.stat().st_mtime > 86400
+        if stale:
             shutil.rmtree(path, ignore_errors=True)
             removed.append(path)
     return removed
@@ -147,15 +157,16 @@ class Staging:
     permissions follow the umask (mkdtemp alone gives 0700).
     """
 
-    def __init__(self, out: Path):
+    def __init__(self, out: Path, force: bool = False):
         self.out = Path(out)
+        self.force = force
         self._made = [p for p in [self.out.parent, *self.out.parent.parents] if not os.path.lexists(p)]
         self.out.parent.mkdir(parents=True, exist_ok=True)
         remove_stale(self.out.parent)
         tag = f"{os.getpid()}-{secrets.token_hex(4)}"
         self.path = self.out.parent / f".{self.out.name}.tmp-{tag}"
         self.path.mkdir()
-        (self.path / PARTIAL_MARK).touch()
+        (self.path / PARTIAL_MARK).write_text(socket.gethostname())  # whose build: see remove_stale
         umask = os.umask(0o022)
         os.umask(umask)
         os.chmod(self.path, 0o777 & ~umask)
@@ -175,7 +186,16 @@ class Staging:
                     break
 
     def commit(self) -> None:
-        """Put the staged folder at `out`; the previous `out` (if any) is removed afterwards."""
+        """Put the staged folder at `out`; the previous `out` (if any) is removed afterwards.
+
+        Raises:
+            OutputError: `out` changed while building into something that may not be replaced
+                (files added to it, say); it is left as it is and the new build is discarded.
+        """
+        problem = _not_replaceable(self.out) if os.path.lexists(self.out) else ""
+        if problem and not self.force:
+            raise OutputError(f"{self.out}: {problem} (it changed during the build, which was discarded); "
+                              "choose another --out or pass --force")
         (self.path / PARTIAL_MARK).unlink()
         if not os.path.lexists(self.out) or (self.out.is_dir() and not self.out.is_symlink() and not any(self.out.iterdir())):
             os.replace(self.path, self.out)
@@ -183,9 +203,13 @@ class Staging:
             return
         if _exchange(self.path, self.out):
             old = self.path
-        else:
+        else:  # two renames; the previous out is put back if the second fails or is interrupted
             os.replace(self.out, self._old)
-            os.replace(self.path, self.out)
+            try:
+                os.replace(self.path, self.out)
+            except BaseException:
+                os.replace(self._old, self.out)
+                raise
             old = self._old
         self.committed = True
         if old.is_dir() and not old.is_symlink():

@@ -268,7 +268,7 @@ def output_path(config: BuildConfig) -> Path:
         OutputError: it holds files real2sim did not write (without --force), is the capture or
             contains it, or cannot be written.
     """
-    out = Path(config.out) if config.out else Path("out") / Path(config.capture).resolve().name
+    out = Path(config.out) if config.out else Path("out") / Path(os.path.abspath(config.capture)).name
     return check_output(out, config.capture, config.force)
 
 
@@ -339,7 +339,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
     _rest_on_support(scene)
     T_estimated = {o.name: o.T_world_body.copy() for o in built}
 
-    with Staging(out) as staging:
+    with Staging(out, force=config.force) as staging:
         tmp = staging.path
         t = time.perf_counter()
         progress.stage("writing assets")

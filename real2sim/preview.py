@@ -58,6 +58,11 @@ def _fmt(v, digits=3) -> str:
     return " ".join(f"{x:+.{digits}f}" for x in np.ravel(v))
 
 
+def _number(value) -> float:
+    """A figure from the build's JSON: null (strict JSON's NaN / infinity) and missing read as NaN."""
+    return float("nan") if value is None else float(value)
+
+
 def object_details(obj: dict, report: dict, visual: trimesh.Trimesh | None) -> str:
     """Markdown panel of one object: identity, Sim(3), size, physics, stability, hypotheses."""
     from scipy.spatial.transform import Rotation
@@ -79,17 +84,17 @@ def object_details(obj: dict, report: dict, visual: trimesh.Trimesh | None) -> s
         f"| size (m) | {_fmt(size)} |",
         f"| mass (kg) | {obj['mass']:.4f} |",
         f"| hulls | {len(obj.get('hulls', []))} ({collision.get('method', '?')}) |",
-        f"| collision fidelity | {collision.get('fidelity', float('nan')):.3f} |",
+        f"| collision fidelity | {_number(collision.get('fidelity')):.3f} |",
         f"| stable | {stab.get('stable', '?')} |",
-        f"| drift (mm) | {1000 * stab.get('drift', float('nan')):.2f} |",
-        f"| rotation (°) | {stab.get('rotation_deg', float('nan')):.2f} |",
+        f"| drift (mm) | {1000 * _number(stab.get('drift')):.2f} |",
+        f"| rotation (°) | {_number(stab.get('rotation_deg')):.2f} |",
         "",
         "| hypothesis | score | alignment (mm) | free-space |", "|---|---|---|---|",
     ]
     for h in obj.get("hypotheses", []):
         mark = " ✓" if h["name"] == obj.get("selected_hypothesis") else ""
-        lines.append(f"| {h['name']}{mark} | {h['score']:.4f} | {1000 * h['alignment']:.2f} | "
-                     f"{h['free_space_violation']:.3f} |")
+        lines.append(f"| {h['name']}{mark} | {_number(h.get('score')):.4f} | {1000 * _number(h.get('alignment')):.2f} | "
+                     f"{_number(h.get('free_space_violation')):.3f} |")
     return "\n".join(lines)
 
 

@@ -30,6 +30,7 @@ def init_pool_worker(parent_pid: int) -> None:
     ends its workers itself), so a worker does not turn it into a half-finished object."""
     die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the CLI's handler: pool.terminate() must end a worker
 
 
 def kill_pool(pool) -> None:

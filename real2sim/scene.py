@@ -16,7 +16,11 @@ def template_path(*parts: str) -> Path:
     folder, installed into a wheel or mapped in place by an editable install)."""
     from importlib.resources import files
 
-    path = Path(str(files("real2sim.templates").joinpath(*parts)))
+    try:
+        root = Path(str(files("real2sim.templates")))
+    except ModuleNotFoundError:  # a source checkout on PYTHONPATH, not installed
+        root = Path(__file__).resolve().parent.parent / "templates"
+    path = root.joinpath(*parts)
     if not path.is_file():
         from real2sim.errors import ExportError
 

@@ -417,3 +417,56 @@ def test_grey_alpha_colour_and_palette_masks_are_read_by_their_meaning(capture):
     cap = load_capture(capture)
     assert cap.views[0].rgb.shape == (240, 320, 3) and cap.views[0].rgb.dtype == np.uint8
     np.testing.assert_array_equal(cap.views[0].masks["1"], mask)
+
+
+def test_out_that_changes_during_the_build_is_left_alone(tmp_path):
+    from real2sim.errors import OutputError
+    from real2sim.outdir import Staging
+
+    out = tmp_path / "twin"
+    with pytest.raises(OutputError, match="changed during the build"):
+        with Staging(out) as staging:  # --out did not exist when the build started ...
+            (staging.path / "scene.xml").write_text("<mujoco/>")
+            out.mkdir()  # ... and meanwhile someone saved work there
+            (out / "notes.txt").write_text("mine")
+            staging.commit()
+    assert (out / "notes.txt").read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["twin"]
+
+
+def test_staging_of_another_host_is_not_removed(tmp_path):
+    import subprocess
+
+    from real2sim.outdir import PARTIAL_MARK, remove_stale
+
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    other = tmp_path / f".twin.tmp-{dead.pid}-0badc0de"  # a pid of another machine sharing the disk
+    other.mkdir()
+    (other / PARTIAL_MARK).write_text("another-host")
+    assert remove_stale(tmp_path) == [] and other.exists()
+
+
+def test_other_legitimate_layouts_load(capture):
+    """Nested cam_K, an integral float obj_id and a 1-bit label image are valid captures."""
+    from real2sim.capture import load_capture
+
+    camera(lambda v: v.update(cam_K=[v["cam_K"][0:3], v["cam_K"][3:6], v["cam_K"][6:9]]))(capture)
+    edit_json(capture / "scene_gt.json", lambda d: d["0"][0].update(obj_id=1.0))
+    cap = load_capture(capture)
+    assert cap.views[0].K[0, 0] == 300 and "1" in cap.objects
+    labels = capture / "labels"
+    labels.mkdir()
+    mask = np.array(Image.open(capture / "mask_visib" / "000000_000000.png")) > 0
+    Image.fromarray(mask).save(labels / "000000.png")  # mode "1"
+    shutil.rmtree(capture / "mask_visib")
+    assert list(load_capture(capture).objects) == ["1"]
+
+
+def test_preview_reads_null_figures_of_strict_json():
+    from real2sim.preview import object_details
+
+    obj = {"name": "a", "id": 1, "key": "1", "T_world_body": np.eye(4).tolist(), "scale": 0.1, "mass": 0.2,
+           "collision": {"fidelity": None}, "hypotheses": [
+        {"name": "h", "score": None, "alignment": None, "free_space_violation": None}]}
+    text = object_details(obj, {"objects": {"a": {"drift": None, "rotation_deg": None}}}, None)
+    assert "nan" in text

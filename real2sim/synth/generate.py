@@ -168,7 +168,7 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
         raise SpecError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
     t0 = time.perf_counter()
     results = []
-    with Staging(out) as staging:  # atomic: the dataset appears complete or not at all
+    with Staging(out, force=overwrite) as staging:  # atomic: the dataset appears complete or not at all
         tmp = staging.path
         ids = list(range(1, scenes + 1))
         if workers <= 1 or scenes == 1:
