@@ -5,7 +5,6 @@ Exit codes: 0 ok, 1 build failed or (--strict) unstable, 2 bad input.
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -111,13 +110,11 @@ def build_main(config: BuildConfig) -> int:
 def _build_main(config: BuildConfig) -> int:
     from rich.console import Console
 
-    from real2sim.capture import load_capture
-    from real2sim.pipeline import build, output_path
+    from real2sim.pipeline import build
 
     console = Console(stderr=True)
     try:
         config.check()
-        out = output_path(config)  # unusable --out: before any work
         if config.preview and "mjcf" not in config.formats():
             raise Real2SimError("--preview needs the MJCF output (--format mjcf or mjcf,usd)")
         if config.reconstructor == "recgen":
@@ -126,10 +123,8 @@ def _build_main(config: BuildConfig) -> int:
             checkpoint = config.recon.checkpoint or WEIGHTS
             if not Path(checkpoint).is_file():
                 raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
-        capture = load_capture(config.capture, config.capture_options.max_depth,  # bad input: before any display
-                               depth_8bit_mm=config.capture_options.depth_8bit_mm)
-        with RichProgress(console) as progress:
-            report = build(dataclasses.replace(config, out=out), progress, capture)
+        with RichProgress(console) as progress:  # build() checks --out, then the capture, before any work
+            report = build(config, progress)
     except CaptureError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
