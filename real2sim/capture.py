@@ -83,14 +83,14 @@ RESERVED_NAMES = frozenset({"support", "world", "floor", "ground"})
 """Names the exporters use themselves (MJCF geoms/bodies, USD prims)."""
 
 
-def sanitize_name(name: str, max_length: int = MAX_NAME_LENGTH) -> str:
+def sanitize_name(name: str) -> str:
     """A name safe for files, XML and USD prims: [A-Za-z0-9_], not starting with a digit, at most
-    max_length characters (a longer one keeps its start and gets a stable 8-digit hash of the whole)."""
+    MAX_NAME_LENGTH characters (a longer one keeps its start and gets a stable 8-digit hash of the whole)."""
     clean = re.sub(r"[^A-Za-z0-9_]", "_", name.strip()) or "object"
     if clean[0].isdigit():
         clean = "_" + clean
-    if len(clean) > max_length:
-        clean = clean[: max_length - 9] + "_" + hashlib.sha1(name.encode()).hexdigest()[:8]
+    if len(clean) > MAX_NAME_LENGTH:
+        clean = clean[: MAX_NAME_LENGTH - 9] + "_" + hashlib.sha1(name.encode()).hexdigest()[:8]
     return clean
 
 
@@ -116,9 +116,8 @@ def unique_names(names: list[str]) -> list[str]:
 # before any work, with a message naming the file, the key and the value.
 
 
-def _number(path: Path, where: str, value: object, low: float | None = None, high: float | None = None,
-            low_open: bool = True) -> float:
-    """A finite JSON number (not a bool or a string) within (low, high] (or [low, high] with low_open=False)."""
+def _number(path: Path, where: str, value: object, low: float | None = None, high: float | None = None) -> float:
+    """A finite JSON number (not a bool or a string) within [low, high] (either bound optional)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise CaptureError(f"{path}: {where} must be a number, got {_short(value)}")
     try:
@@ -127,8 +126,8 @@ def _number(path: Path, where: str, value: object, low: float | None = None, hig
         number = math.inf
     if not math.isfinite(number):
         raise CaptureError(f"{path}: {where} must be a finite number, got {_short(value)}")
-    if low is not None and (number <= low if low_open else number < low):
-        raise CaptureError(f"{path}: {where} must be {'>' if low_open else '≥'} {low:g}, got {_short(value)}")
+    if low is not None and number < low:
+        raise CaptureError(f"{path}: {where} must be ≥ {low:g}, got {_short(value)}")
     if high is not None and number > high:
         raise CaptureError(f"{path}: {where} must be ≤ {high:g}, got {_short(value)}")
     return number
@@ -239,7 +238,7 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
         raise CaptureError(f"{path}: view {im_id}: cam_K entries must lie within 1-{MAX_PIXELS:g} px (focal lengths) "
                            f"and ±{MAX_PIXELS:g} px, got {K[:2].ravel().tolist()}")
     depth_scale = _number(path, f"view {im_id}: depth_scale", entry.get("depth_scale", 1.0), low=MIN_DEPTH_SCALE,
-                          high=MAX_DEPTH_SCALE, low_open=False)
+                          high=MAX_DEPTH_SCALE)
     has_R, has_t = "cam_R_w2c" in entry, "cam_t_w2c" in entry
     if has_R != has_t:
         raise CaptureError(f"{path}: view {im_id}: cam_R_w2c and cam_t_w2c come together (only {'cam_R_w2c' if has_R else 'cam_t_w2c'} given)")
@@ -458,7 +457,7 @@ def _object_fields(path: Path, where: str, info: object) -> dict:
     out["joint"] = _joint(path, f"{where}.joint", info.get("joint"))
     for field, (low, high) in PHYSICAL_RANGES.items():
         value = info.get(field)
-        out[field] = None if value is None else _number(path, f"{where}.{field}", value, low, high, low_open=False)
+        out[field] = None if value is None else _number(path, f"{where}.{field}", value, low, high)
     return out
 
 
