@@ -20,7 +20,7 @@ from real2sim.config import BuildConfig
 from real2sim.errors import BuildError, Real2SimError
 from real2sim.mujoco_setup import load_mujoco
 from real2sim.outdir import GENERATOR, Staging, check_output, file_digests, write_json
-from real2sim.processes import init_pool_worker, kill_pool
+from real2sim.processes import init_pool_worker, worker_pool
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
@@ -207,12 +207,8 @@ def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndar
         results[key] = build_object(key, info, obs, config, cache_root, progress.queue, rk)
         progress.finish(key, results[key])
     if remote:
-        ctx = multiprocessing.get_context("fork")
-        queue = ctx.Queue()  # progress events; inherited by the forked workers
-        # Workers die with the build (parent-death signal) and are killed if it is interrupted.
-        pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
-                                           initargs=(os.getpid(), queue))
-        try:
+        queue = multiprocessing.get_context("fork").Queue()  # progress events; inherited by the forked workers
+        with worker_pool(workers, _init_worker, (queue,)) as pool:
             pending = {pool.submit(_build_in_worker, key, *jobs[key][:2], config, cache_root, jobs[key][2]): key
                        for key in remote}
             for key in remote:
@@ -228,10 +224,6 @@ def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndar
                         results[key] = ObjectResult(key, False, error=f"worker crashed: {exc}")
                     progress.finish(key, results[key])
             progress.drain(queue)
-        except BaseException:
-            kill_pool(pool)
-            raise
-        pool.shutdown()
         queue.close()
     return [results[k] for k in jobs]
 

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import multiprocessing
 import os
 import signal
+from concurrent import futures
 
 PR_SET_PDEATHSIG = 1
 
@@ -31,6 +34,21 @@ def init_pool_worker(parent_pid: int) -> None:
     die_with_parent(parent_pid)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the CLI's handler: pool.terminate() must end a worker
+
+
+@contextlib.contextmanager
+def worker_pool(max_workers: int, initializer=init_pool_worker, initargs: tuple = ()):
+    """A forked ProcessPoolExecutor whose workers die with this process: `initializer` (called with
+    this process's pid, then initargs) must call init_pool_worker. On any error or interrupt inside
+    the block the workers are killed at once; otherwise the pool is shut down normally."""
+    pool = futures.ProcessPoolExecutor(max_workers=max_workers, mp_context=multiprocessing.get_context("fork"),
+                                       initializer=initializer, initargs=(os.getpid(), *initargs))
+    try:
+        yield pool
+    except BaseException:
+        kill_pool(pool)
+        raise
+    pool.shutdown()
 
 
 def kill_pool(pool) -> None:

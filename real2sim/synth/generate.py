@@ -12,8 +12,6 @@ from __future__ import annotations
 import colorsys
 import dataclasses
 import json
-import multiprocessing
-import os
 import time
 from concurrent import futures
 from pathlib import Path
@@ -24,7 +22,7 @@ import trimesh
 from real2sim.capture import write_bop_scene
 from real2sim.errors import SpecError
 from real2sim.outdir import Staging
-from real2sim.processes import init_pool_worker, kill_pool
+from real2sim.processes import worker_pool
 from real2sim.synth import library
 from real2sim.synth.layout import Instance, ModelSource, make_layout
 from real2sim.synth.render import Lighting, PosedObject, Support, look_at, render_view
@@ -177,19 +175,12 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
                 if progress:
                     progress(len(results), scenes, sum(r["views"] for r in results))
         else:
-            ctx = multiprocessing.get_context("fork")
-            pool = futures.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=init_pool_worker,
-                                               initargs=(os.getpid(),))  # workers die with this process
-            try:
+            with worker_pool(workers) as pool:  # workers die with this process, killed on Ctrl-C
                 pending = [pool.submit(_scene_job, spec, tmp, scene_id, seed) for scene_id in ids]
                 for fut in futures.as_completed(pending):
                     results.append(fut.result())
                     if progress:
                         progress(len(results), scenes, sum(r["views"] for r in results))
-            except BaseException:
-                kill_pool(pool)
-                raise
-            pool.shutdown()
         results.sort(key=lambda r: r["scene_id"])
         infos = {}
         for r in results:
