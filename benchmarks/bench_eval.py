@@ -1,6 +1,6 @@
 """Reconstruction benchmark: the standard synthetic sets through `real2sim eval`, 1 and 2 views.
 
-    python benchmarks/bench_eval.py [--scenes N] [--out DIR] [--sets tabletop clutter_heavy]
+    python benchmarks/bench_eval.py [--scenes N] [--out DIR] [--sets tabletop clutter_heavy third_party]
         [--reconstructor geometric|recgen] [--no-refine]
 
 Generates each set (`real2sim synth scenes/<set>.yaml --scenes N --seed 0`, reused when present),
@@ -29,6 +29,10 @@ def ensure_set(name: str, out: Path, scenes: int) -> Path:
     """The synthetic evaluation set `name` (generated with seed 0 when missing)."""
     data = out / name / "data"
     if not (data / "synth.json").is_file():
+        if name == "third_party":  # its spec reads the meshes of other projects' wheels
+            from benchmarks.third_party_meshes import prepare
+
+            prepare(REPO / "bench_out" / "third_party_meshes")
         rc = cli_main(["synth", str(REPO / "scenes" / f"{name}.yaml"), "--out", str(data),
                        "--scenes", str(scenes), "--seed", "0", "--overwrite"])
         if rc:
@@ -40,7 +44,7 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--scenes", type=int, default=6)
     parser.add_argument("--out", type=Path, default=REPO / "bench_out" / "eval")
-    parser.add_argument("--sets", nargs="+", default=["tabletop", "clutter_heavy"])
+    parser.add_argument("--sets", nargs="+", default=["tabletop", "clutter_heavy", "third_party"])
     parser.add_argument("--reconstructor", default="geometric", choices=["geometric", "naive", "recgen"])
     parser.add_argument("--no-refine", action="store_true")
     args = parser.parse_args()

@@ -40,10 +40,12 @@ class ReconConfig:
     """A completed point counts as seen-through only this far in front of the measured depth [m]."""
     free_space_weight: float = 0.1
     """Weight of the free-space-violation fraction (× object size) in the hypothesis score."""
-    completeness_weight: float = 0.04
+    completeness_weight: float = 0.02
     """Weight of the thin-shape penalty (× object size) in the hypothesis score."""
     trim: float = 0.1
     """Fraction of largest pointmap→mesh distances dropped by the alignment score."""
+    fuse_top: int = 3
+    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most are); 1 = off."""
     checkpoint: Path | None = None
     """--reconstructor recgen: checkpoint.safetensors (default: the shipped real2sim/recgen/weights/cpu-small)."""
     samples: int = 4

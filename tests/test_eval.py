@@ -92,6 +92,15 @@ def test_eval_end_to_end_on_synthetic_data(tmp_path):
     assert s["naive"]["add_sb"] > s["oracle"]["add_sb"]
     # oracle selection is never worse than either single-view choice
     assert s["naive · 2 views · oracle select"]["add_sb"] <= s["naive · 2 views · first"]["add_sb"] + 1e-12
+    # the twin as written is scored beside the estimate; the kept hypotheses are scored too
+    for method in ("naive · as written", "naive · 2 views · fused · as written", "naive · best hypothesis"):
+        assert s[method]["n"] == s["naive" + method[len("naive"):].replace(" · as written", "").replace(
+            " · best hypothesis", "")]["n"], method
+    assert s["naive · best hypothesis"]["add_sb"] <= s["naive"]["add_sb"] + 1e-12
+    with open(out / "hypotheses.csv") as f:
+        hyps = list(csv.DictReader(f))
+    assert hyps and {h["hypothesis"] for h in hyps} == {"visible_hull"} and all(h["selected"] == "True" for h in hyps)
+    assert "Hypothesis choice" in (out / "table.md").read_text()
     assert (out / "builds" / "000001" / "im0" / "manifest.json").is_file()
     assert (out / "builds" / "000001" / "im0-1" / "manifest.json").is_file()
     for name in ("results.csv", "table.md", "occlusion_bins.png", "per_object.png"):

@@ -11,7 +11,11 @@ the GT pose, sampled independently (the scorer's floor). With 2 views, besides t
 build, the paper's pose-selection variants choose between the two single-view reconstructions:
 first view, single-view alignment (each against its own view's points), cross-view alignment
 (against both views' points), oracle selection (the lower ADD-SB).
-Predicted poses are the reconstruction's estimates (manifest `T_world_body_estimated`).
+Predicted poses are the reconstruction's estimates (manifest `T_world_body_estimated`); the
+"· as written" rows score the twin users get (`T_world_body`, after interpenetration resolution).
+Diagnosis: every completion hypothesis a build kept (manifest `hypotheses`) is scored against the GT
+too, at the estimated pose: hypotheses.csv has each one's selection score beside its true error,
+and the "· best hypothesis" rows show what an oracle choice among them would have scored.
 """
 
 from __future__ import annotations
@@ -126,15 +130,32 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, 
     return manifest
 
 
-def predicted_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, trimesh.Trimesh]:
-    """Object key → predicted mesh posed in camera im_id's frame (estimated pose) [m]."""
-    T_world_cam = np.asarray(manifest["views"][str(im_id)]["T_world_cam"])
-    T_cam_world = np.linalg.inv(T_world_cam)
+def predicted_meshes(manifest: dict, build_dir: Path, im_id: int, written: bool = False) -> dict[str, trimesh.Trimesh]:
+    """Object key → predicted mesh posed in camera im_id's frame [m]: at the estimated pose, or with
+    `written` at the pose the twin was written with."""
+    T_cam_world = np.linalg.inv(np.asarray(manifest["views"][str(im_id)]["T_world_cam"]))
     out = {}
     for obj in manifest["objects"]:
         mesh = trimesh.load(build_dir / obj["visual_mesh"], force="mesh", process=False)
+        pose = obj["T_world_body"] if written else obj.get("T_world_body_estimated", obj["T_world_body"])
+        out[str(obj["key"])] = mesh.apply_transform(T_cam_world @ np.asarray(pose))
+    return out
+
+
+def hypothesis_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, dict[str, tuple[dict, trimesh.Trimesh]]]:
+    """Object key → hypothesis name → (its manifest entry, its mesh at the estimated pose in camera
+    im_id's frame [m]), for the hypotheses whose meshes the build kept."""
+    T_cam_world = np.linalg.inv(np.asarray(manifest["views"][str(im_id)]["T_world_cam"]))
+    out = {}
+    for obj in manifest["objects"]:
         T = T_cam_world @ np.asarray(obj.get("T_world_body_estimated", obj["T_world_body"]))
-        out[str(obj["key"])] = mesh.apply_transform(T)
+        kept = {}
+        for hyp in obj.get("hypotheses", []):
+            path = build_dir / hyp["mesh"] if "mesh" in hyp else None
+            if path is not None and path.is_file():
+                entry = {**hyp, "selected": hyp["name"] == obj.get("selected_hypothesis")}
+                kept[hyp["name"]] = (entry, trimesh.load(path, force="mesh", process=False).apply_transform(T))
+        out[str(obj["key"])] = kept
     return out
 
 
@@ -227,18 +248,20 @@ def evaluate(config, progress=None) -> dict:
 
     loaded: dict[tuple[str, ViewSet], tuple] = {}
 
-    def predictions(method: str, vs: ViewSet) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
+    def predictions(method: str, vs: ViewSet, written: bool = False) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
         """Predicted meshes of a build (loaded once; single-view ones serve the pose selection too)."""
-        if (method, vs) in loaded:
-            return loaded[(method, vs)]
+        if (method, vs, written) in loaded:
+            return loaded[(method, vs, written)]
         manifest = manifests[(method, vs)]
         if isinstance(manifest, str):
             result = ({}, {}, manifest)
         else:
-            result = (predicted_meshes(manifest, build_dir(method, vs), vs.im_ids[0]), manifest["_failures"], None)
-        if vs in needed_single:
-            loaded[(method, vs)] = result
+            result = (predicted_meshes(manifest, build_dir(method, vs), vs.im_ids[0], written), manifest["_failures"], None)
+        if vs in needed_single and not written:
+            loaded[(method, vs, written)] = result
         return result
+
+    diagnosis: list[dict] = []
 
     for vs, n_views in plan:
         rows = _gt_instances(vs, models)
@@ -251,22 +274,60 @@ def evaluate(config, progress=None) -> dict:
             oracle = metrics.score(gt_mesh, gt_mesh, row["diameter"], seed=7)
             samples.append(_sample(vs, row, "oracle" + suffix, oracle))
         for method in methods:
-            preds, failures, build_error = predictions(method, vs)
             label = method + ("" if n_views == 1 else " · 2 views · fused")
-            for row, gt_mesh in zip(scored, gt_meshes):
-                mesh = preds.get(row["key"])
-                if mesh is None:
-                    samples.append(_sample(vs, row, label, None, build_error or failures.get(row["key"], "not built")))
-                    continue
-                samples.append(_sample(vs, row, label, metrics.score(gt_mesh, mesh, row["diameter"])))
+            for written in (False, True):
+                preds, failures, build_error = predictions(method, vs, written)
+                for row, gt_mesh in zip(scored, gt_meshes):
+                    mesh = preds.get(row["key"])
+                    if mesh is None:
+                        error = build_error or failures.get(row["key"], "not built")
+                        samples.append(_sample(vs, row, label + " · as written" * written, None, error))
+                        continue
+                    samples.append(_sample(vs, row, label + " · as written" * written,
+                                           metrics.score(gt_mesh, mesh, row["diameter"])))
+            manifest = manifests[(method, vs)]
+            if method == config.reconstructor and not isinstance(manifest, str):
+                hyps = hypothesis_meshes(manifest, build_dir(method, vs), vs.im_ids[0])
+                rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, samples[-2 * len(scored):-len(scored)])
+                diagnosis += rows_h
+                samples += [_sample(vs, row, label + " · best hypothesis", s) for row, s in best]
             if n_views == 2:
                 samples += _pose_selection(vs, scored, gt_meshes, method, predictions)
         if progress:
             progress(done, total, f"scored {vs.scene.name}/{vs.tag}")
 
     results = report.assemble(config, samples, excluded)
-    report.write_all(results, out)
+    results["diagnosis"] = report.diagnosis_summary(diagnosis)
+    report.write_all(results, out, diagnosis)
     return results
+
+
+def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], hyps: dict,
+              estimate_samples: list[dict]) -> tuple[list[dict], list[tuple[dict, metrics.Score | None]]]:
+    """Every kept hypothesis of every scored instance against its GT.
+
+    Returns:
+        one diagnosis row per (instance, hypothesis), and per instance its best hypothesis's score
+        (the build's own estimate when it kept none, None when it failed).
+    """
+    out, best = [], []
+    for row, gt_mesh, estimate in zip(rows, gt_meshes, estimate_samples):
+        kept = hyps.get(row["key"], {})
+        scores = {}
+        for name, (entry, mesh) in kept.items():
+            s = metrics.score(gt_mesh, mesh, row["diameter"])
+            scores[name] = s
+            out.append({"scene": vs.scene.name, "views": len(vs.im_ids), "im_ids": list(vs.im_ids), "key": row["key"],
+                        "object": row["object"], "occlusion": round(row["occlusion"], 4), "hypothesis": name,
+                        "selected": bool(entry.get("selected")), "score": entry.get("score"),
+                        "alignment": entry.get("alignment"), "free_space_violation": entry.get("free_space_violation"),
+                        "add_sb": s.add_sb, "cd_norm": s.cd_norm, "dre": s.dre})
+        if scores:
+            best.append((row, min(scores.values(), key=lambda s: s.add_sb)))
+        else:
+            best.append((row, None if estimate["failed"] else metrics.Score(
+                **{k: estimate[k] for k in ("add_sb", "cd_norm", "dre", "diameter_gt", "diameter_pred", "adds_gt_to_pred")})))
+    return out, best
 
 
 def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], method: str,

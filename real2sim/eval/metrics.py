@@ -93,11 +93,12 @@ class Score:
 
 
 def score(mesh_gt: trimesh.Trimesh, mesh_pred: trimesh.Trimesh, d_gt: float | None = None,
-          seed: int = 0) -> Score:
-    """Score a predicted mesh against the GT, both posed in the same (camera) frame [m]."""
+          seed: int = 0, samples: int = SAMPLES) -> Score:
+    """Score a predicted mesh against the GT, both posed in the same (camera) frame [m]; `samples`
+    surface points per mesh (fewer: faster, a higher sampling floor)."""
     d_gt = d_gt or diameter(mesh_gt)
-    p_gt = surface_samples(mesh_gt, seed=seed)
-    p_pred = surface_samples(mesh_pred, seed=seed + 1)
+    p_gt = surface_samples(mesh_gt, samples, seed=seed)
+    p_pred = surface_samples(mesh_pred, samples, seed=seed + 1)
     tree_gt, tree_pred = cKDTree(p_gt), cKDTree(p_pred)
     one_way = adi(p_gt, p_pred, tree_pred)
     addsb = 0.5 * (one_way + adi(p_pred, p_gt, tree_gt))

@@ -113,6 +113,7 @@ def plot_objects(results: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     methods = [m for m in _plotted_methods(results) if not m.startswith("oracle")]
+    methods += [m for m in results["summary"] if m.endswith("best hypothesis") and "2 views" not in m]
     objects = sorted({o for m in methods for o, r in results["per_object"][m].items() if r["n"]})
     fig, ax = plt.subplots(figsize=(min(16, max(7, 0.9 * len(objects))), 4.5))
     _grouped_bars(ax, objects, methods, lambda m, o: results["per_object"][m].get(o, {}).get("add_sb") or 0.0)
@@ -124,7 +125,57 @@ def plot_objects(results: dict, path: Path) -> None:
     plt.close(fig)
 
 
-def write_all(results: dict, out: Path) -> None:
+def diagnosis_summary(rows: list[dict]) -> dict:
+    """Per view count and object: how the selected hypothesis compares with the best one kept.
+
+    Returns:
+        {"1 view" | "2 views": {object: {n, chosen_add_sb, best_add_sb, chosen_is_best, chosen, best}}},
+        where chosen / best count hypothesis names over the instances.
+    """
+    instances: dict[tuple, list[dict]] = {}
+    for r in rows:
+        instances.setdefault((r["views"], r["scene"], tuple(r["im_ids"]), r["key"]), []).append(r)
+    out: dict[str, dict] = {}
+    for (views, *_), hyps in instances.items():
+        chosen = [h for h in hyps if h["selected"]]
+        if not chosen:
+            continue
+        best = min(hyps, key=lambda h: h["add_sb"])
+        cell = out.setdefault("1 view" if views == 1 else f"{views} views", {}).setdefault(
+            hyps[0]["object"], {"n": 0, "chosen_add_sb": 0.0, "best_add_sb": 0.0, "chosen_is_best": 0,
+                                "chosen": {}, "best": {}})
+        cell["n"] += 1
+        cell["chosen_add_sb"] += chosen[0]["add_sb"]
+        cell["best_add_sb"] += best["add_sb"]
+        cell["chosen_is_best"] += int(best["add_sb"] >= chosen[0]["add_sb"] - 1e-9)
+        cell["chosen"][chosen[0]["hypothesis"]] = cell["chosen"].get(chosen[0]["hypothesis"], 0) + 1
+        cell["best"][best["hypothesis"]] = cell["best"].get(best["hypothesis"], 0) + 1
+    for per_object in out.values():
+        for cell in per_object.values():
+            cell["chosen_add_sb"] /= cell["n"]
+            cell["best_add_sb"] /= cell["n"]
+    return out
+
+
+def diagnosis_table(summary: dict) -> str:
+    """Markdown: per object, the chosen hypothesis's mean ADD-SB beside the best kept one's."""
+    if not summary:
+        return ""
+    lines = ["", "Hypothesis choice (estimated pose; hypotheses.csv has every hypothesis's score and error):", "",
+             "| views | object | n | ADD-SB chosen | ADD-SB best kept | chosen = best | chosen | best |",
+             "|" + "---|" * 8]
+
+    def names(counts):
+        return ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+
+    for views, per_object in summary.items():
+        for obj, c in sorted(per_object.items()):
+            lines.append(f"| {views} | {obj} | {c['n']} | {c['chosen_add_sb']:.3f} | {c['best_add_sb']:.3f} | "
+                         f"{c['chosen_is_best']}/{c['n']} | {names(c['chosen'])} | {names(c['best'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "results.json", results)  # strict JSON: an empty bin's NaN is null
     fields = ["scene", "views", "im_ids", "key", "obj_id", "object", "method", "occlusion", "bin", "failed",
@@ -134,6 +185,15 @@ def write_all(results: dict, out: Path) -> None:
         writer.writeheader()
         for s in results["samples"]:
             writer.writerow({**s, "im_ids": " ".join(map(str, s["im_ids"]))})
-    (out / "table.md").write_text(markdown_table(results, f"{Path(results['dataset']).name}: {results['reconstructor']}"))
+    if diagnosis:
+        hyp_fields = ["scene", "views", "im_ids", "key", "object", "occlusion", "hypothesis", "selected", "score",
+                      "alignment", "free_space_violation", "add_sb", "cd_norm", "dre"]
+        with open(out / "hypotheses.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=hyp_fields, extrasaction="ignore")
+            writer.writeheader()
+            for row in diagnosis:
+                writer.writerow({**row, "im_ids": " ".join(map(str, row["im_ids"]))})
+    table = markdown_table(results, f"{Path(results['dataset']).name}: {results['reconstructor']}")
+    (out / "table.md").write_text(table + diagnosis_table(results.get("diagnosis", {})))
     plot_bins(results, out / "occlusion_bins.png")
     plot_objects(results, out / "per_object.png")

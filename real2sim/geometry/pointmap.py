@@ -134,3 +134,41 @@ def fill_missing_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray, valid
     x = (cols - K[0, 2]) / K[0, 0] * z
     y = (rows - K[1, 2]) / K[1, 1] * z
     return np.stack([x, y, z], axis=1)
+
+
+def silhouette_points(mask: np.ndarray, occluders: np.ndarray, K: np.ndarray, valid_pixels: np.ndarray,
+                      valid_depth: np.ndarray, margin: int = 2) -> np.ndarray:
+    """Points on the object's outline where nothing hides it: the rim its own depth pixels miss.
+
+    Depth is lost or eroded away at an object's silhouette (grazing rays, mixed pixels), so the
+    measured points stop a few pixels short of it and a completion built on them comes out
+    narrower than the object. Every pixel of the mask's outline that touches neither another
+    labelled object nor the image border is back-projected at the depth of its nearest measured
+    object pixel.
+
+    Args:
+        mask: (H, W) bool visible mask; occluders: (H, W) bool other objects' pixels.
+        valid_pixels: (N, 2) (row, col) of the kept measured object pixels; valid_depth: (N,) [m].
+
+    Returns:
+        (M, 3) camera-frame points [m] (possibly empty).
+    """
+    import cv2
+    from scipy.spatial import cKDTree
+
+    if len(valid_depth) < 30:
+        return np.zeros((0, 3))
+    m8 = mask.astype(np.uint8)
+    outline = m8.astype(bool) & ~cv2.erode(m8, np.ones((3, 3), np.uint8)).astype(bool)
+    hidden_by = cv2.dilate(occluders.astype(np.uint8), np.ones((2 * margin + 3,) * 2, np.uint8)).astype(bool)
+    outline &= ~hidden_by
+    outline[:margin + 1, :] = outline[-margin - 1:, :] = False
+    outline[:, :margin + 1] = outline[:, -margin - 1:] = False
+    rows, cols = np.nonzero(outline)
+    if len(rows) == 0:
+        return np.zeros((0, 3))
+    _, nearest = cKDTree(valid_pixels).query(np.column_stack([rows, cols]))
+    z = valid_depth[nearest]
+    x = (cols - K[0, 2]) * z / K[0, 0]
+    y = (rows - K[1, 2]) * z / K[1, 1]
+    return np.column_stack([x, y, z])

@@ -13,13 +13,13 @@ from __future__ import annotations
 
 import numpy as np
 import trimesh
-from scipy.spatial import ConvexHull, QhullError
 
 from real2sim.config import ReconConfig
 from real2sim.errors import ReconstructionError
-from real2sim.geometry.pointmap import fill_missing_depth, masked_points, remove_outliers
+from real2sim.geometry.pointmap import fill_missing_depth, masked_points, remove_outliers, silhouette_points
 from real2sim.geometry.sim3 import Sim3, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
+from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, fit_circle, footprint_rectangle  # noqa: F401 (re-export)
 from real2sim.recon.select import FreeSpace, alignment_score, thinness
 
 MIN_POINTS = 30
@@ -40,6 +40,8 @@ def fuse_points(observations: list[Observation], erosion: int) -> tuple[np.ndarr
         keep = remove_outliers(pts_cam)
         pts_cam, pixels = pts_cam[keep], pixels[keep]
         filled = fill_missing_depth(obs.depth, obs.K, obs.mask, pixels, pts_cam[:, 2], erosion)
+        rim = silhouette_points(obs.mask, obs.occluders, obs.K, pixels, pts_cam[:, 2])
+        filled = np.concatenate([filled, rim]) if len(filled) else rim
         pts = transform_points(obs.T_world_cam, pts_cam)
         above = pts[:, 2] > 0.003  # drop support pixels bleeding into the mask
         pts = pts[above]
@@ -60,139 +62,6 @@ def fuse_points(observations: list[Observation], erosion: int) -> tuple[np.ndarr
     view_dir = np.sum(dirs, axis=0)
     view_dir /= np.linalg.norm(view_dir) + 1e-12
     return points, guessed, view_dir
-
-
-# ------------------------------------------------------------------------------ SDF candidates
-
-
-def _with_floor(points: np.ndarray) -> np.ndarray:
-    floor = points.copy()
-    floor[:, 2] = 0.0
-    return np.concatenate([points, floor])
-
-
-def hull_sdf(points: np.ndarray):
-    """SDF-like function of the convex hull of points (exact zero set)."""
-    try:
-        hull = ConvexHull(points)
-    except QhullError:
-        return None
-    eq = hull.equations
-    lo, hi = points[hull.vertices].min(axis=0), points[hull.vertices].max(axis=0)
-    return (lambda x: (x @ eq[:, :3].T + eq[:, 3]).max(axis=1)), (lo, hi)
-
-
-def mirror_points(points: np.ndarray, view_dir: np.ndarray, percentile: float = 97.0) -> np.ndarray:
-    """Mirror about the vertical plane across the viewing direction through the far visible edge."""
-    d = np.array([view_dir[0], view_dir[1], 0.0])
-    depth = points @ d
-    plane = np.percentile(depth, percentile)
-    mirrored = points - 2.0 * (depth - plane)[:, None] * d
-    return np.concatenate([points, mirrored])
-
-
-def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float, float]:
-    """Algebraic (Kåsa) circle fit. Returns centre (2,), radius, RMS residual [m]."""
-    A = np.column_stack([2 * xy, np.ones(len(xy))])
-    b = (xy**2).sum(axis=1)
-    sol, *_ = np.linalg.lstsq(A, b, rcond=None)
-    centre = sol[:2]
-    radius = float(np.sqrt(max(sol[2] + centre @ centre, 1e-12)))
-    resid = float(np.sqrt(np.mean((np.linalg.norm(xy - centre, axis=1) - radius) ** 2)))
-    return centre, radius, resid
-
-
-def revolve_sdf(points: np.ndarray, centre: np.ndarray, bins: int = 24):
-    """Solid of revolution about the vertical axis through centre: radius(z) from the points."""
-    r = np.linalg.norm(points[:, :2] - centre, axis=1)
-    z = points[:, 2]
-    top = float(np.percentile(z, 99.5))
-    edges = np.linspace(0.0, top, bins + 1)
-    mids = 0.5 * (edges[:-1] + edges[1:])
-    radii = np.full(bins, np.nan)
-    for i in range(bins):
-        sel = (z >= edges[i]) & (z < edges[i + 1])
-        if sel.sum() >= 3:
-            radii[i] = np.percentile(r[sel], 95)
-    ok = ~np.isnan(radii)
-    if ok.sum() < 2:
-        return None
-    radii = np.interp(mids, mids[ok], radii[ok])
-    radii = np.convolve(np.pad(radii, 1, mode="edge"), np.ones(3) / 3, mode="valid")
-    rmax = float(radii.max())
-
-    def sdf(x):
-        rad = np.interp(x[:, 2], mids, radii)
-        return np.maximum(np.linalg.norm(x[:, :2] - centre, axis=1) - rad, x[:, 2] - top)
-
-    lo = np.array([centre[0] - rmax, centre[1] - rmax, 0.0])
-    hi = np.array([centre[0] + rmax, centre[1] + rmax, top])
-    return sdf, (lo, hi)
-
-
-def cylinder_sdf(centre: np.ndarray, radius: float, top: float):
-    def sdf(x):
-        return np.maximum(np.linalg.norm(x[:, :2] - centre, axis=1) - radius, x[:, 2] - top)
-
-    lo = np.array([centre[0] - radius, centre[1] - radius, 0.0])
-    hi = np.array([centre[0] + radius, centre[1] + radius, top])
-    return sdf, (lo, hi)
-
-
-def footprint_rectangle(xy: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Minimum-area rectangle: centre (2,), size (2,), yaw [rad]."""
-    import cv2
-
-    (cx, cy), (w, h), angle = cv2.minAreaRect(xy.astype(np.float32))
-    return np.array([cx, cy]), np.array([max(w, 1e-3), max(h, 1e-3)]), float(np.deg2rad(angle))
-
-
-def box_sdf(centre: np.ndarray, size: np.ndarray, yaw: float, top: float, exponent: float | None = None):
-    """Box (or, with exponent, a superquadric-like rounded box: |x/a|^e + |y/b|^e <= 1) on the support."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    half = size / 2.0
-
-    def sdf(x):
-        local = x[:, :2] - centre
-        u = local @ np.array([c, s])
-        v = local @ np.array([-s, c])
-        if exponent is None:
-            lateral = np.maximum(np.abs(u) - half[0], np.abs(v) - half[1])
-        else:
-            norm = (np.abs(u / half[0]) ** exponent + np.abs(v / half[1]) ** exponent) ** (1.0 / exponent)
-            lateral = (norm - 1.0) * half.min()
-        return np.maximum(lateral, x[:, 2] - top)
-
-    reach = float(np.linalg.norm(half))
-    lo = np.array([centre[0] - reach, centre[1] - reach, 0.0])
-    hi = np.array([centre[0] + reach, centre[1] + reach, top])
-    return sdf, (lo, hi)
-
-
-def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray) -> dict:
-    """name → (sdf, (lo, hi)) for every completion that can be formed from these points."""
-    top = float(np.percentile(points[:, 2], 99.5))
-    cands = {}
-    extrusion = hull_sdf(_with_floor(points))
-    if extrusion:
-        cands["extrusion"] = extrusion
-    completed = mirror_points(points, view_dir)
-    mirror = hull_sdf(_with_floor(completed))
-    if mirror:
-        cands["mirror"] = mirror
-    lateral = float(np.ptp(points[:, :2] @ np.array([-view_dir[1], view_dir[0]])))
-    centre, radius, _ = fit_circle(points[:, :2])
-    # A circle fit on a flat face runs off to a huge radius: keep only plausible axes.
-    if radius < 1.5 * max(lateral, 1e-3) and np.isfinite(centre).all():
-        rev = revolve_sdf(points, centre)
-        if rev:
-            cands["revolve"] = rev
-        r_cyl = float(np.percentile(np.linalg.norm(points[:, :2] - centre, axis=1), 90))
-        cands["cylinder"] = cylinder_sdf(centre, r_cyl, top)
-    rect_c, rect_size, yaw = footprint_rectangle(completed[:, :2])
-    cands["box"] = box_sdf(rect_c, rect_size, yaw, top)
-    cands["superquadric"] = box_sdf(rect_c, rect_size, yaw, top, exponent=4.0)
-    return cands
 
 
 # ------------------------------------------------------------------------------ meshing
@@ -237,6 +106,18 @@ def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[tri
     return mesh, violation
 
 
+def median_sdf(candidates: list) -> tuple:
+    """The voxel vote of several hypotheses: the median of their SDFs is negative exactly where most
+    of them are inside. Returns (sdf, (lo, hi)) over the union of their bounds."""
+
+    def sdf(x):
+        return np.median(np.stack([c[0](x) for c in candidates]), axis=0)
+
+    lo = np.min([c[1][0] for c in candidates], axis=0)
+    hi = np.max([c[1][1] for c in candidates], axis=0)
+    return sdf, (lo, hi)
+
+
 def canonicalise(mesh_world: trimesh.Trimesh, yaw: float) -> tuple[trimesh.Trimesh, Sim3]:
     """Centre and scale a world mesh into [-0.5, 0.5]^3 (z up, x along yaw).
 
@@ -278,20 +159,16 @@ class GeometricReconstructor(Reconstructor):
         size = float(np.linalg.norm(np.percentile(support, 98, axis=0) - np.percentile(support, 2, axis=0)))
         size = max(size, 0.01)
         free_space = FreeSpace(observations, cfg.free_space_tolerance)
+        candidates = self._candidates(support, view_dir, free_space)
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
-        for name, (sdf, bounds) in self._candidates(support, view_dir).items():
-            try:
-                mesh, violation = mesh_sdf(sdf, bounds, cfg.grid_cells, free_space)
-            except ReconstructionError:
-                continue
-            if len(mesh.faces) < 8 or mesh.volume <= 0:
-                continue
-            align = alignment_score(points, mesh, cfg.trim)
-            thin = thinness(mesh.vertices, view_dir)
-            score = align + cfg.free_space_weight * violation * size + cfg.completeness_weight * thin * size
-            scored.append((Hypothesis(name, float(score), align, violation, thin, float(mesh.volume)), mesh))
+        for name, (sdf, bounds) in candidates.items():
+            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
         if not scored:
             raise ReconstructionError("every completion hypothesis failed")
+        if cfg.fuse_top > 1 and len(scored) > 1:
+            top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
+            scored += self._score("fused", *median_sdf([candidates[n] for n in top]), points, view_dir, size,
+                                  free_space)
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
@@ -299,8 +176,22 @@ class GeometricReconstructor(Reconstructor):
         return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points,
                               {h.name: m for h, m in scored})
 
-    def _candidates(self, points, view_dir):
-        return candidate_sdfs(points, view_dir)
+    def _score(self, name, sdf, bounds, points, view_dir, size, free_space) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
+        """The hypothesis meshed, carved and scored ([] when nothing of it survives)."""
+        cfg = self.config
+        try:
+            mesh, violation = mesh_sdf(sdf, bounds, cfg.grid_cells, free_space)
+        except ReconstructionError:
+            return []
+        if len(mesh.faces) < 8 or mesh.volume <= 0:
+            return []
+        align = alignment_score(points, mesh, cfg.trim)
+        thin = thinness(mesh.vertices, view_dir)
+        score = align + (cfg.free_space_weight * violation + cfg.completeness_weight * thin + PRIOR.get(name, 0.0)) * size
+        return [(Hypothesis(name, float(score), align, violation, thin, float(mesh.volume)), mesh)]
+
+    def _candidates(self, points, view_dir, free_space):
+        return candidate_sdfs(points, view_dir, free_space)
 
 
 class NaiveHullReconstructor(GeometricReconstructor):

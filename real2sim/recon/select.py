@@ -38,25 +38,31 @@ def trimmed_distance(points: np.ndarray, surface: np.ndarray, trim: float) -> fl
 
 
 class FreeSpace:
-    """Observed free space of all views: a world point is free when some camera measured a surface
-    farther away along its ray (by more than a tolerance)."""
+    """What this object cannot occupy, from all views: a world point is free when some camera
+    measured a surface farther away along its ray (by more than a tolerance), and taken when it
+    lies just behind the measured surface of another labelled object (a `neighbour_shell` deep
+    layer: that object's own body, not this one's)."""
 
-    def __init__(self, observations: list[Observation], tolerance: float, edge_px: int = 5):
+    def __init__(self, observations: list[Observation], tolerance: float, edge_px: int = 5,
+                 neighbour_shell: float = 0.01):
         import cv2
 
         self.tolerance = tolerance
+        self.neighbour_shell = neighbour_shell
         self.views = []
         kernel = np.ones((edge_px, edge_px), np.uint8)
         for obs in observations:
             # A minimum filter: near depth edges and holes (0) free space is not trusted.
             near_depth = cv2.erode(obs.depth.astype(np.float32), kernel)
-            self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth))
+            occluders = obs.occluders if obs.occluders is not None else np.zeros(obs.depth.shape, bool)
+            neighbour = cv2.erode(occluders.astype(np.uint8), kernel).astype(bool)
+            self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth, neighbour))
 
     def margin(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) how far each point lies in front of the measured surface, minus the tolerance [m];
         positive = seen through (free space), -1 where no view knows."""
         out = np.full(len(points_world), -1.0)
-        for T_cam_world, K, depth in self.views:
+        for T_cam_world, K, depth, neighbour in self.views:
             cam = transform_points(T_cam_world, points_world)
             uv, z = project(cam, K)
             h, w = depth.shape
@@ -67,6 +73,10 @@ class FreeSpace:
             measured[inside] = depth[v[inside], u[inside]]
             known = inside & (measured > 0)
             m = np.where(known, measured - z - self.tolerance, -1.0)
+            taken = known.copy()
+            taken[inside] &= neighbour[v[inside], u[inside]]
+            taken &= (z >= measured - self.tolerance) & (z <= measured + self.neighbour_shell)
+            m[taken] = self.tolerance
             out = np.maximum(out, m)
         return out
 
