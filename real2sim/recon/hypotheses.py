@@ -168,7 +168,7 @@ def lying_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | Non
     side = np.array([-axis[1], axis[0], 0.0])
     across = np.column_stack([points @ side, points[:, 2]])
     (w0, z0), radius, resid = fit_circle(across)
-    if not np.isfinite(radius) or abs(z0 - radius) > 0.3 * radius or resid > 0.25 * radius:
+    if not np.isfinite(radius) or abs(z0 - radius) > 0.3 * radius or resid > 0.1 * radius:
         return None
     length = float(np.ptp(points @ axis))
     if length < 1.2 * radius:  # no longer than wide: not a lying solid of revolution

@@ -1,0 +1,118 @@
+"""Completion hypotheses: symmetry where the views allow it, the silhouette's rim, neighbours' bodies."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import ConvexHull
+
+from real2sim.geometry.pointmap import silhouette_points
+from real2sim.recon.base import Observation
+from real2sim.recon.hypotheses import hull_sdf, lying_axis, nearest_mirror
+from real2sim.recon.select import FreeSpace
+
+
+class SlabFreeSpace:
+    """Stand-in free space: everything nearer the camera than y = front (and above the support) was
+    seen through; behind it nothing is known."""
+
+    def __init__(self, front: float):
+        self.front = front
+
+    def margin(self, points):
+        return np.where(points[:, 1] < self.front - 0.002, 0.01, -1.0)
+
+
+def box_visible_faces(size=(0.06, 0.04, 0.08), n=4000, seed=0):
+    """Points on the front (y = 0) and top faces of a box [0, sx] × [0, sy] × [0, sz]: what a camera
+    in front of and above it sees."""
+    rng = np.random.default_rng(seed)
+    sx, sy, sz = size
+    front = np.column_stack([rng.uniform(0, sx, n), np.zeros(n), rng.uniform(0, sz, n)])
+    top = np.column_stack([rng.uniform(0, sx, n), rng.uniform(0, sy, n), np.full(n, sz)])
+    return np.concatenate([front, top])
+
+
+def test_mirror_plane_sits_where_free_space_allows_not_at_the_far_edge():
+    points = box_visible_faces()
+    view = np.array([0.0, 1.0, 0.0])  # camera at -y looking along +y
+    mirrored = nearest_mirror(points, view, SlabFreeSpace(front=0.0))
+    completed = np.concatenate([points, mirrored])
+    depth = np.ptp(completed[:, 1])
+    # the true depth is 4 cm; reflecting about the far visible edge (the old rule) doubles it
+    assert abs(depth - 0.04) < 0.006, depth
+    assert completed[:, 1].min() > -0.003  # nothing reflected into the seen-through space in front
+
+
+def test_mirror_is_refused_when_every_offset_puts_points_in_free_space():
+    points = box_visible_faces()
+
+    class AllFree:
+        def margin(self, p):
+            return np.full(len(p), 0.01)
+
+    assert nearest_mirror(points, np.array([0.0, 1.0, 0.0]), AllFree()) is None
+
+
+def test_lying_axis_found_for_a_cylinder_on_its_side_and_not_for_a_standing_box():
+    rng = np.random.default_rng(1)
+    radius, length = 0.03, 0.15
+    angle = rng.uniform(-0.2, np.pi + 0.2, 5000)  # upper-front part of the surface
+    t = rng.uniform(-length / 2, length / 2, 5000)
+    axis = np.array([np.cos(0.5), np.sin(0.5), 0.0])
+    side = np.array([-axis[1], axis[0], 0.0])
+    points = (t[:, None] * axis + (radius * np.cos(angle))[:, None] * side
+              + np.column_stack([np.zeros(5000), np.zeros(5000), radius + radius * np.sin(angle)]))
+    found = lying_axis(points)
+    assert found is not None
+    origin, direction, r = found
+    assert abs(abs(direction @ axis) - 1.0) < 1e-3
+    assert abs(r - radius) < 0.1 * radius and abs(origin[2] - radius) < 0.1 * radius
+    assert lying_axis(box_visible_faces()) is None
+
+
+def test_capped_hull_sdf_stays_within_a_millimetre_of_the_exact_hull():
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(20000, 3))
+    points *= 0.05 / np.linalg.norm(points, axis=1, keepdims=True)
+    exact = ConvexHull(points)
+    sdf, (lo, hi) = hull_sdf(points)
+    x = rng.uniform(-0.06, 0.06, (5000, 3))
+    reference = (x @ exact.equations[:, :3].T + exact.equations[:, 3]).max(axis=1)
+    assert np.abs(sdf(x) - reference).max() < 1e-3
+    assert np.all(lo >= -0.0501) and np.all(hi <= 0.0501)
+
+
+def test_silhouette_points_lie_on_the_free_outline_only():
+    h, w = 120, 160
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    rows, cols = np.mgrid[:h, :w]
+    mask = (rows - 60) ** 2 + (cols - 80) ** 2 < 30**2
+    occluders = np.zeros_like(mask)
+    occluders[:, 108:] = True  # another object touches the disc's right edge
+    mask &= ~occluders
+    inner = (rows - 60) ** 2 + (cols - 80) ** 2 < 24**2  # depth only well inside the outline
+    valid = np.argwhere(inner)
+    rim = silhouette_points(mask, occluders, K, valid, np.full(len(valid), 0.5))
+    assert len(rim) > 100
+    u = rim[:, 0] * K[0, 0] / rim[:, 2] + K[0, 2]
+    v = rim[:, 1] * K[1, 1] / rim[:, 2] + K[1, 2]
+    radius = np.hypot(u - 80, v - 60)
+    assert radius.min() > 27.5 and radius.max() < 30.5  # on the outline, beyond the measured points
+    assert u.max() < 108 - 2  # none where the neighbour hides the edge
+    assert np.allclose(rim[:, 2], 0.5)
+
+
+def test_free_space_counts_a_neighbours_body_as_taken():
+    h, w = 60, 80
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    depth = np.full((h, w), 1.0, np.float32)
+    occluders = np.zeros((h, w), bool)
+    occluders[20:40, 30:50] = True  # a neighbour whose front surface is at 0.6 m
+    depth[occluders] = 0.6
+    obs = Observation(0, np.zeros((h, w, 3), np.uint8), depth, K, np.eye(4), np.zeros((h, w), bool), occluders)
+    fs = FreeSpace([obs], tolerance=0.005, neighbour_shell=0.01)
+    on_axis = np.array([[0.0, 0.0, z] for z in (0.5, 0.603, 0.609, 0.7)])
+    margin = fs.margin(on_axis)
+    assert margin[0] > 0  # in front of the neighbour: seen through
+    assert margin[1] > 0 and margin[2] > 0  # just behind its surface: its own body
+    assert margin[3] <= 0  # far behind it: unknown, may be this object
