@@ -45,7 +45,7 @@ class ReconConfig:
     trim: float = 0.1
     """Fraction of largest pointmap→mesh distances dropped by the alignment score."""
     fuse_top: int = 3
-    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most are); 1 = off."""
+    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most of them are); below 3 = off."""
     checkpoint: Path | None = None
     """--reconstructor recgen: checkpoint.safetensors (default: the shipped real2sim/recgen/weights/cpu-small)."""
     samples: int = 4

@@ -147,7 +147,7 @@ def silhouette_points(mask: np.ndarray, occluders: np.ndarray, K: np.ndarray, va
     object pixel.
 
     Args:
-        mask: (H, W) bool visible mask; occluders: (H, W) bool other objects' pixels.
+        mask: (H, W) bool visible mask; occluders: (H, W) bool other objects' pixels (or None).
         valid_pixels: (N, 2) (row, col) of the kept measured object pixels; valid_depth: (N,) [m].
 
     Returns:
@@ -158,6 +158,8 @@ def silhouette_points(mask: np.ndarray, occluders: np.ndarray, K: np.ndarray, va
 
     if len(valid_depth) < 30:
         return np.zeros((0, 3))
+    if occluders is None:
+        occluders = np.zeros_like(mask)
     m8 = mask.astype(np.uint8)
     outline = m8.astype(bool) & ~cv2.erode(m8, np.ones((3, 3), np.uint8)).astype(bool)
     hidden_by = cv2.dilate(occluders.astype(np.uint8), np.ones((2 * margin + 3,) * 2, np.uint8)).astype(bool)

@@ -107,11 +107,13 @@ def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[tri
 
 
 def median_sdf(candidates: list) -> tuple:
-    """The voxel vote of several hypotheses: the median of their SDFs is negative exactly where most
-    of them are inside. Returns (sdf, (lo, hi)) over the union of their bounds."""
+    """The voxel vote of several hypotheses: the (n // 2)-th smallest of their n SDFs (the median
+    for odd n) is negative exactly where more than half of them are inside. Returns
+    (sdf, (lo, hi)) over the union of their bounds."""
+    k = len(candidates) // 2
 
     def sdf(x):
-        return np.median(np.stack([c[0](x) for c in candidates]), axis=0)
+        return np.partition(np.stack([c[0](x) for c in candidates]), k, axis=0)[k]
 
     lo = np.min([c[1][0] for c in candidates], axis=0)
     hi = np.max([c[1][1] for c in candidates], axis=0)
@@ -165,7 +167,7 @@ class GeometricReconstructor(Reconstructor):
             scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
         if not scored:
             raise ReconstructionError("every completion hypothesis failed")
-        if cfg.fuse_top > 1 and len(scored) > 1:
+        if cfg.fuse_top >= 3 and len(scored) >= 3:
             top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
             scored += self._score("fused", *median_sdf([candidates[n] for n in top]), points, view_dir, size,
                                   free_space)

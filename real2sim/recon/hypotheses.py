@@ -29,7 +29,7 @@ def with_floor(points: np.ndarray) -> np.ndarray:
 
 
 def hull_sdf(points: np.ndarray, max_facets: int = 1500):
-    """SDF-like function of the convex hull of points (exact zero set); None when degenerate.
+    """SDF-like function of the convex hull of points (zero on its surface); None when degenerate.
 
     A hull of many points has thousands of facets; it is rebuilt from one of its vertices per
     cell of a grid (coarsened until at most max_facets remain) so that evaluating it on a
@@ -38,21 +38,26 @@ def hull_sdf(points: np.ndarray, max_facets: int = 1500):
     """
     try:
         hull = ConvexHull(points)
-        cells = 40
-        while len(hull.equations) > max_facets and cells >= 4:
-            vertices = hull.points[hull.vertices]
-            step = float(np.ptp(vertices, axis=0).max()) / cells
-            _, first = np.unique(np.floor(vertices / step), axis=0, return_index=True)
-            hull = ConvexHull(vertices[first])
-            cells = int(cells * 0.7)
     except (QhullError, ValueError):
         return None
+    cells = 40
+    while len(hull.equations) > max_facets and cells >= 4:
+        vertices = hull.points[hull.vertices]
+        step = float(np.ptp(vertices, axis=0).max()) / cells
+        _, first = np.unique(np.floor(vertices / step), axis=0, return_index=True)
+        try:
+            hull = ConvexHull(vertices[first])
+        except (QhullError, ValueError):
+            break  # too few cells left for a solid: keep the last hull
+        cells = int(cells * 0.7)
     normals = hull.equations[:, :3].T.astype(np.float32)
     offsets = hull.equations[:, 3].astype(np.float32)
     lo, hi = hull.points[hull.vertices].min(axis=0), hull.points[hull.vertices].max(axis=0)
 
     def sdf(x):
         x = np.asarray(x, np.float32)
+        if len(x) == 0:
+            return np.zeros(0)
         chunk = max(1, 2_000_000 // len(offsets))  # keep the (chunk, facets) block small
         return np.concatenate([(x[i:i + chunk] @ normals + offsets).max(axis=1)
                                for i in range(0, len(x), chunk)]).astype(np.float64)
@@ -70,8 +75,9 @@ def nearest_mirror(points: np.ndarray, normal: np.ndarray, free_space, percentil
     """The visible points reflected about the nearest plane x·normal = offset that free space allows.
 
     normal points away from the cameras: the reflection puts what was seen in front on the unseen
-    side. Offsets are tried from the median of the points' depth along normal outwards; the first
-    whose reflection lies at most max_violation in observed free space is kept.
+    side. Offsets are tried from the 30th percentile of the points' depth along normal outwards
+    (the centre plane of a box whose top is seen lies well inside its visible depth range); the
+    first whose reflection lies at most max_violation in observed free space is kept.
 
     Returns:
         the (N, 3) mirrored points, or None when no offset is consistent with the views.
@@ -118,13 +124,15 @@ def fit_circle(xy: np.ndarray) -> tuple[np.ndarray, float, float]:
     return centre, radius, resid
 
 
-def revolve_sdf(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, bins: int = 24):
+def revolve_sdf(points: np.ndarray, origin: np.ndarray, axis: np.ndarray, bins: int = 24, t_lo: float | None = None):
     """Solid of revolution about the line origin + t·axis (axis unit): radius(t) from the points
-    (95th percentile per bin, smoothed), capped at the points' extent along the axis."""
+    (95th percentile per bin, smoothed), capped at the points' extent along the axis (from t_lo
+    when given: 0 for an upright axis from the support, whose base nobody sees)."""
     rel = points - origin
     t = rel @ axis
     r = np.linalg.norm(rel - t[:, None] * axis, axis=1)
-    t_lo, t_hi = float(np.percentile(t, 0.5)), float(np.percentile(t, 99.5))
+    t_hi = float(np.percentile(t, 99.5))
+    t_lo = float(np.percentile(t, 0.5)) if t_lo is None else t_lo
     if t_hi - t_lo < 1e-4:
         return None
     edges = np.linspace(t_lo, t_hi, bins + 1)
@@ -171,7 +179,7 @@ def lying_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | Non
     if not np.isfinite(radius) or abs(z0 - radius) > 0.3 * radius or resid > 0.1 * radius:
         return None
     length = float(np.ptp(points @ axis))
-    if length < 1.2 * radius:  # no longer than wide: not a lying solid of revolution
+    if length < 1.2 * radius:  # shorter than ~half its diameter: a disc, not a lying solid of revolution
         return None
     return side * w0 + np.array([0.0, 0.0, z0]), axis, radius
 
@@ -221,7 +229,8 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
     Args:
         points: (N, 3) fused object points, world frame [m].
         view_dir: (2,) unit horizontal viewing direction (camera → object).
-        free_space: a FreeSpace (or None: mirror planes at the visible median).
+        free_space: a FreeSpace (or None: nothing rules a mirror plane out, each sits at the
+            30th percentile of the visible depth).
     """
     top = float(np.percentile(points[:, 2], 99.5))
     cands = {}
@@ -238,7 +247,7 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
     centre, radius, _ = fit_circle(points[:, :2])
     # A circle fit on a flat face runs off to a huge radius: keep only plausible axes.
     if radius < 1.5 * max(lateral, 1e-3) and np.isfinite(centre).all():
-        rev = revolve_sdf(points, np.array([centre[0], centre[1], 0.0]), np.array([0.0, 0.0, 1.0]))
+        rev = revolve_sdf(points, np.array([centre[0], centre[1], 0.0]), np.array([0.0, 0.0, 1.0]), t_lo=0.0)
         if rev:
             cands["revolve"] = rev
         r_cyl = float(np.percentile(np.linalg.norm(points[:, :2] - centre, axis=1), 90))

@@ -60,7 +60,8 @@ class FreeSpace:
 
     def margin(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) how far each point lies in front of the measured surface, minus the tolerance [m];
-        positive = seen through (free space), -1 where no view knows."""
+        positive = this object cannot be there (seen through, or just behind a neighbour's visible
+        surface: then the tolerance), -1 where no view knows."""
         out = np.full(len(points_world), -1.0)
         for T_cam_world, K, depth, neighbour in self.views:
             cam = transform_points(T_cam_world, points_world)
