@@ -35,10 +35,11 @@ from real2sim.eval.harness import MAX_OCCLUSION, Models, find_split, list_scenes
 SAMPLES = 15000  # surface samples per mesh (eval uses 50 000): a faster loop, a floor of ~0.006 ADD-SB
 
 
-def rested(mesh_world):
-    """A copy moved to touch the support (z = 0) with its lowest point, as `real2sim build` rests it."""
+def rested(mesh_world, lift: float):
+    """A copy lifted by `lift` [m]: `real2sim build` rests the chosen mesh on the support (its lowest
+    point at z = 0) and every kept hypothesis moves with it."""
     mesh = mesh_world.copy()
-    mesh.apply_translation([0.0, 0.0, -mesh.vertices[:, 2].min()])
+    mesh.apply_translation([0.0, 0.0, lift])
     return mesh
 
 
@@ -64,9 +65,9 @@ def run_view(job) -> list[dict]:
         counts[obj_id] = n + 1
         key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
         occlusion = 1.0 - (inst["visib_fract"] if inst["visib_fract"] is not None else 1.0)
-        if key not in capture.objects or occlusion >= MAX_OCCLUSION or not inst["px_count_all"]:
+        if key not in capture.objects or occlusion >= MAX_OCCLUSION or inst["px_count_all"] == 0:
             continue
-        family = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id}"
+        family = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
         gt_mesh = models.mesh(obj_id).copy().apply_transform(inst["T_cam_obj"])
         base = {"scene": scene.name, "im_id": im_id, "key": key, "object": family.replace("user:", ""),
                 "occlusion": round(occlusion, 3), "bin": metrics.occlusion_bin(occlusion)}
@@ -78,17 +79,18 @@ def run_view(job) -> list[dict]:
                          **metrics.FAILED.as_dict()})
             continue
         d = models.diameter(obj_id)
+        lift = -float(rec.world_mesh().vertices[:, 2].min())
         pts = rec.points_world
         size = float(np.linalg.norm(np.percentile(pts, 98, axis=0) - np.percentile(pts, 2, axis=0)))
         for hyp in rec.hypotheses:
             mesh = rec.hypothesis_meshes.get(hyp.name)
             if mesh is None:
                 continue
-            s = metrics.score(gt_mesh, rested(mesh).apply_transform(T_cam_world), d, samples=SAMPLES)
+            s = metrics.score(gt_mesh, rested(mesh, lift).apply_transform(T_cam_world), d, samples=SAMPLES)
             rows.append({**base, "hypothesis": hyp.name, "selected": hyp.name == rec.selected, "failed": False,
                          "score": hyp.score, "alignment": hyp.alignment, "violation": hyp.free_space_violation,
                          "thinness": hyp.thinness, "volume": hyp.volume, "size": size, **s.as_dict()})
-        s = metrics.score(gt_mesh, rested(rec.world_mesh()).apply_transform(T_cam_world), d, samples=SAMPLES)
+        s = metrics.score(gt_mesh, rested(rec.world_mesh(), lift).apply_transform(T_cam_world), d, samples=SAMPLES)
         rows.append({**base, "hypothesis": "(chosen)", "selected": True, "failed": False, "chosen": rec.selected,
                      **s.as_dict()})
     return rows
@@ -109,11 +111,17 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--csv", type=Path, default=None)
     args = parser.parse_args()
-    fields = {f.name: f.type for f in dataclasses.fields(ReconConfig)}
+    fields = {f.name for f in dataclasses.fields(ReconConfig)}
     overrides = {}
     for item in args.set:
         name, value = item.split("=", 1)
-        overrides[name] = type(getattr(ReconConfig(), name))(value) if name in fields else sys.exit(f"unknown {name}")
+        default = getattr(ReconConfig(), name) if name in fields else sys.exit(f"--set: unknown ReconConfig field {name}")
+        if isinstance(default, bool):
+            overrides[name] = value.lower() in ("1", "true", "yes")
+        elif isinstance(default, (int, float)):
+            overrides[name] = type(default)(value)
+        else:
+            sys.exit(f"--set: {name} is not a number or flag")
     recon = ReconConfig(**overrides)
     scenes = list_scenes(find_split(args.data, None))
     jobs = [(args.data, vs.scene, vs.im_ids[0], args.reconstructor, recon)

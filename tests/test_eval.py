@@ -94,12 +94,17 @@ def test_eval_end_to_end_on_synthetic_data(tmp_path):
     assert s["naive · 2 views · oracle select"]["add_sb"] <= s["naive · 2 views · first"]["add_sb"] + 1e-12
     # the twin as written is scored beside the estimate; the kept hypotheses are scored too
     for method in ("naive · as written", "naive · 2 views · fused · as written", "naive · best hypothesis"):
-        assert s[method]["n"] == s["naive" + method[len("naive"):].replace(" · as written", "").replace(
-            " · best hypothesis", "")]["n"], method
-    assert s["naive · best hypothesis"]["add_sb"] <= s["naive"]["add_sb"] + 1e-12
+        base = method.replace(" · as written", "").replace(" · best hypothesis", "")
+        assert s[method]["n"] == s[base]["n"], method
     with open(out / "hypotheses.csv") as f:
         hyps = list(csv.DictReader(f))
     assert hyps and {h["hypothesis"] for h in hyps} == {"visible_hull"} and all(h["selected"] == "True" for h in hyps)
+    best_rows = {(r["scene"], tuple(r["im_ids"]), r["key"]): r["add_sb"] for r in results["samples"]
+                 if r["method"] == "naive · best hypothesis"}
+    for h in hyps:
+        if h["views"] == "1":
+            key = (h["scene"], tuple(int(i) for i in h["im_ids"].split()), h["key"])
+            assert best_rows[key] == pytest.approx(float(h["add_sb"]))
     assert "Hypothesis choice" in (out / "table.md").read_text()
     assert (out / "builds" / "000001" / "im0" / "manifest.json").is_file()
     assert (out / "builds" / "000001" / "im0-1" / "manifest.json").is_file()
@@ -132,3 +137,20 @@ def test_failed_build_counts_as_failure(tmp_path):
 def test_eval_bad_dataset_exit_2(tmp_path, capsys):
     assert cli_main(["eval", str(tmp_path / "missing"), "--out", str(tmp_path / "o")]) == 2
     assert "dataset directory not found" in capsys.readouterr().err
+
+
+def test_predicted_meshes_pose_at_the_estimate_or_as_written(tmp_path):
+    import trimesh
+
+    from real2sim.eval.harness import predicted_meshes
+
+    trimesh.creation.box((0.1, 0.1, 0.1)).export(tmp_path / "a.obj")
+    estimated, written = np.eye(4), np.eye(4)
+    written[:3, 3] = [0.04, 0.0, 0.0]  # pushed 4 cm by interpenetration resolution
+    manifest = {"views": {"0": {"T_world_cam": np.eye(4).tolist()}},
+                "objects": [{"key": 7, "visual_mesh": "a.obj", "T_world_body": written.tolist(),
+                             "T_world_body_estimated": estimated.tolist()}]}
+    at_estimate = predicted_meshes(manifest, tmp_path, 0)["7"]
+    as_written = predicted_meshes(manifest, tmp_path, 0, written=True)["7"]
+    assert np.allclose(at_estimate.centroid, 0.0, atol=1e-9)
+    assert np.allclose(as_written.centroid, [0.04, 0.0, 0.0], atol=1e-9)

@@ -246,7 +246,7 @@ def evaluate(config, progress=None) -> dict:
     samples: list[dict] = []
     excluded = {"occluded_70_or_more": 0, "out_of_image": 0}
 
-    loaded: dict[tuple[str, ViewSet], tuple] = {}
+    loaded: dict[tuple[str, ViewSet, bool], tuple] = {}
 
     def predictions(method: str, vs: ViewSet, written: bool = False) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
         """Predicted meshes of a build (loaded once; single-view ones serve the pose selection too)."""
@@ -275,20 +275,24 @@ def evaluate(config, progress=None) -> dict:
             samples.append(_sample(vs, row, "oracle" + suffix, oracle))
         for method in methods:
             label = method + ("" if n_views == 1 else " · 2 views · fused")
+            estimates = []
             for written in (False, True):
                 preds, failures, build_error = predictions(method, vs, written)
                 for row, gt_mesh in zip(scored, gt_meshes):
                     mesh = preds.get(row["key"])
+                    name = label + " · as written" * written
                     if mesh is None:
                         error = build_error or failures.get(row["key"], "not built")
-                        samples.append(_sample(vs, row, label + " · as written" * written, None, error))
-                        continue
-                    samples.append(_sample(vs, row, label + " · as written" * written,
-                                           metrics.score(gt_mesh, mesh, row["diameter"])))
+                        sample = _sample(vs, row, name, None, error)
+                    else:
+                        sample = _sample(vs, row, name, metrics.score(gt_mesh, mesh, row["diameter"]))
+                    samples.append(sample)
+                    if not written:
+                        estimates.append(sample)
             manifest = manifests[(method, vs)]
             if method == config.reconstructor and not isinstance(manifest, str):
                 hyps = hypothesis_meshes(manifest, build_dir(method, vs), vs.im_ids[0])
-                rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, samples[-2 * len(scored):-len(scored)])
+                rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, estimates)
                 diagnosis += rows_h
                 samples += [_sample(vs, row, label + " · best hypothesis", s) for row, s in best]
             if n_views == 2:

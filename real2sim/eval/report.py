@@ -185,6 +185,7 @@ def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None) -> 
         writer.writeheader()
         for s in results["samples"]:
             writer.writerow({**s, "im_ids": " ".join(map(str, s["im_ids"]))})
+    (out / "hypotheses.csv").unlink(missing_ok=True)  # never one left from an earlier run
     if diagnosis:
         hyp_fields = ["scene", "views", "im_ids", "key", "object", "occlusion", "hypothesis", "selected", "score",
                       "alignment", "free_space_violation", "add_sb", "cd_norm", "dre"]
