@@ -23,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 from real2sim.cli import main as cli_main  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
+DEFAULT_SCENES = {"third_party": 16}  # the README's third-party figures: 16 scenes, n = 86
 
 
 def ensure_set(name: str, out: Path, scenes: int) -> Path:
@@ -42,7 +43,7 @@ def ensure_set(name: str, out: Path, scenes: int) -> Path:
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--scenes", type=int, default=6)
+    parser.add_argument("--scenes", type=int, default=None, help="scenes per set (default: 6; third_party 16)")
     parser.add_argument("--out", type=Path, default=REPO / "bench_out" / "eval")
     parser.add_argument("--sets", nargs="+", default=["tabletop", "clutter_heavy", "third_party"])
     parser.add_argument("--reconstructor", default="geometric", choices=["geometric", "naive", "recgen"])
@@ -55,7 +56,7 @@ def main() -> None:
     if args.no_refine:
         extra += ["--recon.no-refine"]
     for name in args.sets:
-        data = ensure_set(name, args.out, args.scenes)
+        data = ensure_set(name, args.out, args.scenes or DEFAULT_SCENES.get(name, 6))
         t = time.perf_counter()
         rc = cli_main(["eval", str(data), "--out", str(args.out / name / run), "--views", "1", "2", *extra])
         print(f"{name}: eval took {time.perf_counter() - t:.0f} s", flush=True)

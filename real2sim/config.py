@@ -44,6 +44,9 @@ class ReconConfig:
     """Weight of the thin-shape penalty (× object size) in the hypothesis score."""
     trim: float = 0.1
     """Fraction of largest pointmap→mesh distances dropped by the alignment score."""
+    silhouette_rim: bool = False
+    """Geometric: add the mask's free outline at its nearest measured depth (wider completions; on the
+    third-party set about even, on the procedural tabletop worse: off by default, see README)."""
     fuse_top: int = 3
     """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most of them are); below 3 = off."""
     checkpoint: Path | None = None

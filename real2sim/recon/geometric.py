@@ -25,8 +25,10 @@ from real2sim.recon.select import FreeSpace, alignment_score, thinness
 MIN_POINTS = 30
 
 
-def fuse_points(observations: list[Observation], erosion: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """World-frame object points of all views.
+def fuse_points(observations: list[Observation], erosion: int,
+                silhouette_rim: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World-frame object points of all views (with silhouette_rim, the guessed points include the
+    mask's free outline: see `silhouette_points`).
 
     Returns:
         measured (N, 3) points [m], guessed (M, 3) points behind masked pixels without depth [m],
@@ -40,8 +42,9 @@ def fuse_points(observations: list[Observation], erosion: int) -> tuple[np.ndarr
         keep = remove_outliers(pts_cam)
         pts_cam, pixels = pts_cam[keep], pixels[keep]
         filled = fill_missing_depth(obs.depth, obs.K, obs.mask, pixels, pts_cam[:, 2], erosion)
-        rim = silhouette_points(obs.mask, obs.occluders, obs.K, pixels, pts_cam[:, 2])
-        filled = np.concatenate([filled, rim]) if len(filled) else rim
+        if silhouette_rim:
+            rim = silhouette_points(obs.mask, obs.occluders, obs.K, pixels, pts_cam[:, 2])
+            filled = np.concatenate([filled, rim]) if len(filled) else rim
         pts = transform_points(obs.T_world_cam, pts_cam)
         above = pts[:, 2] > 0.003  # drop support pixels bleeding into the mask
         pts = pts[above]
@@ -156,7 +159,7 @@ class GeometricReconstructor(Reconstructor):
 
     def reconstruct(self, observations: list[Observation]) -> Reconstruction:
         cfg = self.config
-        points, guessed, view_dir = fuse_points(observations, cfg.erosion)
+        points, guessed, view_dir = fuse_points(observations, cfg.erosion, cfg.silhouette_rim)
         support = np.concatenate([points, guessed])
         size = float(np.linalg.norm(np.percentile(support, 98, axis=0) - np.percentile(support, 2, axis=0)))
         size = max(size, 0.01)
