@@ -29,8 +29,13 @@ import numpy as np  # noqa: E402
 from real2sim.capture import load_capture, load_ground_truth  # noqa: E402
 from real2sim.config import ReconConfig, SupportConfig  # noqa: E402
 from real2sim.eval import metrics  # noqa: E402
-from real2sim.eval.harness import MAX_OCCLUSION, Models, find_split, list_scenes, view_sets  # noqa: E402
-
+from real2sim.eval.harness import (  # noqa: E402
+    MAX_OCCLUSION,
+    Models,
+    find_split,
+    list_scenes,
+    view_sets,
+)
 
 SAMPLES = 15000  # surface samples per mesh (eval uses 50 000): a faster loop, a floor of ~0.006 ADD-SB
 

@@ -27,7 +27,12 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from real2sim.capture import CaptureError, load_capture, load_ground_truth, read_scene_camera
+from real2sim.capture import (
+    CaptureError,
+    load_capture,
+    load_ground_truth,
+    read_scene_camera,
+)
 from real2sim.eval import metrics
 from real2sim.geometry.pointmap import masked_points
 

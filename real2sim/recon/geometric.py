@@ -16,10 +16,20 @@ import trimesh
 
 from real2sim.config import ReconConfig
 from real2sim.errors import ReconstructionError
-from real2sim.geometry.pointmap import fill_missing_depth, masked_points, remove_outliers, silhouette_points
+from real2sim.geometry.pointmap import (
+    fill_missing_depth,
+    masked_points,
+    remove_outliers,
+    silhouette_points,
+)
 from real2sim.geometry.sim3 import Sim3, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
-from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, fit_circle, footprint_rectangle  # noqa: F401 (re-export)
+from real2sim.recon.hypotheses import (  # noqa: F401 (re-export)
+    PRIOR,
+    candidate_sdfs,
+    fit_circle,
+    footprint_rectangle,
+)
 from real2sim.recon.select import FreeSpace, alignment_score, thinness
 
 MIN_POINTS = 30
