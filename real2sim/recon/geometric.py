@@ -1,12 +1,13 @@
 """The CPU reconstructor: amodal completion by geometric hypotheses, carved by free space.
 
 Per object: the masked, eroded, outlier-free pointmaps of every view are fused in the world frame
-(z up, support at z = 0). Several completions are proposed as signed-distance functions
-(negative inside) — extrusion of the visible surface to the support, mirror completion about
-a vertical plane across the viewing direction, a solid of revolution about a fitted vertical
-axis, and fitted primitives (box, cylinder, superquadric). Each is carved by observed free space
-(what some camera saw through cannot be solid), meshed by marching cubes, and scored by the
-paper's trimmed alignment score plus a free-space-violation term and a thin-shell prior.
+(z up, support at z = 0). Completions are proposed as signed-distance functions (negative inside;
+`real2sim.recon.hypotheses`): extrusion of the visible surface to the support, mirror completions
+about planes placed where free space allows, solids of revolution about upright or lying axes,
+fitted primitives (box, cylinder, superquadric), and the vote of the best three. Each is carved
+by what the object cannot occupy (observed free space, neighbours' visible bodies), meshed by
+marching cubes, and scored by the paper's trimmed alignment score plus a free-space-violation
+term, a thin-shell prior and a per-hypothesis prior calibrated on third-party shapes.
 """
 
 from __future__ import annotations
