@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
-import json
 import os
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -26,14 +25,17 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import numpy as np  # noqa: E402
 
-from real2sim.capture import load_capture, load_ground_truth  # noqa: E402
+from real2sim.capture import load_capture  # noqa: E402
 from real2sim.config import ReconConfig, SupportConfig  # noqa: E402
 from real2sim.eval import metrics  # noqa: E402
 from real2sim.eval.harness import (  # noqa: E402
     MAX_OCCLUSION,
     Models,
+    ViewSet,
     find_split,
+    gt_instances,
     list_scenes,
+    posed_gt,
     view_sets,
 )
 
@@ -60,21 +62,14 @@ def run_view(job) -> list[dict]:
     support = estimate_support(capture, SupportConfig())
     T_cam_world = np.linalg.inv(support.T_world_capture @ capture.views[0].T_world_cam
                                 if capture.views[0].T_world_cam is not None else support.T_world_capture)
-    gt = load_ground_truth(scene)[im_id]
     backend = get_reconstructor(reconstructor, recon)
-    meta = json.loads((scene / "capture.json").read_text()).get("objects", {}) if (scene / "capture.json").is_file() else {}
-    rows, counts = [], {}
-    for inst in gt:
-        obj_id = inst["obj_id"]
-        n = counts.get(obj_id, 0)
-        counts[obj_id] = n + 1
-        key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
-        occlusion = 1.0 - (inst["visib_fract"] if inst["visib_fract"] is not None else 1.0)
-        if key not in capture.objects or occlusion >= MAX_OCCLUSION or inst["px_count_all"] == 0:
+    rows = []
+    for row in gt_instances(ViewSet(scene, (im_id,)), models):
+        key, occlusion = row["key"], row["occlusion"]
+        if key not in capture.objects or occlusion >= MAX_OCCLUSION or not row["in_image"]:
             continue
-        family = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
-        gt_mesh = models.mesh(obj_id).copy().apply_transform(inst["T_cam_obj"])
-        base = {"scene": scene.name, "im_id": im_id, "key": key, "object": family.replace("user:", ""),
+        gt_mesh = posed_gt(models, row)
+        base = {"scene": scene.name, "im_id": im_id, "key": key, "object": row["object"],
                 "occlusion": round(occlusion, 3), "bin": metrics.occlusion_bin(occlusion)}
         observations = observations_for(capture, key, support.T_world_capture)
         try:
@@ -83,7 +78,7 @@ def run_view(job) -> list[dict]:
             rows.append({**base, "hypothesis": "(chosen)", "selected": True, "failed": True, "error": str(exc),
                          **metrics.FAILED.as_dict()})
             continue
-        d = models.diameter(obj_id)
+        d = row["diameter"]
         lift = -float(rec.world_mesh().vertices[:, 2].min())
         pts = rec.points_world
         size = float(np.linalg.norm(np.percentile(pts, 98, axis=0) - np.percentile(pts, 2, axis=0)))

@@ -164,7 +164,7 @@ def hypothesis_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, 
     return out
 
 
-def _gt_instances(vs: ViewSet, models: Models) -> list[dict]:
+def gt_instances(vs: ViewSet, models: Models) -> list[dict]:
     """GT instances of the reference view, with key, occlusion and pose."""
     gt = load_ground_truth(vs.scene)
     meta = {}
@@ -186,7 +186,8 @@ def _gt_instances(vs: ViewSet, models: Models) -> list[dict]:
     return rows
 
 
-def _posed_gt(models: Models, row: dict) -> trimesh.Trimesh:
+def posed_gt(models: Models, row: dict) -> trimesh.Trimesh:
+    """The GT model of an instance row posed in the reference camera's frame [m]."""
     return models.mesh(row["obj_id"]).copy().apply_transform(row["T_cam_obj"])
 
 
@@ -269,12 +270,12 @@ def evaluate(config, progress=None) -> dict:
     diagnosis: list[dict] = []
 
     for vs, n_views in plan:
-        rows = _gt_instances(vs, models)
+        rows = gt_instances(vs, models)
         scored = [r for r in rows if r["in_image"] and r["occlusion"] < MAX_OCCLUSION]
         excluded["out_of_image"] += sum(1 for r in rows if not r["in_image"])
         excluded["occluded_70_or_more"] += sum(1 for r in rows if r["in_image"] and r["occlusion"] >= MAX_OCCLUSION)
         suffix = "" if n_views == 1 else " · 2 views"
-        gt_meshes = [_posed_gt(models, row) for row in scored]
+        gt_meshes = [posed_gt(models, row) for row in scored]
         for row, gt_mesh in zip(scored, gt_meshes):
             oracle = metrics.score(gt_mesh, gt_mesh, row["diameter"], seed=7)
             samples.append(_sample(vs, row, "oracle" + suffix, oracle))
@@ -335,7 +336,7 @@ def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], h
             best.append((row, min(scores.values(), key=lambda s: s.add_sb)))
         else:
             best.append((row, None if estimate["failed"] else metrics.Score(
-                **{k: estimate[k] for k in ("add_sb", "cd_norm", "dre", "diameter_gt", "diameter_pred", "adds_gt_to_pred")})))
+                **{f.name: estimate[f.name] for f in dataclasses.fields(metrics.Score)})))
     return out, best
 
 
