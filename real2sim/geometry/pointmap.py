@@ -130,7 +130,11 @@ def fill_missing_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray, valid
     coef, *_ = np.linalg.lstsq(A, valid_depth, rcond=None)
     z = design(rows / scale, cols / scale) @ coef
     lo, hi = np.percentile(valid_depth, [2, 98])
-    z = np.clip(z, lo, hi)
+    return pixels_to_camera(rows, cols, np.clip(z, lo, hi), K)
+
+
+def pixels_to_camera(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(N, 3) camera-frame points (OpenCV) of pixels (row, col) at depths z (N,) [m]."""
     x = (cols - K[0, 2]) / K[0, 0] * z
     y = (rows - K[1, 2]) / K[1, 1] * z
     return np.stack([x, y, z], axis=1)
@@ -147,7 +151,7 @@ def silhouette_points(mask: np.ndarray, occluders: np.ndarray, K: np.ndarray, va
     object pixel.
 
     Args:
-        mask: (H, W) bool visible mask; occluders: (H, W) bool other objects' pixels (or None).
+        mask: (H, W) bool visible mask; occluders: (H, W) bool other objects' pixels.
         valid_pixels: (N, 2) (row, col) of the kept measured object pixels; valid_depth: (N,) [m].
 
     Returns:
@@ -158,8 +162,6 @@ def silhouette_points(mask: np.ndarray, occluders: np.ndarray, K: np.ndarray, va
 
     if len(valid_depth) < 30:
         return np.zeros((0, 3))
-    if occluders is None:
-        occluders = np.zeros_like(mask)
     m8 = mask.astype(np.uint8)
     outline = m8.astype(bool) & ~cv2.erode(m8, np.ones((3, 3), np.uint8)).astype(bool)
     hidden_by = cv2.dilate(occluders.astype(np.uint8), np.ones((2 * margin + 3,) * 2, np.uint8)).astype(bool)
@@ -170,7 +172,4 @@ def silhouette_points(mask: np.ndarray, occluders: np.ndarray, K: np.ndarray, va
     if len(rows) == 0:
         return np.zeros((0, 3))
     _, nearest = cKDTree(valid_pixels).query(np.column_stack([rows, cols]))
-    z = valid_depth[nearest]
-    x = (cols - K[0, 2]) * z / K[0, 0]
-    y = (rows - K[1, 2]) * z / K[1, 1]
-    return np.column_stack([x, y, z])
+    return pixels_to_camera(rows, cols, valid_depth[nearest], K)

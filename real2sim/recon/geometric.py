@@ -25,12 +25,7 @@ from real2sim.geometry.pointmap import (
 )
 from real2sim.geometry.sim3 import Sim3, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
-from real2sim.recon.hypotheses import (  # noqa: F401 (re-export)
-    PRIOR,
-    candidate_sdfs,
-    fit_circle,
-    footprint_rectangle,
-)
+from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, footprint_rectangle
 from real2sim.recon.select import FreeSpace, alignment_score, thinness
 
 MIN_POINTS = 30

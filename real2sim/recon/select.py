@@ -54,8 +54,7 @@ class FreeSpace:
         for obs in observations:
             # A minimum filter: near depth edges and holes (0) free space is not trusted.
             near_depth = cv2.erode(obs.depth.astype(np.float32), kernel)
-            occluders = obs.occluders if obs.occluders is not None else np.zeros(obs.depth.shape, bool)
-            neighbour = cv2.erode(occluders.astype(np.uint8), kernel).astype(bool)
+            neighbour = cv2.erode(obs.occluders.astype(np.uint8), kernel).astype(bool)
             self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth, neighbour))
 
     def margin(self, points_world: np.ndarray) -> np.ndarray:
