@@ -57,7 +57,8 @@ def wheel(package: str, cache: Path) -> Path:
     cmd = [sys.executable, "-m", "pip", "download", "--no-deps", "--only-binary", ":all:", "-d", str(cache),
            WHEELS[package]]
     print(f"downloading {WHEELS[package]} (once) ...", flush=True)
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    if subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode != 0:
+        sys.exit(f"pip download {WHEELS[package]} into {cache} failed (PyPI unreachable?): the third-party meshes need it once")
     return sorted(cache.glob(f"{package}-*.whl"))[-1]
 
 
