@@ -40,7 +40,7 @@ class ReconConfig:
     """A completed point counts as seen-through only this far in front of the measured depth [m]."""
     free_space_weight: float = 0.1
     """Weight of the free-space-violation fraction (× object size) in the hypothesis score."""
-    completeness_weight: float = 0.02
+    completeness_weight: float = 0.04
     """Weight of the thin-shape penalty (× object size) in the hypothesis score."""
     trim: float = 0.1
     """Fraction of largest pointmap→mesh distances dropped by the alignment score."""

@@ -24,7 +24,7 @@ from real2sim.processes import init_pool_worker, worker_pool
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
-RECON_CACHE_VERSION = "recon-v4"  # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses
+RECON_CACHE_VERSION = "recon-v5"  # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04 thinness weight
 
 
 @dataclasses.dataclass

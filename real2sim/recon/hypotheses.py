@@ -98,6 +98,11 @@ def mirror_candidates(points: np.ndarray, view_dir: np.ndarray, free_space) -> d
     across = nearest_mirror(points, view, free_space)
     if across is not None:
         out["mirror"] = np.concatenate([points, across])
+    # The far visible edge (97th percentile): right for a body seen from the side, whose visible
+    # depth is half of it; twice too deep for one whose top is seen. The score decides.
+    far = nearest_mirror(points, view, free_space, percentiles=(97,))
+    if far is not None and (across is None or not np.allclose(far, across)):
+        out["mirror_far"] = np.concatenate([points, far])
     _, _, yaw = footprint_rectangle(points[:, :2])
     completed = points
     for angle in (yaw, yaw + np.pi / 2):
@@ -239,7 +244,9 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
         cands["extrusion"] = extrusion
     mirrors = mirror_candidates(points, view_dir, free_space)
     for name, completed in mirrors.items():
-        for suffix, cloud in (("", with_floor(completed)), ("_free", completed)):
+        # the far plane only with its footprint on the support (floating, it overgrows flat objects)
+        variants = (("", with_floor(completed)),) if name == "mirror_far" else (("", with_floor(completed)), ("_free", completed))
+        for suffix, cloud in variants:
             sdf = hull_sdf(cloud)
             if sdf:
                 cands[name + suffix] = sdf
