@@ -7,7 +7,7 @@ DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test bench bench-synth bench-eval bench-preview bench-recgen clean
+.PHONY: setup demo test bench bench-synth bench-eval bench-preview bench-recgen bench-assets clean
 
 $(VENV)/.installed: pyproject.toml setup.py
 	@missing=""; for p in $(DEBIAN_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -38,6 +38,9 @@ bench-eval: setup
 
 bench-preview: setup
 	$(PY) benchmarks/bench_preview.py
+
+bench-assets: setup
+	$(PY) benchmarks/bench_assets.py --baseline
 
 bench-recgen: setup
 	$(PY) benchmarks/bench_recgen.py

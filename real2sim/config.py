@@ -78,12 +78,20 @@ class AssetConfig:
     """Visual mesh face budget."""
     texture_size: int = 512
     """Baked texture side [px]."""
-    coacd_threshold: float = 0.08
-    """CoACD concavity threshold (lower = more hulls, finer collision)."""
-    coacd_max_hulls: int = 12
-    """Upper bound on hulls per object."""
+    collision_profile: Literal["default", "physx", "mjx"] = "default"
+    """Collision budget for the target simulator: default (≤ 16 hulls of ≤ 64 vertices; box,
+    cylinder and sphere as native geoms), physx (≤ 32 hulls of ≤ 255 vertices, PhysX's limit), mjx
+    (≤ 8 hulls of ≤ 32 vertices, boxes and spheres preferred)."""
+    collision_fidelity: float = 0.9
+    """Volume IoU against the visual mesh at which the cheapest collision candidate is accepted
+    (primitive, then one convex hull, then CoACD with 4, 8, 16 ... hulls)."""
+    max_hulls: int | None = None
+    """Override the profile's hull budget per object."""
+    max_hull_vertices: int | None = None
+    """Override the profile's vertex cap per hull (hulls are simplified to enclose the surface)."""
     coacd_timeout: float = 60.0
-    """Seconds before a CoACD run is killed and the convex hull used instead [s]."""
+    """Seconds of CoACD per object, all passes together; when they run out the most faithful
+    candidate found so far is kept (and the object's collision message says so) [s]."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -145,14 +153,19 @@ class BuildConfig:
                     "capture-options.depth-8bit-mm": self.capture_options.depth_8bit_mm,
                     "assets.density": self.assets.density, "assets.friction": self.assets.friction,
                     "assets.target-faces": self.assets.target_faces, "assets.texture-size": self.assets.texture_size,
-                    "assets.coacd-threshold": self.assets.coacd_threshold,
-                    "assets.coacd-max-hulls": self.assets.coacd_max_hulls,
+                    "assets.collision-fidelity": self.assets.collision_fidelity,
+                    "assets.max-hulls": self.assets.max_hulls,
+                    "assets.max-hull-vertices": self.assets.max_hull_vertices,
                     "assets.coacd-timeout": self.assets.coacd_timeout, "verify.duration": self.verify.duration,
                     "support.thickness": self.support.thickness,
                     "support.ransac-threshold": self.support.ransac_threshold}
         for flag, value in positive.items():
             if value is not None and not (value > 0 and value != float("inf")):
                 raise Real2SimError(f"--{flag}: must be a positive finite number, got {value}")
+        if not self.assets.collision_fidelity <= 1.0:
+            raise Real2SimError(f"--assets.collision-fidelity: must be in (0, 1], got {self.assets.collision_fidelity}")
+        if self.assets.max_hull_vertices is not None and self.assets.max_hull_vertices < 8:
+            raise Real2SimError(f"--assets.max-hull-vertices: must be at least 8, got {self.assets.max_hull_vertices}")
         if not 0 <= self.preview_port <= 65535:
             raise Real2SimError(f"--preview-port: must be 0-65535, got {self.preview_port}")
 

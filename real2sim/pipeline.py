@@ -24,7 +24,7 @@ from real2sim.processes import init_pool_worker, worker_pool
 from real2sim.recon.base import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
-RECON_CACHE_VERSION = "recon-v5"  # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04 thinness weight
+RECON_CACHE_VERSION = "recon-v6"  # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04 thinness weight; v6: watertight stitches slits
 
 
 @dataclasses.dataclass
@@ -87,7 +87,7 @@ def object_cache_key(observations: list[Observation], config: BuildConfig) -> st
 def build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,
                  cache_root: str | None, events=None, recon_key: str | None = None) -> ObjectResult:
     """Reconstruct → watertight → texture → CoACD → mass for one object. Never raises."""
-    from real2sim.assets.collision import decompose
+    from real2sim.assets.collision import decompose, profile_for
     from real2sim.assets.physics import mass_properties
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import make_watertight
@@ -124,8 +124,10 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
 
         body_mesh = trimesh.Trimesh(textured.vertices, textured.faces, process=False)
         t = stage("collision")
-        collision = decompose(body_mesh, config.assets.coacd_threshold, config.assets.coacd_max_hulls,
-                              config.assets.coacd_timeout, cache)
+        assets = config.assets
+        profile = profile_for(assets.collision_profile, assets.max_hulls, assets.max_hull_vertices)
+        collision = decompose(body_mesh, profile, assets.collision_fidelity, assets.coacd_timeout, cache,
+                              recon.T_world_body()[:3, :3])
         timings["collision"] = time.perf_counter() - t
         t = stage("physics")
         density = info.density or config.assets.density
@@ -152,8 +154,8 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
                 "hypotheses": [h.to_json() for h in recon.hypotheses],
                 "hypothesis_meshes": {name: m.copy().apply_transform(np.linalg.inv(recon.T_world_body()))
                                       for name, m in recon.hypothesis_meshes.items()},
-                "collision": {"method": collision.method, "fidelity": collision.fidelity,
-                              "message": collision.message},
+                "collision": {**collision.summary(), "profile": profile.name},
+                "collision_candidates": {"cached": collision.cached, "tried": collision.candidates},
                 "texture_seen_fraction": textured.seen_fraction,
                 "views": [o.im_id for o in observations],
                 "joint": info.joint,
@@ -510,6 +512,8 @@ def _report(capture, results, failures, stability, usd_issues, timings, scene) -
             entry["error"] = failures[r.key]
         if r.key in names:
             entry.update(stability["objects"].get(names[r.key], {}))
+        if r.ok:
+            entry["collision"] = {**r.obj.info["collision"], **r.obj.info["collision_candidates"]}
         per_object[names.get(r.key, capture.objects[r.key].safe_name)] = entry
     for key, (name, reason) in capture.skipped.items():
         per_object[name] = {"key": key, "built": False, "error": reason, "timings": {}}

@@ -58,6 +58,13 @@ def _fmt(v, digits=3) -> str:
     return " ".join(f"{x:+.{digits}f}" for x in np.ravel(v))
 
 
+def _drop_test(result) -> str:
+    if not isinstance(result, dict):
+        return "?"
+    flag = " ⚠" if result.get("flagged") else ""
+    return f"{_number(result.get('position_mm')):.2f} mm, {_number(result.get('rotation_deg')):.2f}°{flag}"
+
+
 def _number(value) -> float:
     """A figure from the build's JSON: null (strict JSON's NaN / infinity) and missing read as NaN."""
     return float("nan") if value is None else float(value)
@@ -83,8 +90,10 @@ def object_details(obj: dict, report: dict, visual: trimesh.Trimesh | None) -> s
         f"| s (canonical → m) | {obj['scale']:.4f} |",
         f"| size (m) | {_fmt(size)} |",
         f"| mass (kg) | {obj['mass']:.4f} |",
-        f"| hulls | {len(obj.get('hulls', []))} ({collision.get('method', '?')}) |",
+        f"| collision | {collision.get('method', '?')}, {len(obj.get('hulls', []))} hulls, "
+        f"≤ {collision.get('max_vertices', '?')} vertices ({collision.get('profile', '?')} profile) |",
         f"| collision fidelity | {_number(collision.get('fidelity')):.3f} |",
+        f"| drop test vs dense | {_drop_test(collision.get('drop_test'))} |",
         f"| stable | {stab.get('stable', '?')} |",
         f"| drift (mm) | {1000 * _number(stab.get('drift')):.2f} |",
         f"| rotation (°) | {_number(stab.get('rotation_deg')):.2f} |",

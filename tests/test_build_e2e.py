@@ -42,6 +42,9 @@ def test_outputs_and_manifest_contract(example_build):
         mesh.merge_vertices(merge_tex=True, merge_norm=True)
         assert mesh.is_volume, obj["name"]
         assert obj["hulls"] and all((out / h).is_file() for h in obj["hulls"])
+        collision = obj["collision"]  # the default profile's budget, a measured fidelity and drop test
+        assert len(obj["hulls"]) == collision["hulls"] <= 16 and collision["max_vertices"] <= 64
+        assert 0 < collision["fidelity"] <= 1 and not collision["drop_test"]["flagged"], collision
         assert obj["mass"] > 0 and len(obj["hypotheses"]) >= 3
         T = np.array(obj["T_world_body"])
         np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)  # rigid
@@ -125,8 +128,8 @@ def test_second_build_hits_cache(example_build, tmp_path):
     _, cache = example_build
     proc = run_cli("build", EXAMPLE, "--out", tmp_path / "again", cache=cache)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    manifest = json.loads((tmp_path / "again" / "manifest.json").read_text())
-    assert all(o["collision"]["method"] == "coacd-cached" for o in manifest["objects"] if o["collision"]["method"] != "convex_hull")
+    report = json.loads((tmp_path / "again" / "report.json").read_text())
+    assert all(o["collision"]["cached"] for o in report["objects"].values() if o["built"])
     assert not (tmp_path / "again" / "scene.usda").exists()  # only what --format asked for
 
 

@@ -1,8 +1,6 @@
 import numpy as np
 import trimesh
 
-from real2sim.assets.cache import Cache
-from real2sim.assets.collision import collision_fidelity, decompose
 from real2sim.assets.physics import mass_properties
 from real2sim.assets.watertight import make_watertight
 from real2sim.capture import load_capture
@@ -72,6 +70,25 @@ def test_watertight_from_broken_mesh():
     assert out.is_volume and abs(out.volume - sphere.volume) / sphere.volume < 0.15
 
 
+def test_watertight_closes_a_slit_instead_of_a_hollow_shell():
+    # A marching-cubes mesh can come out with a long open slit (the wood block of the bundled
+    # example did); it must become the solid, not a voxelised double skin of near-zero volume.
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    centres = sphere.triangles_center
+    slit = (np.abs(centres[:, 0]) < 0.002) & (centres[:, 1] > 0)  # a meridian strip, pole to pole
+    broken = trimesh.Trimesh(sphere.vertices, sphere.faces[~slit], process=False)
+    assert not broken.is_watertight
+    out = make_watertight(broken, target_faces=2000)
+    assert out.is_volume and len(out.faces) <= 2000
+    assert abs(out.volume - sphere.volume) / sphere.volume < 0.05
+
+
+def test_a_coarse_cad_mesh_is_not_smoothed():
+    can = trimesh.creation.cylinder(radius=0.033, height=0.1, sections=64)
+    out = make_watertight(can, target_faces=6000)
+    assert abs(out.volume - can.volume) / can.volume < 1e-3  # Taubin would shrink it by ~25%
+
+
 def test_mass_properties_of_a_box():
     box = trimesh.creation.box((0.1, 0.2, 0.3))
     props = mass_properties(box, density=1000.0, friction=0.5)
@@ -79,28 +96,6 @@ def test_mass_properties_of_a_box():
     np.testing.assert_allclose(np.diag(props.inertia), 6.0 / 12 * np.array([0.13, 0.10, 0.05]), rtol=1e-6)
 
 
-def test_coacd_hulls_cached_and_fidelity(tmp_path):
-    # An L-shape: two hulls expected, high fidelity, second call served from the cache.
-    a = trimesh.creation.box((0.1, 0.03, 0.03))
-    b = trimesh.creation.box((0.03, 0.1, 0.03))
-    a.apply_translation([0.035, 0, 0])
-    b.apply_translation([0, 0.035, 0])
-    l_shape = make_watertight(trimesh.boolean.union([a, b], engine="manifold"), 2000)
-    cache = Cache(tmp_path)
-    first = decompose(l_shape, 0.05, 8, 60, cache)
-    second = decompose(l_shape, 0.05, 8, 60, cache)
-    assert first.method == "coacd" and second.method == "coacd-cached"
-    assert len(first.hulls) >= 2 and first.fidelity > 0.8
-    assert collision_fidelity(l_shape, [l_shape.convex_hull]) < first.fidelity
-
-
-def test_sliver_hulls_are_dropped():
-    from real2sim.assets.collision import MIN_HULL_VOLUME, _hulls
-
-    cube = trimesh.creation.box((1.0, 1.0, 1.0))
-    sliver = trimesh.creation.box((1.0, 1.0, 1e-7))
-    hulls = _hulls([(cube.vertices, cube.faces), (sliver.vertices, sliver.faces)], np.zeros(3), 0.05)
-    assert len(hulls) == 1 and hulls[0].volume > MIN_HULL_VOLUME
 
 
 def test_unseen_surface_takes_the_generated_appearance():

@@ -7,6 +7,8 @@ import trimesh
 
 from real2sim.errors import AssetError
 
+SMOOTH_MAX_EDGE = 0.03  # smooth only meshes whose mean edge is below this fraction of their size
+
 
 def to_manifold(mesh: trimesh.Trimesh):
     import manifold3d
@@ -25,6 +27,17 @@ def to_manifold(mesh: trimesh.Trimesh):
 def from_manifold(m) -> trimesh.Trimesh:
     out = m.to_mesh()
     return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=False)
+
+
+def _stitched(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    """The mesh with every boundary loop closed by a fan around an inserted centre vertex."""
+    faces, centres = trimesh.repair.stitch(mesh, insert_vertices=True)
+    if len(faces) == 0:
+        return mesh
+    vertices = np.vstack([mesh.vertices, centres]) if len(centres) else mesh.vertices
+    out = trimesh.Trimesh(vertices, np.vstack([mesh.faces, faces]), process=True)
+    trimesh.repair.fix_normals(out)
+    return out
 
 
 def _voxel_remesh(mesh: trimesh.Trimesh, cells: int = 64) -> trimesh.Trimesh:
@@ -52,14 +65,16 @@ def make_watertight(mesh: trimesh.Trimesh, target_faces: int = 6000) -> trimesh.
     work.merge_vertices()
     if not work.is_watertight:
         trimesh.repair.fill_holes(work)
+    if not work.is_watertight:  # a slit fill_holes cannot close (marching cubes along a self-contact)
+        work = _stitched(work)
     trimesh.repair.fix_normals(work)
-    if len(work.faces) > 200:
+    # Smoothing is for marching-cubes staircases (short edges); it would shrink a coarse CAD mesh.
+    if len(work.faces) > 200 and work.edges_unique_length.mean() < SMOOTH_MAX_EDGE * work.extents.max():
         trimesh.smoothing.filter_taubin(work, iterations=6)
-    candidates = []
-    if len(work.faces) > target_faces:
-        candidates.append(_decimate(work, target_faces))
-    candidates += [work, _voxel_remesh(mesh)]
-    for cand in candidates:
+    candidates = [lambda: decimate(work, target_faces)] if len(work.faces) > target_faces else []
+    candidates += [lambda: work, lambda: _voxel_remesh(mesh)]  # the slow last resort only when needed
+    for make in candidates:
+        cand = make()
         if cand is None:
             continue
         m = to_manifold(cand)
@@ -71,7 +86,7 @@ def make_watertight(mesh: trimesh.Trimesh, target_faces: int = 6000) -> trimesh.
     raise AssetError("could not make a closed 2-manifold mesh")
 
 
-def _decimate(mesh: trimesh.Trimesh, target_faces: int) -> trimesh.Trimesh | None:
+def decimate(mesh: trimesh.Trimesh, target_faces: int) -> trimesh.Trimesh | None:
     import open3d as o3d
 
     o3 = o3d.geometry.TriangleMesh(

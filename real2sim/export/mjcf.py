@@ -60,7 +60,15 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
         f'    <mesh name="{n}_visual" file="{n}/{n}.obj"/>',
     ]
     geoms = [f'{indent}  <geom name="{n}_visual" class="r2s_visual" mesh="{n}_visual" material="{n}"/>']
-    for i in range(len(obj.hulls)):
+    primitive = obj.info.get("collision", {}).get("primitive")
+    if primitive:  # a box, cylinder or sphere as MuJoCo's own geom (its mesh form is the hull file)
+        T_geom = np.asarray(primitive["T_body_geom"], float)
+        geoms.append(
+            f'{indent}  <geom name="{n}_collision_0" class="r2s_collision" type="{primitive["kind"]}" '
+            f'size="{_f(primitive["size"])}" pos="{_f(T_geom[:3, 3])}" quat="{_f(matrix_to_quat_wxyz(T_geom[:3, :3]))}" '
+            f'friction="{fr:.4g} 0.005 0.0001"/>'
+        )
+    for i in range(0 if primitive else len(obj.hulls)):
         assets.append(f'    <mesh name="{n}_collision_{i}" file="{n}/{n}_collision_{i}.obj"/>')
         geoms.append(
             f'{indent}  <geom name="{n}_collision_{i}" class="r2s_collision" mesh="{n}_collision_{i}" '

@@ -1,0 +1,111 @@
+import numpy as np
+import pytest
+import trimesh
+
+from real2sim.assets.cache import Cache
+from real2sim.assets.collision import (
+    MIN_HULL_VOLUME,
+    PROFILES,
+    _hulls,
+    capped_hull,
+    collision_fidelity,
+    decompose,
+    profile_for,
+)
+from real2sim.assets.drop_test import drop_test
+from real2sim.assets.watertight import make_watertight
+
+
+def _on_support(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
+    return mesh.apply_translation([0.0, 0.0, -mesh.bounds[0][2]])
+
+
+def _l_shape() -> trimesh.Trimesh:
+    a = trimesh.creation.box((0.1, 0.03, 0.03))
+    b = trimesh.creation.box((0.03, 0.1, 0.03))
+    a.apply_translation([0.035, 0, 0])
+    b.apply_translation([0, 0.035, 0])
+    return _on_support(make_watertight(trimesh.boolean.union([a, b], engine="manifold"), 2000))
+
+
+def _cup() -> trimesh.Trimesh:
+    outer = trimesh.creation.cylinder(radius=0.04, height=0.08, sections=48)
+    inner = trimesh.creation.cylinder(radius=0.03, height=0.08, sections=48).apply_translation([0, 0, 0.01])
+    return _on_support(make_watertight(trimesh.boolean.difference([outer, inner], engine="manifold"), 3000))
+
+
+def test_a_box_becomes_one_native_box():
+    box = _on_support(trimesh.creation.box((0.08, 0.05, 0.12)))
+    box.apply_transform(trimesh.transformations.rotation_matrix(0.4, [0, 0, 1]))
+    result = decompose(box, PROFILES["default"], 0.9, 60, Cache(None))
+    assert result.method == "box" and result.primitive is not None
+    assert result.fidelity > 0.99 and len(result.hulls) == 1 and result.max_vertices == 8
+    np.testing.assert_allclose(sorted(2 * np.asarray(result.primitive.size)), [0.05, 0.08, 0.12], atol=1e-4)
+
+
+def test_a_can_becomes_a_cylinder_but_a_mesh_under_mjx():
+    can = _on_support(trimesh.creation.cylinder(radius=0.033, height=0.1, sections=64))
+    default = decompose(can, PROFILES["default"], 0.9, 60, Cache(None))
+    assert default.method == "cylinder" and default.primitive.kind == "cylinder" and default.fidelity > 0.97
+    np.testing.assert_allclose(default.primitive.size, [0.033, 0.05], rtol=0.02)
+    mjx = decompose(can, PROFILES["mjx"], 0.9, 60, Cache(None))
+    assert mjx.primitive is None and mjx.max_vertices <= PROFILES["mjx"].max_vertices and mjx.fidelity > 0.9
+
+
+def test_concave_shapes_get_coacd_hulls_cached_within_budget(tmp_path):
+    l_shape = _l_shape()
+    cache = Cache(tmp_path)
+    first = decompose(l_shape, PROFILES["default"], 0.9, 60, cache)
+    second = decompose(l_shape, PROFILES["default"], 0.9, 60, cache)
+    assert first.method == "coacd" and not first.cached and second.cached
+    assert 2 <= len(first.hulls) <= 16 and first.max_vertices <= 64
+    assert first.fidelity >= 0.9 > collision_fidelity(l_shape, [l_shape.convex_hull])
+    assert [c["method"] for c in first.candidates][:2] == ["box", "convex_hull"]
+    np.testing.assert_allclose(second.hulls[0].vertices, first.hulls[0].vertices, atol=1e-6)
+
+
+def test_a_cup_keeps_its_cavity():
+    cup = _cup()
+    result = decompose(cup, PROFILES["default"], 0.9, 120, Cache(None))
+    assert result.method == "coacd" and len(result.hulls) <= 16 and result.max_vertices <= 64
+    cavity = np.array([[0.0, 0.0, 0.05]])  # inside the cup, above its floor
+    assert not any(h.contains(cavity)[0] for h in result.hulls)
+    assert result.fidelity > 0.7
+
+
+def test_capped_hull_encloses_the_points_within_the_cap():
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.05)  # 642 vertices
+    capped = capped_hull(sphere.vertices, 32)
+    assert len(capped.vertices) <= 32 and capped.is_volume
+    margin = trimesh.proximity.signed_distance(capped, sphere.vertices)  # > 0 inside
+    assert margin.min() > -1e-6
+    assert capped.volume < 1.25 * sphere.volume
+
+
+def test_profile_overrides():
+    assert profile_for("physx").max_vertices == 255
+    custom = profile_for("default", max_hulls=4, max_vertices=24)
+    assert (custom.max_hulls, custom.max_vertices, custom.native_primitives) == (4, 24, PROFILES["default"].native_primitives)
+
+
+def test_drop_test_flags_a_collision_that_rests_differently():
+    box = _on_support(trimesh.creation.box((0.06, 0.06, 0.06)))
+    same = drop_test(box, [box], None, [box.convex_hull], np.eye(3))
+    assert same["position_mm"] < 0.5 and not same["flagged"]
+    deep = trimesh.creation.box((0.06, 0.06, 0.07)).apply_translation([0, 0, 0.03])  # 5 mm below the bottom
+    worse = drop_test(box, [deep], None, [box.convex_hull], np.eye(3))
+    assert 4 < worse["position_mm"] < 6 and worse["flagged"]
+
+
+def test_sliver_hulls_are_dropped():
+    cube = trimesh.creation.box((1.0, 1.0, 1.0))
+    sliver = trimesh.creation.box((1.0, 1.0, 1e-7))
+    hulls = _hulls([(cube.vertices, cube.faces), (sliver.vertices, sliver.faces)], np.zeros(3), 0.05)
+    assert len(hulls) == 1 and hulls[0].volume > MIN_HULL_VOLUME
+
+
+@pytest.mark.parametrize("profile", ["default", "physx", "mjx"])
+def test_every_profile_respects_its_budget(profile):
+    result = decompose(_l_shape(), PROFILES[profile], 0.95, 60, Cache(None))
+    assert len(result.hulls) <= PROFILES[profile].max_hulls
+    assert result.max_vertices <= PROFILES[profile].max_vertices
