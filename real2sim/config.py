@@ -88,7 +88,7 @@ class AssetConfig:
     max_hulls: int | None = None
     """Override the profile's hull budget per object."""
     max_hull_vertices: int | None = None
-    """Override the profile's vertex cap per hull (hulls are simplified to enclose the surface)."""
+    """Override the profile's vertex cap per hull (a capped hull encloses the surface pulled in by ≤ 1 mm)."""
     coacd_timeout: float = 60.0
     """Seconds of CoACD per object, all passes together; when they run out the most faithful
     candidate found so far is kept (and the object's collision message says so) [s]."""

@@ -78,10 +78,11 @@ def _weights_digest(config: BuildConfig) -> str:
 
 
 def object_cache_key(observations: list[Observation], config: BuildConfig) -> str:
-    """Cache key of an object's reconstruction + texture: its observations, the configs used and
-    the reconstructor's weights."""
+    """Cache key of an object's reconstruction + texture: its observations, the reconstruction
+    config, the visual mesh's face budget and texture size, and the reconstructor's weights
+    (collision settings have their own cache: changing them redoes collision only)."""
     return digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor, _weights_digest(config),
-                  dataclasses.asdict(config.recon), dataclasses.asdict(config.assets))
+                  dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size)
 
 
 def build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,

@@ -6,7 +6,9 @@ from real2sim.assets.cache import Cache
 from real2sim.assets.collision import (
     MIN_HULL_VOLUME,
     PROFILES,
+    _capped_piece,
     _hulls,
+    _schedule,
     capped_hull,
     collision_fidelity,
     decompose,
@@ -34,13 +36,39 @@ def _cup() -> trimesh.Trimesh:
     return _on_support(make_watertight(trimesh.boolean.difference([outer, inner], engine="manifold"), 3000))
 
 
-def test_a_box_becomes_one_native_box():
+def test_a_box_becomes_one_native_box_in_the_mjcf(tmp_path):
+    import types
+
+    import mujoco
+
+    from real2sim.assets.physics import mass_properties
+    from real2sim.export.mjcf import _body_xml
+
     box = _on_support(trimesh.creation.box((0.08, 0.05, 0.12)))
     box.apply_transform(trimesh.transformations.rotation_matrix(0.4, [0, 0, 1]))
-    result = decompose(box, PROFILES["default"], 0.9, 60, Cache(None))
+    cache = Cache(tmp_path)
+    result = decompose(box, PROFILES["default"], 0.9, 60, cache)
     assert result.method == "box" and result.primitive is not None
     assert result.fidelity > 0.99 and len(result.hulls) == 1 and result.max_vertices == 8
     np.testing.assert_allclose(sorted(2 * np.asarray(result.primitive.size)), [0.05, 0.08, 0.12], atol=1e-4)
+    again = decompose(box, PROFILES["default"], 0.9, 60, cache)  # the cache keeps the primitive's pose and size
+    assert again.cached and again.primitive.kind == "box"
+    np.testing.assert_allclose(again.primitive.size, result.primitive.size, atol=1e-6)
+    np.testing.assert_allclose(again.primitive.T_body_geom, result.primitive.T_body_geom, atol=1e-6)
+    # The exporter writes it as MuJoCo's own box, where the hull file says it is.
+    obj = types.SimpleNamespace(name="block", T_world_body=np.eye(4), static=False, hulls=result.hulls,
+                                mass=mass_properties(box, 500.0, 0.8), info={"collision": result.summary()})
+    _, body = _body_xml(obj, None, None, "    ")
+    body = [line for line in body if "visual" not in line]
+    defaults = '<default><default class="r2s_collision"><geom type="mesh"/></default></default>'
+    model = mujoco.MjModel.from_xml_string(f"<mujoco>{defaults}<worldbody>{''.join(body)}</worldbody></mujoco>")
+    assert model.ngeom == 1 and model.geom_type[0] == mujoco.mjtGeom.mjGEOM_BOX
+    np.testing.assert_allclose(model.geom_size[0], result.primitive.size, atol=1e-6)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * model.geom_size[0]
+    world = corners @ data.geom_xmat[0].reshape(3, 3).T + data.geom_xpos[0]
+    np.testing.assert_allclose(np.sort(world, axis=0), np.sort(result.hulls[0].vertices, axis=0), atol=1e-5)
 
 
 def test_a_can_becomes_a_cylinder_but_a_mesh_under_mjx():
@@ -80,6 +108,25 @@ def test_capped_hull_encloses_the_points_within_the_cap():
     margin = trimesh.proximity.signed_distance(capped, sphere.vertices)  # > 0 inside
     assert margin.min() > -1e-6
     assert capped.volume < 1.25 * sphere.volume
+
+
+def test_a_thin_wall_piece_stays_a_wall():
+    # A 30° arc of a cup wall, 2 mm thick: pulling its planes in by the object's 1 mm inset would
+    # leave nothing; the piece's own inset keeps it a capped wall, not its bounding box.
+    angles = np.linspace(0, np.pi / 6, 40)
+    ring = [np.column_stack([r * np.cos(angles), r * np.sin(angles)]) for r in (0.040, 0.042)]
+    xy = np.vstack(ring)
+    points = np.vstack([np.column_stack([xy, np.full(len(xy), z)]) for z in (0.0, 0.08)])
+    dense = trimesh.convex.convex_hull(points)
+    capped = _capped_piece(dense, 32, 0.001)
+    assert capped is not None and len(capped.vertices) <= 32
+    assert 0.6 * dense.volume < capped.volume < 1.3 * dense.volume
+
+
+def test_the_coacd_schedule_ends_at_the_budget():
+    assert [b for _, b in _schedule(16)] == [4, 8, 16]
+    assert [b for _, b in _schedule(12)] == [4, 8, 12]
+    assert [b for _, b in _schedule(2)] == [2]
 
 
 def test_profile_overrides():

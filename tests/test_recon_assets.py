@@ -83,6 +83,14 @@ def test_watertight_closes_a_slit_instead_of_a_hollow_shell():
     assert abs(out.volume - sphere.volume) / sphere.volume < 0.05
 
 
+def test_watertight_survives_a_mesh_stitching_cannot_close():
+    # Two boxes sharing one edge: non-manifold, no boundary loop (trimesh's stitch raises on it).
+    a = trimesh.creation.box((0.05, 0.05, 0.05))
+    b = trimesh.creation.box((0.05, 0.05, 0.05)).apply_translation([0.05, 0.05, 0.0])
+    out = make_watertight(trimesh.util.concatenate([a, b]), target_faces=2000)
+    assert out.is_volume
+
+
 def test_a_coarse_cad_mesh_is_not_smoothed():
     can = trimesh.creation.cylinder(radius=0.033, height=0.1, sections=64)
     out = make_watertight(can, target_faces=6000)

@@ -27,9 +27,12 @@ PRIMITIVE_KINDS = ("box", "cylinder", "sphere")
 FIT_FACES = 800  # primitives are sized against a copy simplified to this many faces
 MIN_HULL_VOLUME = 1e-9  # m^3 (a 1 mm cube): MuJoCo refuses meshes this thin ("mesh volume is too small")
 # CoACD passes, cheapest first: (concavity threshold, hull budget). A pass runs only while the
-# previous one missed the fidelity target and its budget fits the profile's.
+# previous one missed the fidelity target, up to the profile's budget (see _schedule).
 COACD_SCHEDULE = ((0.2, 4), (0.1, 8), (0.05, 16), (0.03, 32))
-COACD_PARAMS = {"preprocess_mode": "auto", "resolution": 1000, "mcts_iterations": 60, "mcts_max_depth": 2,
+# Without CoACD's remeshing a pass is fast and exact on clean meshes but can crash or stall on
+# others: past this many seconds it is retried with remeshing ("auto").
+OFF_PASS_SECONDS = 10.0
+COACD_PARAMS = {"resolution": 1000, "mcts_iterations": 60, "mcts_max_depth": 2,
                 "mcts_nodes": 12, "seed": 0}
 
 
@@ -234,7 +237,9 @@ def capped_hull(points: np.ndarray, max_vertices: int, inset: float = 0.0) -> tr
                 best = corners
         count -= 1
     if best is None:
-        return trimesh.creation.box(bounds=hull.bounds)  # 8 vertices, always enclosing
+        if inset > 0:
+            return capped_hull(points, max_vertices, 0.0)
+        return hull.bounding_box_oriented  # 8 vertices, always enclosing
     for _ in range(4 * max_vertices):
         outside = best @ face_n.T - face_d  # (K, F) how far each corner lies beyond each hull face
         corner = int(np.argmax(outside.max(axis=1)))
@@ -252,8 +257,8 @@ def capped_hull(points: np.ndarray, max_vertices: int, inset: float = 0.0) -> tr
         normals, offsets, best = trial_n, trial_d, corners
     try:
         return trimesh.convex.convex_hull(best)
-    except Exception:
-        return trimesh.creation.box(bounds=hull.bounds)
+    except Exception:  # qhull on a degenerate corner set
+        return hull.bounding_box_oriented
 
 
 def _hulls(parts, centre: np.ndarray, scale: float) -> list[trimesh.Trimesh]:
@@ -287,7 +292,7 @@ class _Candidate:
                 "seconds": round(self.seconds, 3)}
 
 
-def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float, timeout: float, accept):
+def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, timeout: float, accept):
     """Candidates cheapest first, stopping at the first that `accept`s. Yields _Candidate, and a
     str message when a CoACD pass failed (the search stops there)."""
     fidelity = Fidelity(mesh)
@@ -297,7 +302,10 @@ def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float,
     fit = Fidelity(proxy) if proxy is not None else fidelity
     primitive, _ = fit_primitives(mesh, fit if fit.target is not None else fidelity)[0]
     if primitive.kind in profile.native_primitives:  # simulated exactly: its fidelity is the fine mesh's
-        hulls, native, score = [primitive.mesh()], primitive, fidelity(primitive.mesh(fine=True))
+        form = primitive.mesh()  # the hull file (USD, preview) within the vertex cap
+        if len(form.vertices) > profile.max_vertices:
+            form = capped_hull(primitive.mesh(fine=True).vertices, profile.max_vertices)
+        hulls, native, score = [form], primitive, fidelity(primitive.mesh(fine=True))
     else:
         hulls, native = [capped_hull(primitive.mesh(fine=True).vertices, profile.max_vertices, inset)], None
         score = fidelity(hulls)
@@ -313,28 +321,52 @@ def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float,
         return
     unit, centre, scale = _normalise(mesh)
     deadline = time.monotonic() + timeout
-    for threshold, budget in COACD_SCHEDULE:
-        if budget > profile.max_hulls and budget != COACD_SCHEDULE[0][1]:
-            break
-        budget = min(budget, profile.max_hulls)
+    preprocess = "off"  # CoACD's own remeshing (resolution 50) costs fidelity: only after a crash
+    for threshold, budget in _schedule(profile.max_hulls):
         t = time.perf_counter()
-        left = deadline - time.monotonic()
-        if left <= 1.0:
-            yield f"CoACD time budget ({timeout:.0f} s) spent before the {budget}-hull pass"
-            return
-        try:
-            params = {**COACD_PARAMS, "threshold": threshold, "max_convex_hull": budget}
-            dense = _hulls(run_coacd_isolated(unit, np.asarray(mesh.faces), params, left), centre, scale)
-        except RuntimeError as exc:
-            yield f"{exc} in the {budget}-hull pass"
-            return
+        dense = None
+        while dense is None:
+            left = deadline - time.monotonic()
+            if left <= 1.0:
+                yield f"CoACD time budget ({timeout:.0f} s) spent before the {budget}-hull pass"
+                return
+            params = {**COACD_PARAMS, "threshold": threshold, "max_convex_hull": budget, "preprocess_mode": preprocess}
+            limit = min(left, OFF_PASS_SECONDS) if preprocess == "off" else left
+            try:
+                dense = _hulls(run_coacd_isolated(unit, np.asarray(mesh.faces), params, limit), centre, scale)
+            except RuntimeError as exc:
+                if preprocess == "off" and limit < left:  # a crash, or stuck on this mesh: let CoACD remesh it
+                    preprocess = "auto"
+                    continue
+                yield f"{exc} in the {budget}-hull pass"
+                return
         if not dense:
+            yield f"CoACD gave only slivers in the {budget}-hull pass"
             continue
-        hulls = [capped_hull(np.asarray(h.vertices), profile.max_vertices, inset) for h in dense]
+        hulls = [h for h in (_capped_piece(h, profile.max_vertices, inset) for h in dense) if h is not None]
+        if not hulls:
+            continue
         candidate = _Candidate("coacd", hulls, dense, fidelity(hulls), time.perf_counter() - t)
         yield candidate
         if accept(candidate):
             return
+
+
+def _schedule(max_hulls: int) -> list[tuple[float, int]]:
+    """The CoACD passes within a hull budget: COACD_SCHEDULE's up to it, then one at the budget."""
+    passes = [(threshold, budget) for threshold, budget in COACD_SCHEDULE if budget <= max_hulls]
+    if not passes or passes[-1][1] < max_hulls:
+        finer = [threshold for threshold, budget in COACD_SCHEDULE if budget > max_hulls]
+        passes.append((finer[0] if finer else COACD_SCHEDULE[-1][0], max_hulls))
+    return passes
+
+
+def _capped_piece(hull: trimesh.Trimesh, max_vertices: int, inset: float) -> trimesh.Trimesh | None:
+    """One CoACD piece capped in vertices; the inset is at most a tenth of the piece's thinnest
+    side (a thin wall piece stays a wall). None for a sliver."""
+    thinnest = float(np.min(hull.bounding_box_oriented.primitive.extents))
+    capped = capped_hull(np.asarray(hull.vertices), max_vertices, min(inset, 0.1 * thinnest))
+    return capped if capped.is_volume and capped.volume > MIN_HULL_VOLUME else None
 
 
 def decompose(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float, timeout: float,
@@ -343,11 +375,11 @@ def decompose(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float, t
     the cheapest candidate that reaches `target` fidelity and rests like its dense hulls (the drop
     test), else the most faithful one found (within the profile's budgets and `timeout` seconds of
     CoACD). The result carries the chosen candidate's drop test."""
-    from real2sim.assets.drop_test import drop_test
-
     R = np.eye(3) if R_world_body is None else np.asarray(R_world_body, float)
     unit, centre, scale = _normalise(mesh)
-    key = digest(COLLISION_CACHE_VERSION, np.round(unit, 5), mesh.faces, np.round(R, 6), dataclasses.asdict(profile),
+    # The shape is keyed scale-free, the size apart: the drop test and the inset are in metres.
+    key = digest(COLLISION_CACHE_VERSION, np.round(unit, 5), mesh.faces, round(scale, 6), np.round(R, 6),
+                 dataclasses.asdict(profile),
                  float(target), float(timeout), COACD_SCHEDULE, json.dumps(COACD_PARAMS, sort_keys=True))
     cached = cache.get("collision", key)  # the result in the unit cube
     if cached is not None:
@@ -358,23 +390,33 @@ def decompose(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float, t
         slack = profile.primitive_slack if c.method in PRIMITIVE_KINDS else 0.0
         if c.fidelity < target - slack:
             return False
-        drops[id(c)] = drop_test(mesh, c.hulls, c.primitive, c.dense, R)
+        drops[id(c)] = _safe_drop_test(mesh, c, R)
         return not drops[id(c)]["flagged"]
 
     found, messages = [], []
-    for item in _candidates(mesh, profile, target, timeout, accept):
+    for item in _candidates(mesh, profile, timeout, accept):
         (messages if isinstance(item, str) else found).append(item)
     passed = [c for c in found if id(c) in drops and not drops[id(c)]["flagged"]]
     chosen = passed[0] if passed else max(found, key=lambda c: c.fidelity)
     if not passed:
         messages.insert(0, f"no candidate reached fidelity {target:g} and rested like its dense hulls; kept the "
                            f"most faithful ({chosen.method}, {chosen.fidelity:.2f})")
-    drop = drops.get(id(chosen)) or drop_test(mesh, chosen.hulls, chosen.primitive, chosen.dense, R)
+    drop = drops.get(id(chosen)) or _safe_drop_test(mesh, chosen, R)
     summaries = [{**c.summary(), **({"drop_test": drops[id(c)]} if id(c) in drops else {})} for c in found]
     result = CollisionResult(chosen.hulls, chosen.fidelity, chosen.method, chosen.primitive, "; ".join(messages),
                              summaries, chosen.dense, drop_test=drop)
     cache.put("collision", key, _to_unit(result, centre, scale))
     return result
+
+
+def _safe_drop_test(mesh: trimesh.Trimesh, c: _Candidate, R: np.ndarray) -> dict:
+    """The drop test of one candidate; a model MuJoCo refuses is a flagged result, not a crash."""
+    from real2sim.assets.drop_test import drop_test
+
+    try:
+        return drop_test(mesh, c.hulls, c.primitive, c.dense, R)
+    except Exception as exc:  # MuJoCo compile errors (e.g. a degenerate hull)
+        return {"position_mm": None, "rotation_deg": None, "flagged": True, "error": str(exc).splitlines()[0]}
 
 
 def _to_unit(result: CollisionResult, centre: np.ndarray, scale: float) -> dict:

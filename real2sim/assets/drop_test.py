@@ -72,4 +72,4 @@ def drop_test(mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], primitive: Pr
     position_mm = float(np.linalg.norm(a[:3] - b[:3]) * 1000)
     rotation_deg = float(np.degrees(2 * np.arccos(min(1.0, abs(float(a[3:] @ b[3:]))))))
     return {"position_mm": round(position_mm, 3), "rotation_deg": round(rotation_deg, 3),
-            "flagged": bool(position_mm > MAX_POSITION_MM or rotation_deg > MAX_ROTATION_DEG)}
+            "flagged": not (position_mm <= MAX_POSITION_MM and rotation_deg <= MAX_ROTATION_DEG)}  # NaN flags

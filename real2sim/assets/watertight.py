@@ -31,7 +31,10 @@ def from_manifold(m) -> trimesh.Trimesh:
 
 def _stitched(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """The mesh with every boundary loop closed by a fan around an inserted centre vertex."""
-    faces, centres = trimesh.repair.stitch(mesh, insert_vertices=True)
+    try:
+        faces, centres = trimesh.repair.stitch(mesh, insert_vertices=True)
+    except (ValueError, IndexError):  # trimesh fails on some boundary configurations
+        return mesh
     if len(faces) == 0:
         return mesh
     vertices = np.vstack([mesh.vertices, centres]) if len(centres) else mesh.vertices
