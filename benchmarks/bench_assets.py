@@ -1,7 +1,7 @@
 """The asset stage (watertight + collision with its drop tests) on third-party object meshes.
 
     python benchmarks/bench_assets.py [--profile default|physx|mjx] [--meshes rs_can,ms_bowl]
-        [--baseline] [--obj2mjcf] [--csv OUT.csv]
+        [--baseline] [--obj2mjcf] [--mjx] [--csv OUT.csv]
 
 Meshes: robosuite's and ManiSkill's object models (benchmarks/third_party_meshes.py fetches them
 once), each scaled to 12 cm. Per mesh: seconds for the watertight step and for collision (every
@@ -10,6 +10,9 @@ count, fidelity (volume IoU against the watertight mesh) and the drop test again
 hulls. --baseline adds real2sim 0.1's collision (one CoACD run, threshold 0.08, ≤ 12 hulls, 60 s
 timeout, then the convex hull). --obj2mjcf adds `obj2mjcf --decompose` (CoACD defaults) run on
 the same watertight meshes, installed once into its own virtual environment under bench_out/.
+--mjx builds the bundled example (and the DexYCB fixture when ../shared is there) with
+`--assets.collision-profile mjx` and times `mjx.put_model`, the first `jax.jit(mjx.step)` and
+steps/s (benchmarks/mjx_step.py, in a virtual environment with mujoco-mjx and jax, created once).
 Texture baking needs views: its time is in `make bench` (the example build's report timings).
 """
 
@@ -72,13 +75,7 @@ def baseline(mesh: trimesh.Trimesh) -> dict:
 
 def obj2mjcf_python() -> Path:
     """obj2mjcf in its own virtual environment (created once)."""
-    env = OUT / "obj2mjcf-venv"
-    python = env / "bin" / "python"
-    if not python.exists():
-        print("installing obj2mjcf into", env, flush=True)
-        venv.create(env, with_pip=True)
-        subprocess.run([str(python), "-m", "pip", "install", "-q", "obj2mjcf==0.0.25"], check=True)
-    return python
+    return _venv("obj2mjcf-venv", ["obj2mjcf==0.0.25"])
 
 
 def obj2mjcf(mesh: trimesh.Trimesh, name: str, python: Path) -> dict:
@@ -102,6 +99,43 @@ def obj2mjcf(mesh: trimesh.Trimesh, name: str, python: Path) -> dict:
             "o2m_note": "" if proc.returncode == 0 else (proc.stderr.strip().splitlines() or ["failed"])[-1]}
 
 
+def _venv(name: str, packages: list[str]) -> Path:
+    """A virtual environment under bench_out/assets with these packages (created once)."""
+    env = OUT / name
+    python = env / "bin" / "python"
+    if not python.exists():
+        print("installing", " ".join(packages), "into", env, flush=True)
+        venv.create(env, with_pip=True)
+        subprocess.run([str(python), "-m", "pip", "install", "-q", *packages], check=True)
+    return python
+
+
+def mjx_figures() -> None:
+    """MJX compile time and steps/s of the example (and fixture) built with the mjx profile."""
+    import json
+    import os
+    import tempfile
+
+    python = _venv("mjx-venv", ["mujoco-mjx", "jax"])
+    scenes = [REPO / "examples" / "tabletop_capture" / "test" / "000001",
+              REPO.parent / "shared" / "fixtures" / "dexycb_tabletop" / "test" / "000001"]
+    for scene in [s for s in scenes if s.is_dir()]:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = Path(tmp) / "build"
+            subprocess.run([sys.executable, "-m", "real2sim.cli", "build", str(scene), "--out", str(out), "--no-cache",
+                            "--no-preview-image", "--assets.collision-profile", "mjx"], check=True,
+                           capture_output=True, env={**os.environ, "MUJOCO_GL": "osmesa"})
+            proc = subprocess.run([str(python), str(REPO / "benchmarks" / "mjx_step.py"), str(out / "scene.xml")],
+                                  capture_output=True, text=True)
+            if proc.returncode != 0:
+                print(f"{scene}: MJX failed: {(proc.stderr.strip().splitlines() or ['?'])[-1]}")
+                continue
+            r = json.loads(proc.stdout.strip().splitlines()[-1])
+            print(f"{scene.parent.parent.name}/{scene.name}: put_model {r['put_model_s']:.1f} s, first jit(mjx.step) "
+                  f"{r['compile_s']:.1f} s, {r['steps_per_s']:.0f} steps/s, max drift over 1 s "
+                  f"{r['max_drift_mm_1s']:.2f} mm (mujoco {r['mjx']})", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--profile", default="default", choices=["default", "physx", "mjx"])
@@ -109,8 +143,11 @@ def main() -> None:
     parser.add_argument("--fidelity", type=float, default=0.9)
     parser.add_argument("--baseline", action="store_true")
     parser.add_argument("--obj2mjcf", action="store_true")
+    parser.add_argument("--mjx", action="store_true")
     parser.add_argument("--csv", type=Path, default=None)
     args = parser.parse_args()
+    if args.mjx:
+        mjx_figures()
     paths = third_party_meshes.prepare(third_party_meshes.DEFAULT_OUT)
     if args.meshes:
         wanted = set(args.meshes.split(","))

@@ -62,8 +62,10 @@ PROFILES = {
     "default": CollisionProfile("default", 16, 64, ("box", "cylinder", "sphere")),
     # PhysX cooks at most 255 vertices per convex mesh.
     "physx": CollisionProfile("physx", 32, 255, ("box", "cylinder", "sphere")),
-    # MJX: contact cost and compile time grow with pieces and vertices; boxes and spheres are cheap.
-    "mjx": CollisionProfile("mjx", 8, 32, ("box", "sphere"), primitive_slack=0.05),
+    # MJX: contact cost and compile time grow with pieces and vertices; boxes and spheres are cheap, a
+    # cylinder against the support box is not implemented (a mesh then). 32 vertices made a lying
+    # marker of the DexYCB fixture roll away; 64 rest it (jit compile 22 s either way).
+    "mjx": CollisionProfile("mjx", 8, 64, ("box", "sphere"), primitive_slack=0.05),
 }
 
 
