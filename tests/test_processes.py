@@ -37,8 +37,10 @@ def alive(sid: int) -> list[int]:
 def test_killed_build_leaves_no_process_and_no_folder(how, code, tmp_path):
     out = tmp_path / "twin"
     env = dict(os.environ, MUJOCO_GL="osmesa", REAL2SIM_CACHE=str(tmp_path / "cache"))
+    # A finer reconstruction grid keeps both workers busy for tens of seconds: the example alone
+    # now builds in ~10 s, and the signal must arrive while the objects are still being built.
     proc = subprocess.Popen([sys.executable, "-m", "real2sim.cli", "build", str(EXAMPLE), "--out", str(out),
-                             "--workers", "2"], start_new_session=True, stdout=subprocess.DEVNULL,
+                             "--workers", "2", "--recon.grid-cells", "120"], start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, env=env, cwd=tmp_path)
     try:
         deadline = time.time() + 120
