@@ -32,6 +32,12 @@ def alive(sid: int) -> list[int]:
     return [pid for pid, state in session_processes(sid) if state not in ("Z", "X")]
 
 
+def _as_from_a_terminal() -> None:
+    """A command typed at a terminal starts with Ctrl-C's default action; a test run launched in the
+    background of a non-interactive shell inherits SIGINT ignored (POSIX), which the build keeps."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 @pytest.mark.parametrize("how, code", [("SIGKILL", -9), ("SIGTERM", 143), ("Ctrl-C", 130)])
 def test_killed_build_leaves_no_process_and_no_folder(how, code, tmp_path):
@@ -41,6 +47,7 @@ def test_killed_build_leaves_no_process_and_no_folder(how, code, tmp_path):
     # now builds in ~10 s, and the signal must arrive while the objects are still being built.
     proc = subprocess.Popen([sys.executable, "-m", "real2sim.cli", "build", str(EXAMPLE), "--out", str(out),
                              "--workers", "2", "--recon.grid-cells", "120"], start_new_session=True, stdout=subprocess.DEVNULL,
+                            preexec_fn=_as_from_a_terminal,
                             stderr=subprocess.PIPE, env=env, cwd=tmp_path)
     try:
         deadline = time.time() + 120
