@@ -81,7 +81,7 @@ class AssetConfig:
     collision_profile: Literal["default", "physx", "mjx"] = "default"
     """Collision budget for the target simulator: default (≤ 16 hulls of ≤ 64 vertices; box,
     cylinder and sphere as native geoms), physx (≤ 32 hulls of ≤ 255 vertices, PhysX's limit), mjx
-    (≤ 8 hulls of ≤ 32 vertices, boxes and spheres preferred)."""
+    (≤ 8 hulls of ≤ 64 vertices, boxes and spheres preferred; MJX has no cylinder–box collision)."""
     collision_fidelity: float = 0.9
     """Volume IoU against the visual mesh at which the cheapest collision candidate is accepted
     (primitive, then one convex hull, then CoACD with 4, 8, 16 ... hulls)."""
