@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import shutil
 import statistics
 import subprocess
 import sys
@@ -81,7 +82,7 @@ def obj2mjcf_python() -> Path:
 def obj2mjcf(mesh: trimesh.Trimesh, name: str, python: Path) -> dict:
     """`obj2mjcf --decompose` on the watertight mesh (an OBJ with an MTL beside it, as it needs)."""
     folder = OUT / "obj2mjcf" / name
-    subprocess.run(["rm", "-rf", str(folder)], check=True)
+    shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
     mesh.export(folder / f"{name}.obj")
     text = (folder / f"{name}.obj").read_text()

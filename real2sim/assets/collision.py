@@ -303,13 +303,14 @@ def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, timeout: float
     proxy = decimate(mesh, FIT_FACES) if len(mesh.faces) > FIT_FACES else None  # fitting is ~100 booleans
     fit = Fidelity(proxy) if proxy is not None else fidelity
     primitive, _ = fit_primitives(mesh, fit if fit.target is not None else fidelity)[0]
+    fine = primitive.mesh(fine=True)
     if primitive.kind in profile.native_primitives:  # simulated exactly: its fidelity is the fine mesh's
         form = primitive.mesh()  # the hull file (USD, preview) within the vertex cap
         if len(form.vertices) > profile.max_vertices:
-            form = capped_hull(primitive.mesh(fine=True).vertices, profile.max_vertices)
-        hulls, native, score = [form], primitive, fidelity(primitive.mesh(fine=True))
+            form = capped_hull(fine.vertices, profile.max_vertices)
+        hulls, native, score = [form], primitive, fidelity(fine)
     else:
-        hulls, native = [capped_hull(primitive.mesh(fine=True).vertices, profile.max_vertices, inset)], None
+        hulls, native = [capped_hull(fine.vertices, profile.max_vertices, inset)], None
         score = fidelity(hulls)
     candidate = _Candidate(primitive.kind, hulls, [mesh.convex_hull], score, time.perf_counter() - t, native)
     yield candidate

@@ -6,11 +6,13 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
+from real2sim.assets.physics import MassProperties, mass_properties
 from real2sim.assets.primitives import Primitive
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 
 MAX_POSITION_MM = 2.0
 MAX_ROTATION_DEG = 2.0
+DENSITY = 500.0  # kg/m^3: the build's default; both settle with the same body, so it hardly matters
 
 
 def _f(values) -> str:
@@ -21,28 +23,27 @@ def _geoms(hulls: list[trimesh.Trimesh], primitive: Primitive | None, prefix: st
     """(asset lines, geom lines) of one collision set in MJCF."""
     if primitive is not None:
         T = primitive.T_body_geom
-        geom = (f'<geom type="{primitive.kind}" size="{_f(primitive.size)}" pos="{_f(T[:3, 3])}" '
-                f'quat="{_f(matrix_to_quat_wxyz(T[:3, :3]))}"/>')
+        geom = (f'<geom class="collision" type="{primitive.kind}" size="{_f(primitive.size)}" '
+                f'pos="{_f(T[:3, 3])}" quat="{_f(matrix_to_quat_wxyz(T[:3, :3]))}"/>')
         return [], [geom]
     assets = [f'<mesh name="{prefix}{i}" vertex="{_f(h.vertices)}"/>' for i, h in enumerate(hulls)]
-    return assets, [f'<geom type="mesh" mesh="{prefix}{i}"/>' for i in range(len(hulls))]
+    return assets, [f'<geom class="collision" type="mesh" mesh="{prefix}{i}"/>' for i in range(len(hulls))]
 
 
-def _settle(hulls, primitive, mesh: trimesh.Trimesh, R_world_body: np.ndarray, z0: float, seconds: float) -> np.ndarray:
+def _settle(hulls, primitive, mass: MassProperties, R_world_body: np.ndarray, z0: float, seconds: float) -> np.ndarray:
     """(7,) final free-joint pose [x y z qw qx qy qz] of the body dropped from height z0 [m]."""
     import mujoco
 
-    props = mesh.copy()
-    props.density = 500.0
-    inertia = props.moment_inertia
-    full = [inertia[0, 0], inertia[1, 1], inertia[2, 2], inertia[0, 1], inertia[0, 2], inertia[1, 2]]
+    I = mass.inertia
+    full = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
     assets, geoms = _geoms(hulls, primitive, "h")
     xml = f"""<mujoco><option timestep="0.002" integrator="implicitfast"/>
+<default><default class="collision"><geom condim="4" solref="0.004 1" friction="0.8 0.005 0.0001"/></default></default>
 <asset>{''.join(assets)}</asset>
 <worldbody><geom type="plane" size="1 1 0.1" friction="0.8 0.005 0.0001"/>
 <body pos="0 0 {z0:.9g}" quat="{_f(matrix_to_quat_wxyz(R_world_body))}"><freejoint/>
-<inertial pos="{_f(props.center_mass)}" mass="{props.mass:.9g}" fullinertia="{_f(full)}"/>
-{''.join(g.replace('<geom ', '<geom condim="4" solref="0.004 1" friction="0.8 0.005 0.0001" ') for g in geoms)}
+<inertial pos="{_f(mass.com)}" mass="{mass.mass:.9g}" fullinertia="{_f(full)}"/>
+{''.join(geoms)}
 </body></worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)
     data = mujoco.MjData(model)
@@ -67,8 +68,9 @@ def drop_test(mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], primitive: Pr
 
     chosen_meshes = [primitive.mesh()] if primitive is not None else hulls
     z0 = 0.001 - min(lowest(chosen_meshes), lowest(reference))
-    a = _settle(hulls, primitive, mesh, R_world_body, z0, seconds)
-    b = _settle(reference, None, mesh, R_world_body, z0, seconds)
+    mass = mass_properties(mesh, DENSITY, 0.8)
+    a = _settle(hulls, primitive, mass, R_world_body, z0, seconds)
+    b = _settle(reference, None, mass, R_world_body, z0, seconds)
     position_mm = float(np.linalg.norm(a[:3] - b[:3]) * 1000)
     rotation_deg = float(np.degrees(2 * np.arccos(min(1.0, abs(float(a[3:] @ b[3:]))))))
     return {"position_mm": round(position_mm, 3), "rotation_deg": round(rotation_deg, 3),
