@@ -25,16 +25,13 @@ os.environ.setdefault("MUJOCO_GL", "osmesa")
 
 import numpy as np  # noqa: E402
 
-from real2sim.capture import load_capture  # noqa: E402
+from real2sim.capture import GroundTruthModels, find_split, list_scenes, load_capture  # noqa: E402
 from real2sim.config import ReconConfig, SupportConfig  # noqa: E402
 from real2sim.eval import metrics  # noqa: E402
 from real2sim.eval.harness import (  # noqa: E402
     MAX_OCCLUSION,
-    Models,
     ViewSet,
-    find_split,
     gt_instances,
-    list_scenes,
     posed_gt,
     view_sets,
 )
@@ -57,7 +54,7 @@ def run_view(job) -> list[dict]:
     from real2sim.recon.base import get_reconstructor
 
     dataset, scene, im_id, reconstructor, recon = job
-    models = Models(dataset)
+    models = GroundTruthModels(dataset)
     capture = load_capture(scene, im_ids=[im_id])
     support = estimate_support(capture, SupportConfig())
     T_cam_world = np.linalg.inv(support.T_world_capture @ capture.views[0].T_world_cam

@@ -1,6 +1,7 @@
 """Read and write captures (DESIGN §4): BOP scene folders and label-image captures.
 
-Every unit conversion from BOP millimetres to metres happens here and nowhere else.
+The BOP layer: every conversion between BOP millimetres and metres, object-instance keys, split and
+scene discovery and the GT models happen here and nowhere else.
 """
 
 from __future__ import annotations
@@ -371,7 +372,7 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
                                        f"a non-negative integer, got {_short(obj_id)}")
                 n = per_obj_count.get(obj_id, 0)
                 per_obj_count[obj_id] = n + 1
-                key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
+                key = instance_key(obj_id, n)
                 path = root / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png"
                 masks[key] = _binary_mask(path, shape)
                 mask_files[key] = path
@@ -516,12 +517,17 @@ def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]
     return skipped
 
 
+def instance_key(obj_id: int, occurrence: int) -> str:
+    """Object key of an image's `occurrence`-th (0-based) instance of obj_id: "3", then "3_1", "3_2" …"""
+    return str(obj_id) if occurrence == 0 else f"{obj_id}_{occurrence}"
+
+
 def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
-    """BOP ground truth of a scene folder (for evaluation, never for building).
+    """BOP ground truth of a scene folder (for evaluation and training, never for building).
 
     Returns:
-        im_id → per gt_idx {obj_id, T_cam_obj (4, 4) metres, visib_fract, px_count_all (None when
-        scene_gt_info.json lacks them)}.
+        im_id → per gt_idx {obj_id, key (the object key `load_capture` gives its mask), T_cam_obj
+        (4, 4) metres, visib_fract, px_count_all (None when scene_gt_info.json lacks them)}.
 
     Raises:
         CaptureError: scene_gt.json missing or malformed.
@@ -533,7 +539,7 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
         raise CaptureError(f"{scene_dir / 'scene_gt.json'}: expected {{im_id: [instances]}}")
     out: dict[int, list[dict]] = {}
     for im_id, instances in gt.items():
-        rows = []
+        rows, counts = [], {}
         for gt_idx, inst in enumerate(instances):
             try:
                 T = np.eye(4)
@@ -544,10 +550,85 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
                 raise CaptureError(f"{scene_dir / 'scene_gt.json'}: image {im_id} instance {gt_idx} is malformed") from None
             extra = info.get(im_id, []) if isinstance(info, dict) else []
             extra = extra[gt_idx] if gt_idx < len(extra) else {}
-            rows.append({"obj_id": obj_id, "T_cam_obj": T, "visib_fract": extra.get("visib_fract"),
-                         "px_count_all": extra.get("px_count_all")})
+            counts[obj_id] = counts.get(obj_id, 0) + 1
+            rows.append({"obj_id": obj_id, "key": instance_key(obj_id, counts[obj_id] - 1), "T_cam_obj": T,
+                         "visib_fract": extra.get("visib_fract"), "px_count_all": extra.get("px_count_all")})
         out[int(im_id)] = rows
     return out
+
+
+# ---------------------------------------------------------------------------- datasets (eval, training)
+
+
+def find_split(dataset: Path, split: str | None = None) -> Path:
+    """The folder of scene folders: DATASET/<split>, DATASET/test*, or DATASET itself if it is one scene."""
+    dataset = Path(dataset)
+    if not dataset.is_dir():
+        raise CaptureError(f"{dataset}: dataset directory not found")
+    if split:
+        if not (dataset / split).is_dir():
+            raise CaptureError(f"{dataset / split}: split folder not found")
+        return dataset / split
+    for candidate in sorted(dataset.iterdir()):
+        if candidate.is_dir() and candidate.name.startswith("test"):
+            return candidate
+    raise CaptureError(f"{dataset}: no test*/ split folder of BOP scenes")
+
+
+def list_scenes(split_dir: Path, only: tuple[str, ...] = (), limit: int | None = None) -> list[Path]:
+    """Scene folders (with scene_gt.json) of a split, sorted; `only` picks scenes by name ("1" or "000001")."""
+    scenes = sorted(p for p in split_dir.iterdir() if p.is_dir() and (p / "scene_gt.json").is_file())
+    if only:
+        wanted = {s.zfill(6) for s in only}
+        scenes = [p for p in scenes if p.name in wanted or p.name.lstrip("0") in only]
+    if not scenes:
+        raise CaptureError(f"{split_dir}: no scene folders with scene_gt.json" + (f" among {list(only)}" if only else ""))
+    return scenes[:limit] if limit else scenes
+
+
+class GroundTruthModels:
+    """GT models of a BOP dataset (models/obj_XXXXXX.ply in mm → metres), with their diameters [m].
+
+    Args:
+        need_info: require models/models_info.json (the diameters) now, so that bad input fails
+            before any work.
+    """
+
+    def __init__(self, dataset: Path, need_info: bool = True):
+        self.folder = Path(dataset) / "models"
+        self._info_path = self.folder / "models_info.json"
+        self._info: dict | None = None
+        self._meshes: dict[int, object] = {}
+        if need_info:
+            self._read_info()
+
+    def _read_info(self) -> dict:
+        if self._info is None:
+            if not self._info_path.is_file():
+                raise CaptureError(f"{self._info_path}: file not found (the GT models are needed for scoring)")
+            info = _read_json(self._info_path)
+            if not isinstance(info, dict):
+                raise CaptureError(f"{self._info_path}: expected {{obj_id: {{diameter: mm, ...}}}}")
+            self._info = info
+        return self._info
+
+    def mesh(self, obj_id: int):
+        """The trimesh.Trimesh of obj_id in metres (loaded once; copy before changing it)."""
+        import trimesh
+
+        if obj_id not in self._meshes:
+            path = self.folder / f"obj_{obj_id:06d}.ply"
+            if not path.is_file():
+                raise CaptureError(f"{path}: GT model not found")
+            self._meshes[obj_id] = trimesh.load(path, force="mesh", process=False).apply_scale(0.001)
+        return self._meshes[obj_id]
+
+    def diameter(self, obj_id: int) -> float:
+        """The model's diameter from models_info.json [m]."""
+        entry = self._read_info().get(str(obj_id))
+        if not isinstance(entry, dict) or "diameter" not in entry:
+            raise CaptureError(f"{self._info_path}: no diameter for object {obj_id}")
+        return _number(self._info_path, f"{obj_id}.diameter", entry["diameter"], low=0.0) / 1000.0
 
 
 # ---------------------------------------------------------------------------- writing (synth)
@@ -619,6 +700,27 @@ def write_bop_scene(
         (scene_dir / "capture.json").write_text(
             json.dumps({"objects": {str(k): v for k, v in objects.items()}}, indent=2)
         )
+
+
+def write_bop_model(models_dir: Path, obj_id: int, mesh, vertex_colours: np.ndarray | None = None) -> dict:
+    """Write models/obj_XXXXXX.ply of a trimesh.Trimesh in metres (BOP stores millimetres).
+
+    Returns:
+        its models_info.json entry [mm]: diameter (largest vertex distance), min_*, size_*.
+    """
+    import trimesh
+    from scipy.spatial.distance import pdist
+
+    models_dir = Path(models_dir)
+    models_dir.mkdir(parents=True, exist_ok=True)
+    mesh_mm = mesh.copy()
+    mesh_mm.apply_scale(1000.0)
+    if vertex_colours is not None:
+        mesh_mm.visual = trimesh.visual.ColorVisuals(mesh_mm, vertex_colors=vertex_colours)
+    mesh_mm.export(models_dir / f"obj_{obj_id:06d}.ply")
+    lo, size = mesh_mm.bounds[0], mesh_mm.extents
+    return {"diameter": float(pdist(mesh_mm.convex_hull.vertices).max()), "min_x": float(lo[0]), "min_y": float(lo[1]),
+            "min_z": float(lo[2]), "size_x": float(size[0]), "size_y": float(size[1]), "size_z": float(size[2])}
 
 
 def _bbox(mask: np.ndarray) -> list[int]:

@@ -186,7 +186,8 @@ def eval_main(config: EvalConfig) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from real2sim.eval.harness import Models, evaluate, find_split, list_scenes
+    from real2sim.capture import GroundTruthModels, find_split, list_scenes
+    from real2sim.eval.harness import evaluate
     from real2sim.eval.report import markdown_table
 
     console = Console(stderr=True)
@@ -203,7 +204,7 @@ def eval_main(config: EvalConfig) -> int:
     config = dataclasses.replace(config, out=config.out or config.builds)
     try:
         list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
-        Models(config.dataset)  # bad input: before any display
+        GroundTruthModels(config.dataset)  # bad input: before any display
         with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[what]}"),
                       TimeElapsedColumn(), console=console) as bar:
             task = bar.add_task("eval", total=None, what="")

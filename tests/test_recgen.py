@@ -282,3 +282,35 @@ def test_build_cache_key_follows_the_checkpoint_contents(tmp_path):
     save_checkpoint(ckpt, model, norm)
     os.utime(ckpt, ns=(1, 1))  # whatever the clock says
     assert object_cache_key([], config) != first
+
+
+def test_training_reads_depth_as_the_build_does(tmp_path, monkeypatch):
+    """RecGen trains on the inputs it sees at inference: its views come through `load_capture`, so
+    saturated depth (65535) is no measurement for training as for `real2sim build`."""
+    import yaml
+    from PIL import Image
+
+    from conftest import REPO
+    from real2sim.capture import SATURATED_DEPTH, find_split, list_scenes, load_capture
+    from real2sim.recgen import data
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import load_spec
+
+    spec = yaml.safe_load((REPO / "scenes" / "recgen_train.yaml").read_text())
+    spec["image"] = {"width": 160, "height": 120, "fx": 150.0, "fy": 150.0}
+    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
+    generate(load_spec(tmp_path / "spec.yaml"), tmp_path / "data", 1, 3, 1, False)
+    scene = list_scenes(find_split(tmp_path / "data"))[0]
+    depth_path = load_capture(scene).views[0].depth_file
+    raw = np.asarray(Image.open(depth_path)).copy()
+    rows, cols = np.nonzero(raw)
+    raw[rows[::3], cols[::3]] = SATURATED_DEPTH
+    Image.fromarray(raw).save(depth_path)
+    at_inference = load_capture(scene).views[0].depth
+
+    seen = []
+    view_inputs = data.view_inputs
+    monkeypatch.setattr(data, "view_inputs", lambda rgb, depth, *a, **k: seen.append(depth) or view_inputs(rgb, depth, *a, **k))
+    tensors = data.build_dataset(tmp_path / "data", TINY, seed=0)
+    assert bool(tensors["view_valid"].any())
+    assert np.array_equal(seen[0], at_inference) and float(seen[0].max()) < 6.5

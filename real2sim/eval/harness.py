@@ -28,7 +28,9 @@ import numpy as np
 import trimesh
 
 from real2sim.capture import (
-    CaptureError,
+    GroundTruthModels,
+    find_split,
+    list_scenes,
     load_capture,
     load_ground_truth,
     read_scene_camera,
@@ -49,31 +51,6 @@ class ViewSet:
         return "im" + "-".join(str(i) for i in self.im_ids)
 
 
-def find_split(dataset: Path, split: str | None) -> Path:
-    """The folder of scene folders: DATASET/<split>, DATASET/test*, or DATASET itself if it is one scene."""
-    dataset = Path(dataset)
-    if not dataset.is_dir():
-        raise CaptureError(f"{dataset}: dataset directory not found")
-    if split:
-        if not (dataset / split).is_dir():
-            raise CaptureError(f"{dataset / split}: split folder not found")
-        return dataset / split
-    for candidate in sorted(dataset.iterdir()):
-        if candidate.is_dir() and candidate.name.startswith("test"):
-            return candidate
-    raise CaptureError(f"{dataset}: no test*/ split folder of BOP scenes")
-
-
-def list_scenes(split_dir: Path, only: tuple[str, ...] = (), limit: int | None = None) -> list[Path]:
-    scenes = sorted(p for p in split_dir.iterdir() if p.is_dir() and (p / "scene_gt.json").is_file())
-    if only:
-        wanted = {s.zfill(6) for s in only}
-        scenes = [p for p in scenes if p.name in wanted or p.name.lstrip("0") in only]
-    if not scenes:
-        raise CaptureError(f"{split_dir}: no scene folders with scene_gt.json" + (f" among {list(only)}" if only else ""))
-    return scenes[:limit] if limit else scenes
-
-
 def view_sets(scene: Path, views: int, max_images: int | None) -> list[ViewSet]:
     cams = read_scene_camera(scene)
     ids = sorted(cams)
@@ -84,31 +61,6 @@ def view_sets(scene: Path, views: int, max_images: int | None) -> list[ViewSet]:
     if not all("cam_R_w2c" in cams[i] for i in ids):
         return []
     return [ViewSet(scene, tuple(ids[k:k + 2])) for k in range(0, len(ids) - 1, 2)]
-
-
-class Models:
-    """GT models of a BOP dataset (models/obj_XXXXXX.ply in mm → metres), with their diameters."""
-
-    def __init__(self, dataset: Path):
-        self.folder = Path(dataset) / "models"
-        info_path = self.folder / "models_info.json"
-        if not info_path.is_file():
-            raise CaptureError(f"{info_path}: file not found (the GT models are needed for scoring)")
-        self.info = json.loads(info_path.read_text())
-        self._meshes: dict[int, trimesh.Trimesh] = {}
-
-    def mesh(self, obj_id: int) -> trimesh.Trimesh:
-        if obj_id not in self._meshes:
-            path = self.folder / f"obj_{obj_id:06d}.ply"
-            if not path.is_file():
-                raise CaptureError(f"{path}: GT model not found")
-            mesh = trimesh.load(path, force="mesh", process=False)
-            mesh.apply_scale(0.001)
-            self._meshes[obj_id] = mesh
-        return self._meshes[obj_id]
-
-    def diameter(self, obj_id: int) -> float:
-        return float(self.info[str(obj_id)]["diameter"]) / 1000.0
 
 
 def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, cache_dir: Path | None,
@@ -164,29 +116,26 @@ def hypothesis_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, 
     return out
 
 
-def gt_instances(vs: ViewSet, models: Models) -> list[dict]:
+def gt_instances(vs: ViewSet, models: GroundTruthModels) -> list[dict]:
     """GT instances of the reference view, with key, occlusion and pose."""
     gt = load_ground_truth(vs.scene)
     meta = {}
     if (vs.scene / "capture.json").is_file():
         meta = json.loads((vs.scene / "capture.json").read_text()).get("objects", {})
     ref = vs.im_ids[0]
-    rows, counts = [], {}
-    for gt_idx, inst in enumerate(gt.get(ref, [])):
+    rows = []
+    for inst in gt.get(ref, []):
         obj_id = inst["obj_id"]
-        n = counts.get(obj_id, 0)
-        counts[obj_id] = n + 1
-        key = str(obj_id) if n == 0 else f"{obj_id}_{n}"
         px_all = inst["px_count_all"] if inst["px_count_all"] is not None else 1
         visib = inst["visib_fract"] if inst["visib_fract"] is not None else 1.0
         label = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
-        rows.append({"key": key, "obj_id": obj_id, "T_cam_obj": inst["T_cam_obj"], "occlusion": 1.0 - visib,
+        rows.append({"key": inst["key"], "obj_id": obj_id, "T_cam_obj": inst["T_cam_obj"], "occlusion": 1.0 - visib,
                      "in_image": px_all > 0, "object": label.replace("user:", ""),
                      "diameter": models.diameter(obj_id)})
     return rows
 
 
-def posed_gt(models: Models, row: dict) -> trimesh.Trimesh:
+def posed_gt(models: GroundTruthModels, row: dict) -> trimesh.Trimesh:
     """The GT model of an instance row posed in the reference camera's frame [m]."""
     return models.mesh(row["obj_id"]).copy().apply_transform(row["T_cam_obj"])
 
@@ -224,7 +173,7 @@ def evaluate(config, progress=None) -> dict:
     builds_root = Path(config.builds) if config.builds else out
     allow_build = config.builds is None
     scenes = list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
-    models = Models(config.dataset)
+    models = GroundTruthModels(config.dataset)
     methods = [config.reconstructor] + [m for m in config.baselines if m not in ("oracle", config.reconstructor)]
     plan = [(vs, v) for v in sorted(set(config.views)) for scene in scenes
             for vs in view_sets(scene, v, config.max_images)]

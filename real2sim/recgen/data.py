@@ -7,14 +7,13 @@ x_norm = (x_cam − c_obj) / s_obj with the paper's robust centre and scale of t
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 import torch
 import trimesh
 
-from real2sim.capture import load_ground_truth
+from real2sim.capture import GroundTruthModels, find_split, list_scenes, load_capture, load_ground_truth
 from real2sim.geometry.pointmap import backproject, erode_mask, normalise_pointmap
 
 
@@ -130,48 +129,41 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
                   progress=None) -> dict[str, torch.Tensor]:
     """Training tensors from every scene of a BOP dataset: per (scene, object) up to 2 views.
 
+    The views are read by `load_capture`, the reader `real2sim build` uses, so that the network
+    trains on the inputs it sees at inference (depth in metres, saturated and too-far depth masked).
+
     Returns dict of tensors: occupancy (N, 1, R, R, R) soft, colour (N, 3, R, R, R) uint8,
     rgb/mask/pointmap (N, 2, C, S, S),
     pose_raw (N, 2, 10) un-normalised, view_valid (N, 2) bool.
     """
-    from PIL import Image
-
     from real2sim.recgen.pose import encode_pose
 
-    root = Path(root)
     rng = np.random.default_rng(seed)
-    models_dir = root / "models"
-    split = next(p for p in sorted(root.iterdir()) if p.is_dir() and p.name.startswith("test"))
-    models: dict[int, trimesh.Trimesh] = {}  # obj_id → GT model [m], loaded once
+    models = GroundTruthModels(root, need_info=False)
     occ_cache: dict[int, np.ndarray] = {}
     colour_cache: dict[int, np.ndarray] = {}
     samples = []
-    scenes = sorted(p for p in split.iterdir() if (p / "scene_gt.json").is_file())
+    scenes = list_scenes(find_split(root))
     for n_scene, scene in enumerate(scenes):
-        cams = json.loads((scene / "scene_camera.json").read_text())
+        capture = load_capture(scene)
         gt = load_ground_truth(scene)
         per_object: dict[int, list] = {}
-        for im_id, rows in gt.items():
-            cam = cams[str(im_id)]
-            K = np.asarray(cam["cam_K"], float).reshape(3, 3)
-            rgb = np.asarray(Image.open(scene / "rgb" / f"{im_id:06d}.png").convert("RGB"))
-            depth = np.asarray(Image.open(scene / "depth" / f"{im_id:06d}.png"), dtype=np.float64) * float(cam["depth_scale"]) / 1000.0
-            for gt_idx, row in enumerate(rows):
+        for view in capture.views:
+            for row in gt.get(view.im_id, []):
                 if row["visib_fract"] is not None and 1 - row["visib_fract"] >= max_occlusion:
                     continue
-                mask = np.asarray(Image.open(scene / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png")) > 0
-                if mask.sum() < min_pixels:
+                mask = view.masks.get(row["key"])
+                if mask is None or mask.sum() < min_pixels:
                     continue
-                inputs = view_inputs(rgb, depth, K, mask, cfg.crop, padding=float(rng.uniform(1.2, 2.0)))
+                inputs = view_inputs(view.rgb, view.depth, view.K, mask, cfg.crop,
+                                     padding=float(rng.uniform(1.2, 2.0)))
                 if inputs is None:
                     continue
                 obj_id = row["obj_id"]
-                if obj_id not in models:
-                    mesh = trimesh.load(models_dir / f"obj_{obj_id:06d}.ply", force="mesh", process=False)
-                    models[obj_id] = mesh.apply_scale(0.001)
+                mesh = models.mesh(obj_id)
+                if obj_id not in occ_cache:
                     occ_cache[obj_id] = occupancy_grid(mesh, cfg.resolution)
                     colour_cache[obj_id] = colour_grid(mesh, cfg.resolution)
-                mesh = models[obj_id]
                 R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
                 pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
                                    torch.tensor(s, dtype=torch.float32))

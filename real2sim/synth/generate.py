@@ -17,9 +17,8 @@ from concurrent import futures
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
-from real2sim.capture import write_bop_scene
+from real2sim.capture import write_bop_model, write_bop_scene
 from real2sim.errors import SpecError
 from real2sim.outdir import Staging
 from real2sim.processes import worker_pool
@@ -113,27 +112,10 @@ def _capture_json(instances: list[Instance]) -> dict[int, dict]:
     return out
 
 
-def model_info(mesh_mm) -> dict:
-    """BOP models_info entry [mm]: diameter (largest vertex distance), min_*, size_*."""
-    from scipy.spatial.distance import pdist
-
-    hull = mesh_mm.convex_hull.vertices
-    lo, size = mesh_mm.bounds[0], mesh_mm.extents
-    return {"diameter": float(pdist(hull).max()), "min_x": float(lo[0]), "min_y": float(lo[1]), "min_z": float(lo[2]),
-            "size_x": float(size[0]), "size_y": float(size[1]), "size_z": float(size[2])}
-
-
 def write_models(models_dir: Path, instances: list[Instance]) -> dict[str, dict]:
-    models_dir.mkdir(parents=True, exist_ok=True)
-    infos = {}
-    for inst in instances:
-        mesh = inst.model.mesh.copy()
-        colours = inst.model.vertex_colours()
-        mesh.apply_scale(1000.0)
-        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=colours)
-        mesh.export(models_dir / f"obj_{inst.obj_id:06d}.ply")
-        infos[str(inst.obj_id)] = model_info(mesh)
-    return infos
+    """models/obj_XXXXXX.ply of every instance; returns their models_info.json entries [mm]."""
+    return {str(inst.obj_id): write_bop_model(models_dir, inst.obj_id, inst.model.mesh, inst.model.vertex_colours())
+            for inst in instances}
 
 
 def _scene_job(spec: SynthSpec, root: Path, scene_id: int, seed: int) -> dict:
