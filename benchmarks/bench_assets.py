@@ -32,10 +32,10 @@ import numpy as np
 import trimesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-import third_party_meshes  # noqa: E402
+import third_party_meshes
 
-from real2sim.assets.cache import Cache  # noqa: E402
-from real2sim.assets.collision import (  # noqa: E402
+from real2sim.assets.cache import Cache
+from real2sim.assets.collision import (
     Fidelity,
     _hulls,
     _normalise,
@@ -43,7 +43,7 @@ from real2sim.assets.collision import (  # noqa: E402
     profile_for,
     run_coacd_isolated,
 )
-from real2sim.assets.watertight import make_watertight  # noqa: E402
+from real2sim.assets.watertight import make_watertight
 
 REPO = Path(__file__).resolve().parent.parent
 OUT = REPO / "bench_out" / "assets"

@@ -23,12 +23,12 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from real2sim.capture import GroundTruthModels, find_split, list_scenes, load_capture  # noqa: E402
-from real2sim.config import ReconConfig, SupportConfig  # noqa: E402
-from real2sim.eval import metrics  # noqa: E402
-from real2sim.eval.harness import (  # noqa: E402
+from real2sim.capture import GroundTruthModels, find_split, list_scenes, load_capture
+from real2sim.config import ReconConfig, SupportConfig
+from real2sim.eval import metrics
+from real2sim.eval.harness import (
     MAX_OCCLUSION,
     ViewSet,
     gt_instances,
@@ -49,9 +49,9 @@ def rested(mesh_world, lift: float):
 
 def run_view(job) -> list[dict]:
     """Rows (one per instance × hypothesis, plus the chosen one) of one 1-view sample."""
-    from real2sim.geometry.support import estimate_support
     from real2sim.pipeline import observations_for
-    from real2sim.recon.base import get_reconstructor
+    from real2sim.recon.registry import get_reconstructor
+    from real2sim.support import estimate_support
 
     dataset, scene, im_id, reconstructor, recon = job
     models = GroundTruthModels(dataset)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-from real2sim.cli import main as cli_main  # noqa: E402
+from real2sim.cli import main as cli_main
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_SCENES = {"third_party": 16}  # the README's third-party figures: 16 scenes, n = 86

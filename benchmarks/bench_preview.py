@@ -23,6 +23,7 @@ REPO = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(REPO / "tests"))
 
 from browser import Browser  # noqa: E402
+
 from real2sim.cli import main as cli_main  # noqa: E402
 
 

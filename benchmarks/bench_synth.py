@@ -16,8 +16,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "osmesa")
 
-from real2sim.synth.generate import generate  # noqa: E402
-from real2sim.synth.spec import ImageSpec, load_spec  # noqa: E402
+from real2sim.synth.generate import generate
+from real2sim.synth.spec import ImageSpec, load_spec
 
 REPO = Path(__file__).resolve().parent.parent
 

@@ -237,6 +237,15 @@ def train_main(config: TrainConfig) -> int:
     return 0
 
 
+def _with_positional(cls: type, field: str) -> type:
+    """`cls` with `field` a positional argument (tyro stays out of the library's config module)."""
+    import dataclasses
+
+    import tyro
+
+    return dataclasses.make_dataclass(cls.__name__, [(field, tyro.conf.Positional[Path])], bases=(cls,), frozen=True)
+
+
 COMMANDS = {
     "build": (BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
     "eval": (EvalConfig, eval_main, "Score reconstructions on a BOP dataset with the paper's metrics."),
@@ -245,8 +254,12 @@ COMMANDS = {
     "synth": (SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
 }
 
+POSITIONAL = {"build": "capture", "eval": "dataset", "preview": "build", "synth": "spec"}
+
 
 def main(argv: list[str] | None = None) -> int:
+    import dataclasses
+
     import tyro
 
     argv = sys.argv[1:] if argv is None else argv
@@ -256,7 +269,12 @@ def main(argv: list[str] | None = None) -> int:
         print(usage, file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
         return 0 if argv and argv[0] in ("-h", "--help") else 2
     cls, run, description = COMMANDS[argv[0]]
-    config = tyro.cli(cls, args=argv[1:], prog=f"real2sim {argv[0]}", description=description)
+    if argv[0] in POSITIONAL:
+        parsed = tyro.cli(_with_positional(cls, POSITIONAL[argv[0]]), args=argv[1:], prog=f"real2sim {argv[0]}",
+                          description=description)
+        config = cls(**{f.name: getattr(parsed, f.name) for f in dataclasses.fields(cls)})  # picklable again
+    else:
+        config = tyro.cli(cls, args=argv[1:], prog=f"real2sim {argv[0]}", description=description)
     return run(config)
 
 

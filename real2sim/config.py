@@ -6,7 +6,8 @@ import dataclasses
 from pathlib import Path
 from typing import Literal
 
-import tyro
+ReconstructorName = Literal["geometric", "naive", "recgen"]
+"""The reconstruction backends (`recon.registry.BACKENDS`)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -110,7 +111,7 @@ class VerifyConfig:
 class BuildConfig:
     """Build a simulation-ready digital twin from an RGB-D capture."""
 
-    capture: tyro.conf.Positional[Path]
+    capture: Path
     """Capture directory (a BOP scene folder, or rgb/ depth/ labels/ with scene_camera.json)."""
     format: str = "mjcf"
     """Comma-separated outputs: mjcf, usd (e.g. mjcf,usd)."""
@@ -119,7 +120,7 @@ class BuildConfig:
     any other existing file or folder is an error unless --force."""
     force: bool = False
     """Replace an existing --out that is not a real2sim build (never the capture itself)."""
-    reconstructor: Literal["geometric", "naive", "recgen"] = "geometric"
+    reconstructor: ReconstructorName = "geometric"
     """Reconstruction backend: geometric (CPU amodal completion), naive (convex hull of the visible points),
     recgen (the learned RecGen model, --recon.checkpoint)."""
     strict: bool = False
@@ -187,7 +188,7 @@ class BuildConfig:
 class SynthConfig:
     """`real2sim synth SPEC --out DIR`: a synthetic BOP dataset with ground truth."""
 
-    spec: tyro.conf.Positional[Path]
+    spec: Path
     """Scene spec YAML (see scenes/)."""
     out: Path
     """Output dataset directory (written atomically)."""
@@ -205,13 +206,13 @@ class SynthConfig:
 class EvalConfig:
     """`real2sim eval DATASET --out DIR`: the paper's metrics on a BOP dataset."""
 
-    dataset: tyro.conf.Positional[Path]
+    dataset: Path
     """BOP dataset root (models/, test*/ scene folders) or a `real2sim synth` output."""
     out: Path | None = None
     """Output directory: builds/, baselines/, results.json/csv, table.md, plots (default: the --builds dir)."""
     builds: Path | None = None
     """Score the builds of an earlier run in this directory instead of building."""
-    reconstructor: Literal["geometric", "naive", "recgen"] = "geometric"
+    reconstructor: ReconstructorName = "geometric"
     """The evaluated reconstructor."""
     recon: ReconConfig = ReconConfig()
     """Options of the evaluated reconstructor (as `real2sim build --recon.*`)."""
@@ -235,7 +236,7 @@ class EvalConfig:
 class PreviewConfig:
     """`real2sim preview OUT`: look at a built scene in the browser and simulate it there."""
 
-    build: tyro.conf.Positional[Path]
+    build: Path
     """A `real2sim build` output directory."""
     host: str = "127.0.0.1"
     """Interface to serve on; 0.0.0.0 exposes the scene to the network (a warning is printed)."""

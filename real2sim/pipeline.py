@@ -21,7 +21,7 @@ from real2sim.errors import BuildError, Real2SimError
 from real2sim.mujoco_setup import load_mujoco
 from real2sim.outdir import GENERATOR, Staging, check_output, file_digests, write_json
 from real2sim.processes import init_pool_worker, worker_pool
-from real2sim.recon.base import Observation
+from real2sim.records import Observation
 from real2sim.scene import CameraView, Scene, SceneObject
 
 RECON_CACHE_VERSION = "recon-v6"  # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04 thinness weight; v6: watertight stitches slits
@@ -92,7 +92,7 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
     from real2sim.assets.physics import mass_properties
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import make_watertight
-    from real2sim.recon import get_reconstructor
+    from real2sim.recon.registry import get_reconstructor
 
     timings: dict[str, float] = {}
     cache = Cache(Path(cache_root) if cache_root else None)
@@ -279,7 +279,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         BuildError: no object could be built (nothing is written).
     """
     from real2sim.export.mjcf import write_mjcf, write_object_assets
-    from real2sim.geometry.support import estimate_support
+    from real2sim.support import estimate_support
     from real2sim.verify import check_stability, render_preview, resolve_interpenetration
 
     progress = progress or _NoProgress()

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from real2sim.assets.physics import MassProperties
-from real2sim.assets.texture import TexturedMesh
+from real2sim.records import MassProperties, TexturedMesh
+
 
 def template_path(*parts: str) -> Path:
     """A file of the scene templates: the package real2sim.templates (the repository's templates/

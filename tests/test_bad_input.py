@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import EXAMPLE
 from PIL import Image
 
-from conftest import EXAMPLE
 from real2sim.cli import main
 
 

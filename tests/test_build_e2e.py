@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 import trimesh
-
 from conftest import EXAMPLE, FIXTURE, REPO, make_capture
+
 from real2sim.cli import main
 
 

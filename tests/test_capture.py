@@ -2,12 +2,11 @@ import json
 
 import numpy as np
 import pytest
+from conftest import make_capture
 from PIL import Image
 
 from real2sim.capture import load_capture, sanitize_name
 from real2sim.errors import CaptureError
-
-from conftest import make_capture
 
 
 def test_reads_bop_scene_with_names_and_metres(tiny_capture):

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 import trimesh
+from conftest import REPO
 from scipy.spatial.transform import Rotation
 
-from conftest import REPO
 from real2sim.cli import main as cli_main
 from real2sim.eval import metrics
 

@@ -7,10 +7,10 @@ import time
 
 import numpy as np
 import pytest
-from PIL import Image
-
 from browser import Browser, chromium_path
 from conftest import make_capture
+from PIL import Image
+
 from real2sim.cli import main as cli_main
 
 

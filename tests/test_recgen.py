@@ -86,7 +86,7 @@ def test_shapes_through_every_path():
     assert model.appearance_loss(b).ndim == 0
     small = {k: b[k][:2, :1] for k in ("rgb", "mask", "pointmap", "view_valid")}
     colour = model.sample_appearance(small, torch.sigmoid(logits), pose, steps=3)
-    assert colour.shape == (2, 3, 8, 8, 8) and 0 <= float(colour.min()) and float(colour.max()) <= 1
+    assert colour.shape == (2, 3, 8, 8, 8) and float(colour.min()) >= 0 and float(colour.max()) <= 1
 
 
 def test_sampler_deterministic_per_seed():
@@ -179,6 +179,7 @@ def test_recgen_backend_runs_through_the_build(tmp_path):
     import json
 
     from conftest import make_capture
+
     from real2sim.cli import main
     from real2sim.recgen.train import save_checkpoint
 
@@ -243,8 +244,8 @@ def test_train_cli_writes_a_resumable_run(tmp_path):
     import json
 
     import yaml
-
     from conftest import REPO
+
     from real2sim.cli import main
     from real2sim.recgen.train import load_checkpoint
 
@@ -288,9 +289,9 @@ def test_training_reads_depth_as_the_build_does(tmp_path, monkeypatch):
     """RecGen trains on the inputs it sees at inference: its views come through `load_capture`, so
     saturated depth (65535) is no measurement for training as for `real2sim build`."""
     import yaml
+    from conftest import REPO
     from PIL import Image
 
-    from conftest import REPO
     from real2sim.capture import SATURATED_DEPTH, find_split, list_scenes, load_capture
     from real2sim.recgen import data
     from real2sim.synth.generate import generate

@@ -5,11 +5,11 @@ from real2sim.assets.physics import mass_properties
 from real2sim.assets.watertight import make_watertight
 from real2sim.capture import load_capture
 from real2sim.config import ReconConfig, SupportConfig
-from real2sim.geometry.support import estimate_support
 from real2sim.pipeline import observations_for
 from real2sim.recon.geometric import GeometricReconstructor, NaiveHullReconstructor
 from real2sim.recon.hypotheses import fit_circle
 from real2sim.recon.select import alignment_score
+from real2sim.support import estimate_support
 
 
 def _world_gt_centre(cap, support, key):

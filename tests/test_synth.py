@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 import trimesh
+from conftest import REPO
 from PIL import Image
 
-from conftest import REPO
 from real2sim.capture import load_capture, load_ground_truth
 from real2sim.cli import main as cli_main
 from real2sim.errors import SpecError

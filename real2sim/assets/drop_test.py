@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from real2sim.assets.physics import MassProperties, mass_properties
+from real2sim.assets.physics import mass_properties
 from real2sim.assets.primitives import Primitive
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+from real2sim.records import MassProperties
 
 MAX_POSITION_MM = 2.0
 MAX_ROTATION_DEG = 2.0

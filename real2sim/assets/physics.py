@@ -2,45 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import trimesh
 
-
-@dataclasses.dataclass(frozen=True)
-class MassProperties:
-    """Rigid-body inertial parameters in the body frame.
-
-    Attributes:
-        mass: [kg].
-        com: (3,) centre of mass [m].
-        inertia: (3, 3) inertia tensor about the centre of mass [kg m^2].
-        density: [kg/m^3].
-        friction: sliding friction coefficient.
-    """
-
-    mass: float
-    com: np.ndarray
-    inertia: np.ndarray
-    density: float
-    friction: float
-
-    def principal(self) -> tuple[np.ndarray, np.ndarray]:
-        """Principal moments (3,) [kg m^2] and axes (3, 3) (columns)."""
-        moments, axes = np.linalg.eigh(self.inertia)
-        if np.linalg.det(axes) < 0:
-            axes[:, 0] = -axes[:, 0]
-        return moments, axes
-
-    def to_json(self) -> dict:
-        return {
-            "mass": self.mass,
-            "com": self.com.tolist(),
-            "inertia": self.inertia.tolist(),
-            "density": self.density,
-            "friction": self.friction,
-        }
+from real2sim.records import MassProperties
 
 
 def mass_properties(mesh: trimesh.Trimesh, density: float, friction: float) -> MassProperties:

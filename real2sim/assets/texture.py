@@ -7,35 +7,12 @@ Unseen texels take the colour of the nearest seen surface point.
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import trimesh
 
 from real2sim.geometry.pointmap import project
 from real2sim.geometry.sim3 import transform_points
-from real2sim.recon.base import Observation
-
-
-@dataclasses.dataclass
-class TexturedMesh:
-    """A watertight mesh with UVs.
-
-    Attributes:
-        vertices: (V, 3) positions [m], body frame.
-        faces: (F, 3) position indices.
-        uvs: (U, 2) texture coordinates (OBJ / USD convention, v up).
-        uv_faces: (F, 3) indices into uvs.
-        texture: (S, S, 3) uint8 image.
-        seen_fraction: fraction of texels coloured directly from a view.
-    """
-
-    vertices: np.ndarray
-    faces: np.ndarray
-    uvs: np.ndarray
-    uv_faces: np.ndarray
-    texture: np.ndarray
-    seen_fraction: float
+from real2sim.records import Observation, TexturedMesh
 
 
 def _rasterise_uv(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> np.ndarray:
@@ -142,20 +119,3 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
         texture=np.clip(texture, 0, 255).astype(np.uint8),
         seen_fraction=float(seen.mean()) if len(seen) else 0.0,
     )
-
-
-def write_obj(path, textured: TexturedMesh, material_name: str, texture_file: str) -> None:
-    """OBJ with shared positions (stays watertight) and separate UV indices, plus its MTL."""
-    from pathlib import Path
-
-    path = Path(path)
-    mtl = path.with_suffix(".mtl")
-    mtl.write_text(
-        f"newmtl {material_name}\nKa 1 1 1\nKd 1 1 1\nKs 0 0 0\nd 1\nillum 1\nmap_Kd {texture_file}\n"
-    )
-    lines = [f"mtllib {mtl.name}", f"usemtl {material_name}"]
-    lines += [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in textured.vertices]
-    lines += [f"vt {u:.6f} {v:.6f}" for u, v in textured.uvs]
-    f, t = textured.faces + 1, textured.uv_faces + 1
-    lines += [f"f {a}/{ta} {b}/{tb} {c}/{tc}" for (a, b, c), (ta, tb, tc) in zip(f, t)]
-    path.write_text("\n".join(lines) + "\n")

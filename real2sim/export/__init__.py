@@ -1,1 +1,1 @@
-"""Exporters: MJCF and USD, both written from one Scene."""
+"""Exporters: MJCF, USD and OBJ, all written from one Scene."""

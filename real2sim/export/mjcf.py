@@ -9,7 +9,7 @@ from xml.sax.saxutils import escape as xml_escape
 import numpy as np
 from PIL import Image
 
-from real2sim.assets.texture import write_obj
+from real2sim.export.obj import write_obj
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.scene import Scene, SceneObject, template_path
 

@@ -1,1 +1,1 @@
-"""Geometry: the Sim(3) type, pointmaps, the support plane and world frame."""
+"""Geometry: the Sim(3) type and pointmaps (pure functions of arrays; no real2sim imports)."""

@@ -22,11 +22,11 @@ class Sim3:
     s: float = 1.0
 
     @staticmethod
-    def identity() -> "Sim3":
+    def identity() -> Sim3:
         return Sim3(np.eye(3), np.zeros(3), 1.0)
 
     @staticmethod
-    def from_matrix(T: np.ndarray) -> "Sim3":
+    def from_matrix(T: np.ndarray) -> Sim3:
         """From a (4, 4) matrix whose upper-left block is s*R."""
         T = np.asarray(T, dtype=float)
         A = T[:3, :3]
@@ -43,11 +43,11 @@ class Sim3:
         """Transform (N, 3) points."""
         return self.s * np.asarray(points) @ self.R.T + self.t
 
-    def compose(self, other: "Sim3") -> "Sim3":
+    def compose(self, other: Sim3) -> Sim3:
         """self ∘ other: first other, then self."""
         return Sim3(self.R @ other.R, self.s * self.R @ other.t + self.t, self.s * other.s)
 
-    def inverse(self) -> "Sim3":
+    def inverse(self) -> Sim3:
         R_inv = self.R.T
         return Sim3(R_inv, -(R_inv @ self.t) / self.s, 1.0 / self.s)
 

@@ -46,7 +46,7 @@ class PoseNormaliser:
     std: torch.Tensor
 
     @classmethod
-    def fit(cls, poses: torch.Tensor) -> "PoseNormaliser":
+    def fit(cls, poses: torch.Tensor) -> PoseNormaliser:
         return cls(poses.mean(dim=0), poses.std(dim=0).clamp_min(1e-3))
 
     def normalise(self, poses: torch.Tensor) -> torch.Tensor:
@@ -59,5 +59,5 @@ class PoseNormaliser:
         return {"pose_mean": self.mean, "pose_std": self.std}
 
     @classmethod
-    def from_state(cls, state: dict[str, torch.Tensor]) -> "PoseNormaliser":
+    def from_state(cls, state: dict[str, torch.Tensor]) -> PoseNormaliser:
         return cls(state["pose_mean"], state["pose_std"])

@@ -8,29 +8,9 @@ import numpy as np
 import trimesh
 
 from real2sim.geometry.sim3 import Sim3
+from real2sim.records import Observation
 
-
-@dataclasses.dataclass
-class Observation:
-    """One view of one object, in the scene world frame (z up, support at z = 0).
-
-    Attributes:
-        im_id: image id of the view.
-        rgb: (H, W, 3) uint8.
-        depth: (H, W) [m], 0 = no measurement.
-        K: (3, 3) intrinsics.
-        T_world_cam: (4, 4) camera → world.
-        mask: (H, W) bool visible mask of this object.
-        occluders: (H, W) bool pixels of other labelled objects (may hide this one).
-    """
-
-    im_id: int
-    rgb: np.ndarray
-    depth: np.ndarray
-    K: np.ndarray
-    T_world_cam: np.ndarray
-    mask: np.ndarray
-    occluders: np.ndarray
+__all__ = ["Hypothesis", "Observation", "Reconstruction", "Reconstructor"]
 
 
 @dataclasses.dataclass
@@ -106,20 +86,3 @@ class Reconstructor:
 
     def reconstruct(self, observations: list[Observation]) -> Reconstruction:  # pragma: no cover
         raise NotImplementedError
-
-
-def get_reconstructor(name: str, config) -> Reconstructor:
-    """Backend by name ('geometric', 'naive', 'recgen')."""
-    from real2sim.recon.geometric import GeometricReconstructor, NaiveHullReconstructor
-
-    def recgen(cfg):
-        from real2sim.recgen.backend import RecGenReconstructor  # torch only when asked for
-
-        return RecGenReconstructor(cfg)
-
-    backends = {"geometric": GeometricReconstructor, "naive": NaiveHullReconstructor, "recgen": recgen}
-    if name not in backends:
-        from real2sim.errors import Real2SimError
-
-        raise Real2SimError(f"--reconstructor: unknown backend {name!r} (valid: {', '.join(backends)})")
-    return backends[name](config)

@@ -13,7 +13,8 @@ import dataclasses
 import numpy as np
 import trimesh
 
-from real2sim.synth.library import SynthModel, _manifold, _mesh, _random_colour, random_appearance, solid
+from real2sim.assets.watertight import from_manifold
+from real2sim.synth.library import SynthModel, closed_manifold, random_appearance, random_colour, solid
 
 
 @dataclasses.dataclass
@@ -63,22 +64,22 @@ def cabinet(rng: np.random.Generator, size: float) -> list[Part]:
     gap = 0.002
     n_drawers = int(rng.integers(1, 3))
     split = H * rng.uniform(0.4, 0.6)  # drawers below, door compartment above
-    wood = _random_colour(rng)
-    carcass = _manifold(_box((W, D, H), (0, 0, 0)))
+    wood = random_colour(rng)
+    carcass = closed_manifold(_box((W, D, H), (0, 0, 0)))
     z0 = -H / 2 + t
     drawer_h = (split - t) / n_drawers
     bays = [(z0 + i * drawer_h, z0 + (i + 1) * drawer_h - t) for i in range(n_drawers)]
     door_bay = (-H / 2 + split + t / 2, H / 2 - t)
     for lo, hi in bays + [door_bay]:
         cavity = _box((W - 2 * t, D - t + 0.02, hi - lo), (0, -t / 2 - 0.01, (lo + hi) / 2 + 0.0))
-        carcass = carcass - _manifold(cavity)
-    parts = [_centred_part("cabinet", _mesh(carcass), solid(wood, seed=int(rng.integers(1 << 30))))]
+        carcass = carcass - closed_manifold(cavity)
+    parts = [_centred_part("cabinet", from_manifold(carcass), solid(wood, seed=int(rng.integers(1 << 30))))]
     for i, (lo, hi) in enumerate(bays):
         w, d, h = W - 2 * t - 2 * gap, D - t - gap, hi - lo - 2 * gap
         front = _box((W - 2 * t - gap, t, hi - lo - gap), (0, -D / 2 + t / 2, (lo + hi) / 2))
-        tray = _manifold(_box((w, d, h), (0, -D / 2 + t + d / 2 - 1e-4 + gap, (lo + hi) / 2)))
+        tray = closed_manifold(_box((w, d, h), (0, -D / 2 + t + d / 2 - 1e-4 + gap, (lo + hi) / 2)))
         inner = _box((w - 2 * t * 0.6, d - 2 * t * 0.6, h), (0, -D / 2 + t + d / 2 + gap, (lo + hi) / 2 + t * 0.6))
-        drawer = _mesh((tray - _manifold(inner)) + _manifold(front))
+        drawer = from_manifold((tray - closed_manifold(inner)) + closed_manifold(front))
         travel = 0.75 * d
         value = float(rng.uniform(0, travel))
         joint = {"type": "slide", "axis": [0.0, -1.0, 0.0], "pos": [0.0, 0.0, 0.0], "range": [0.0, travel], "value": value}
@@ -89,7 +90,7 @@ def cabinet(rng: np.random.Generator, size: float) -> list[Part]:
     hinge = [-W / 2 + t, -D / 2 - gap, 0.0]
     angle = float(rng.uniform(0, np.radians(110)))
     joint = {"type": "hinge", "axis": [0.0, 0.0, 1.0], "pos": hinge, "range": [0.0, float(np.radians(110))], "value": -angle}
-    parts.append(_centred_part("door", door, solid(_random_colour(rng), seed=int(rng.integers(1 << 30))),
+    parts.append(_centred_part("door", door, solid(random_colour(rng), seed=int(rng.integers(1 << 30))),
                                _hinge_motion([0, 0, 1], hinge, -angle), 0, joint))
     return _to_parent_frames(parts)
 
@@ -100,13 +101,13 @@ def lidded_box(rng: np.random.Generator, size: float) -> list[Part]:
     D = W * rng.uniform(0.5, 0.9)
     H = W * rng.uniform(0.3, 0.6)
     t = max(0.004, 0.04 * W)
-    base = _manifold(_box((W, D, H), (0, 0, 0))) - _manifold(_box((W - 2 * t, D - 2 * t, H), (0, 0, t)))
+    base = closed_manifold(_box((W, D, H), (0, 0, 0))) - closed_manifold(_box((W - 2 * t, D - 2 * t, H), (0, 0, t)))
     lid = _box((W, D, t), (0, 0, H / 2 + t / 2 + 0.001))
     hinge = [0.0, D / 2, H / 2 + 0.001]
     angle = float(rng.uniform(0, np.radians(120)))
     joint = {"type": "hinge", "axis": [1.0, 0.0, 0.0], "pos": hinge, "range": [0.0, float(np.radians(120))], "value": angle}
-    parts = [_centred_part("box", _mesh(base), random_appearance(rng, np.array([W, D, H]))),
-             _centred_part("lid", lid, solid(_random_colour(rng), seed=int(rng.integers(1 << 30))),
+    parts = [_centred_part("box", from_manifold(base), random_appearance(rng, np.array([W, D, H]))),
+             _centred_part("lid", lid, solid(random_colour(rng), seed=int(rng.integers(1 << 30))),
                            _hinge_motion([1, 0, 0], hinge, angle), 0, joint)]
     return _to_parent_frames(parts)
 

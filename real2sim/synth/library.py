@@ -8,12 +8,13 @@ symmetric shapes can carry asymmetric prints (the paper's symmetric-shape / asym
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import trimesh
 
+from real2sim.assets.watertight import from_manifold, to_manifold
 from real2sim.errors import CaptureError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
@@ -47,7 +48,7 @@ class SynthModel:
 # --------------------------------------------------------------------------------------- textures
 
 
-def _random_colour(rng: np.random.Generator) -> np.ndarray:
+def random_colour(rng: np.random.Generator) -> np.ndarray:
     import colorsys
 
     return np.array(colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0.3, 0.95), rng.uniform(0.35, 0.95)))
@@ -132,7 +133,7 @@ def printed_faces(face_colours: np.ndarray, half_extents: np.ndarray, seed: int 
 
 
 def random_appearance(rng: np.random.Generator, extents: np.ndarray) -> Appearance:
-    c1, c2 = _random_colour(rng), _random_colour(rng)
+    c1, c2 = random_colour(rng), random_colour(rng)
     seed = int(rng.integers(1 << 30))
     kind = rng.choice(["solid", "solid", "stripes", "checker"])
     if kind == "stripes":
@@ -146,19 +147,12 @@ def random_appearance(rng: np.random.Generator, extents: np.ndarray) -> Appearan
 # --------------------------------------------------------------------------------------- shapes
 
 
-def _manifold(mesh: trimesh.Trimesh):
-    from real2sim.assets.watertight import to_manifold
-
+def closed_manifold(mesh: trimesh.Trimesh):
+    """The manifold3d solid of a closed primitive mesh (ValueError when it is not closed)."""
     m = to_manifold(mesh)
     if m is None:
         raise ValueError("primitive is not a closed manifold")
     return m
-
-
-def _mesh(manifold) -> trimesh.Trimesh:
-    from real2sim.assets.watertight import from_manifold
-
-    return from_manifold(manifold)
 
 
 def _revolved(profile: np.ndarray, sections: int = 64) -> trimesh.Trimesh:
@@ -177,7 +171,7 @@ def make_box(rng, size):
 
 def make_printed_box(rng, size):
     e = np.array([1.0, rng.uniform(0.3, 0.8), rng.uniform(0.5, 1.3)]) * size
-    colours = np.stack([_random_colour(rng) for _ in range(6)])
+    colours = np.stack([random_colour(rng) for _ in range(6)])
     return trimesh.creation.box(e), printed_faces(colours, e / 2, int(rng.integers(1 << 30)))
 
 
@@ -190,7 +184,7 @@ def make_can(rng, size):
     h = size
     r = h * rng.uniform(0.25, 0.45)
     mesh = trimesh.creation.cylinder(radius=r, height=h, sections=64)
-    body, band, logo = _random_colour(rng), _random_colour(rng), _random_colour(rng)
+    body, band, logo = random_colour(rng), random_colour(rng), random_colour(rng)
     z0 = -h / 2 + h * rng.uniform(0.08, 0.2)
     z1 = h / 2 - h * rng.uniform(0.08, 0.2)
     return mesh, label(body, band, logo, (z0, z1), rng.uniform(0, 2 * np.pi),
@@ -205,7 +199,7 @@ def make_bottle(rng, size):
     zs = np.array([0, 0, 0.02 * h, shoulder, shoulder + 0.12 * h, h * 0.92, h, h])
     rs = np.array([0, r * 0.9, r, r, neck, neck, neck * 1.1, 0])
     profile = np.stack([rs, zs - h / 2], axis=1)
-    body, band, logo = _random_colour(rng), _random_colour(rng), _random_colour(rng)
+    body, band, logo = random_colour(rng), random_colour(rng), random_colour(rng)
     return _revolved(profile), label(body, band, logo, (-h / 2 + 0.15 * h, shoulder - h / 2 - 0.05 * h),
                                      rng.uniform(0, 2 * np.pi), rng.uniform(0.5, 1.5), int(rng.integers(1 << 30)))
 
@@ -221,8 +215,8 @@ def make_mug(rng, size):
     handle = trimesh.creation.torus(handle_r, wall * 0.9, major_sections=48, minor_sections=16)
     handle.apply_transform(trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]))
     handle.apply_translation([r, 0, 0])
-    m = (_manifold(outer) + _manifold(handle)) - _manifold(inner)
-    return _mesh(m), None
+    m = (closed_manifold(outer) + closed_manifold(handle)) - closed_manifold(inner)
+    return from_manifold(m), None
 
 
 def make_bowl(rng, size):
@@ -265,7 +259,7 @@ def make_l_shape(rng, size):
     long = trimesh.creation.box(a)
     arm = trimesh.creation.box(b)
     arm.apply_translation([-(a[0] - b[0]) / 2, (b[1] - a[1]) / 2, 0])
-    return _mesh(_manifold(long) + _manifold(arm)), None
+    return from_manifold(closed_manifold(long) + closed_manifold(arm)), None
 
 
 def make_superquadric(rng, size):

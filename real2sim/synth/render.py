@@ -50,7 +50,7 @@ class Lighting:
     sensor_noise: float = 0.0  # σ of per-pixel RGB noise, in [0, 1] units
 
     @classmethod
-    def random(cls, rng: np.random.Generator) -> "Lighting":
+    def random(cls, rng: np.random.Generator) -> Lighting:
         az, el = rng.uniform(0, 2 * np.pi), rng.uniform(np.radians(35), np.radians(85))
         direction = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         warmth = rng.uniform(-0.12, 0.12)

@@ -1,0 +1,87 @@
+"""Typed records that cross stage boundaries: what a stage takes and gives, with no behaviour of
+its own beyond small accessors. Every stage may import this module; it imports no stage."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+
+@dataclasses.dataclass
+class Observation:
+    """One view of one object, in the scene world frame (z up, support at z = 0).
+
+    Attributes:
+        im_id: image id of the view.
+        rgb: (H, W, 3) uint8.
+        depth: (H, W) [m], 0 = no measurement.
+        K: (3, 3) intrinsics.
+        T_world_cam: (4, 4) camera → world.
+        mask: (H, W) bool visible mask of this object.
+        occluders: (H, W) bool pixels of other labelled objects (may hide this one).
+    """
+
+    im_id: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+    T_world_cam: np.ndarray
+    mask: np.ndarray
+    occluders: np.ndarray
+
+
+@dataclasses.dataclass
+class TexturedMesh:
+    """A watertight mesh with UVs.
+
+    Attributes:
+        vertices: (V, 3) positions [m], body frame.
+        faces: (F, 3) position indices.
+        uvs: (U, 2) texture coordinates (OBJ / USD convention, v up).
+        uv_faces: (F, 3) indices into uvs.
+        texture: (S, S, 3) uint8 image.
+        seen_fraction: fraction of texels coloured directly from a view.
+    """
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uvs: np.ndarray
+    uv_faces: np.ndarray
+    texture: np.ndarray
+    seen_fraction: float
+
+
+@dataclasses.dataclass(frozen=True)
+class MassProperties:
+    """Rigid-body inertial parameters in the body frame.
+
+    Attributes:
+        mass: [kg].
+        com: (3,) centre of mass [m].
+        inertia: (3, 3) inertia tensor about the centre of mass [kg m^2].
+        density: [kg/m^3].
+        friction: sliding friction coefficient.
+    """
+
+    mass: float
+    com: np.ndarray
+    inertia: np.ndarray
+    density: float
+    friction: float
+
+    def principal(self) -> tuple[np.ndarray, np.ndarray]:
+        """Principal moments (3,) [kg m^2] and axes (3, 3) (columns)."""
+        moments, axes = np.linalg.eigh(self.inertia)
+        if np.linalg.det(axes) < 0:
+            axes[:, 0] = -axes[:, 0]
+        return moments, axes
+
+    def to_json(self) -> dict:
+        return {
+            "mass": self.mass,
+            "com": self.com.tolist(),
+            "inertia": self.inertia.tolist(),
+            "density": self.density,
+            "friction": self.friction,
+        }

@@ -1,0 +1,138 @@
+"""The package's layers: an import graph with no cycle, whose edges point down the layers.
+
+Every import counts, also one inside a function (a lazy import still ties the modules together) and
+the reconstructor registry's by-name imports.
+"""
+
+import ast
+from pathlib import Path
+
+from conftest import REPO
+
+PACKAGE = REPO / "real2sim"
+
+# Bottom to top. A module may import any module of a lower layer; within its own layer only modules
+# of its own sub-package (recon.* among themselves, ...), and the RecGen backend may import recon. The
+# reconstructor registry sits above every backend it names.
+LAYERS = [
+    ("base", ["real2sim", "real2sim.errors", "real2sim.geometry", "real2sim.processes", "real2sim.mujoco_setup",
+              "real2sim.records"]),
+    ("data and I/O", ["real2sim.capture", "real2sim.config", "real2sim.outdir", "real2sim.scene"]),
+    ("stages", ["real2sim.support", "real2sim.recon", "real2sim.recgen", "real2sim.assets", "real2sim.export",
+                "real2sim.verify"]),
+    ("registry", ["real2sim.recon.registry"]),
+    ("pipeline", ["real2sim.pipeline", "real2sim.preview"]),
+    ("tools", ["real2sim.eval", "real2sim.synth"]),
+    ("command line", ["real2sim.cli"]),
+]
+ALSO_ALLOWED = {("real2sim.recgen", "real2sim.recon")}
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(REPO).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def import_graph() -> dict[str, set[str]]:
+    """Module → the real2sim modules it imports (anywhere in its body)."""
+    modules = {module_name(p): p for p in PACKAGE.rglob("*.py")}
+    graph = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        targets = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join(anchor + ([node.module] if node.module else []))
+                for alias in node.names:
+                    targets.add(f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base)
+            elif isinstance(node, ast.Import):
+                targets.update(alias.name for alias in node.names)
+        graph[name] = {t for t in targets if t in modules and t != name}
+    from real2sim.recon.registry import BACKENDS
+
+    graph["real2sim.recon.registry"] |= {spec.partition(":")[0] for spec in BACKENDS.values()}
+    return graph
+
+
+def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components with more than one module (Tarjan)."""
+    index, low, stack, on_stack, found = {}, {}, [], set(), []
+
+    def visit(v):
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def unit(module: str) -> tuple[int, str]:
+    """(layer index, sub-package) of a module: the longest listed prefix."""
+    best = None
+    for level, (_, prefixes) in enumerate(LAYERS):
+        for prefix in prefixes:
+            if (module == prefix or module.startswith(prefix + ".")) and (best is None or len(prefix) > len(best[1])):
+                best = (level, prefix)
+    assert best is not None, f"{module} is in no layer: add it to LAYERS"
+    return best
+
+
+def test_no_import_cycle():
+    assert cycles(import_graph()) == []
+
+
+def test_imports_point_down_the_layers():
+    wrong = []
+    for module, targets in sorted(import_graph().items()):
+        level, owner = unit(module)
+        for target in sorted(targets):
+            t_level, t_owner = unit(target)
+            if t_level < level or t_owner == owner or (owner, t_owner) in ALSO_ALLOWED:
+                continue
+            wrong.append(f"{module} ({LAYERS[level][0]}) imports {target} ({LAYERS[t_level][0]})")
+    assert wrong == []
+
+
+def test_package_inits_import_nothing():
+    """Importing real2sim.recon.base must not import a backend (that is how the old cycle ran)."""
+    for init in PACKAGE.rglob("__init__.py"):
+        imports = [n for n in ast.walk(ast.parse(init.read_text())) if isinstance(n, (ast.Import, ast.ImportFrom))]
+        assert not imports, init
+
+
+def test_the_checker_finds_a_cycle_and_an_upward_import():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert cycles(graph) == [["a", "b", "c"]]
+    assert unit("real2sim.assets.texture") == (2, "real2sim.assets")
+    assert unit("real2sim.recon.registry")[0] > unit("real2sim.records")[0]
+
+
+def test_registry_lists_every_backend_the_config_accepts():
+    import typing
+
+    from real2sim.config import ReconstructorName
+    from real2sim.recon.registry import BACKENDS
+
+    assert set(BACKENDS) == set(typing.get_args(ReconstructorName))
