@@ -1,6 +1,6 @@
 # Two commands do all set-up on a fresh Debian machine:
 #   make demo   builds the bundled example capture into out/example
-#   make test   runs the test suite
+#   make test   lints (ruff) and runs the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
 DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
@@ -25,6 +25,7 @@ demo: setup
 	$(VENV)/bin/real2sim build examples/tabletop_capture/test/000001 --format mjcf,usd --out out/example
 
 test: setup
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 bench: setup

@@ -112,7 +112,8 @@ def main() -> None:
     overrides = {}
     for item in args.set:
         name, value = item.split("=", 1)
-        default = getattr(ReconConfig(), name) if name in fields else sys.exit(f"--set: unknown ReconConfig field {name}")
+        default = (getattr(ReconConfig(), name) if name in fields
+                   else sys.exit(f"--set: unknown ReconConfig field {name}"))
         if isinstance(default, bool):
             overrides[name] = value.lower() in ("1", "true", "yes")
         elif isinstance(default, (int, float)):

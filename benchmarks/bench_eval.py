@@ -49,7 +49,8 @@ def main() -> None:
     parser.add_argument("--reconstructor", default="geometric", choices=["geometric", "naive", "recgen"])
     parser.add_argument("--no-refine", action="store_true")
     args = parser.parse_args()
-    run = "eval" if args.reconstructor == "geometric" else f"eval_{args.reconstructor}" + ("_raw" if args.no_refine else "")
+    run = ("eval" if args.reconstructor == "geometric"
+           else f"eval_{args.reconstructor}" + ("_raw" if args.no_refine else ""))
     # (the naive baseline is the same for every reconstructor: built with the geometric run only)
     baselines = ["naive", "oracle"] if args.reconstructor == "geometric" else ["oracle"]
     extra = ["--reconstructor", args.reconstructor, "--baselines", *baselines]

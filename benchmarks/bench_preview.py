@@ -77,7 +77,8 @@ def main() -> None:
     sim_rate = preview.data.time / (time.perf_counter() - t1)
     browser.close()
     preview.close()
-    print("| objects | ready (process start → URL) | page shows every object | Play: pose updates/s | sim time / wall time |")
+    print("| objects | ready (process start → URL) | page shows every object | Play: pose updates/s "
+          "| sim time / wall time |")
     print("|---|---|---|---|---|")
     print(f"| {len(names)} | {ready:.2f} s | {shown:.2f} s | {rate:.1f} | {sim_rate:.2f} |")
 

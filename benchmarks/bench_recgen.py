@@ -67,14 +67,14 @@ def main() -> None:
         if len(shape) == 0:
             shape = np.zeros((1, 3), np.float32)
 
-        def posed(points, which):
+        def posed(points, which, i=i):
             Rm, tm, sm = (R, t, s) if which == "pred" else (Rg, tg, sg)
             return float(sm[i, 0]) * points @ Rm[i, 0].numpy().T + tm[i, 0].numpy()
 
         gt = posed(gt_shape, "gt")
         diameter = float(np.linalg.norm(np.ptp(gt, axis=0)))
 
-        def add_sb(a, b):
+        def add_sb(a, b, diameter=diameter):
             return 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean()) / diameter
 
         cos = (np.trace(R[i, 0].numpy().T @ Rg[i, 0].numpy()) - 1) / 2

@@ -199,7 +199,8 @@ def _read_image(path: Path, kind: str = "raw") -> np.ndarray:
             im.load()
             if kind == "colour":
                 if im.mode not in COLOUR_MODES:
-                    raise CaptureError(f"{path}: colour must be an 8-bit image (RGB, grey, palette), got mode {im.mode}")
+                    raise CaptureError(f"{path}: colour must be an 8-bit image (RGB, grey, palette), "
+                                       f"got mode {im.mode}")
                 im = im.convert("RGB")
             elif kind == "mask" and im.mode in ("P", "PA", "LA"):
                 im = im.convert("L")
@@ -232,9 +233,11 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
         raise CaptureError(f"{path}: view {im_id} has no intrinsics (cam_K)")
     K = _numbers(path, f"view {im_id}: cam_K", entry["cam_K"], 9).reshape(3, 3)
     if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise CaptureError(f"{path}: view {im_id}: focal lengths in cam_K must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+        raise CaptureError(f"{path}: view {im_id}: focal lengths in cam_K must be positive, "
+                           f"got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
     if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
-        raise CaptureError(f"{path}: view {im_id}: cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1], got {K.ravel().tolist()}")
+        raise CaptureError(f"{path}: view {im_id}: cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1], "
+                           f"got {K.ravel().tolist()}")
     if np.abs(K[:2]).max() > MAX_PIXELS or min(K[0, 0], K[1, 1]) < 1.0:
         raise CaptureError(f"{path}: view {im_id}: cam_K entries must lie within 1-{MAX_PIXELS:g} px (focal lengths) "
                            f"and ±{MAX_PIXELS:g} px, got {K[:2].ravel().tolist()}")
@@ -242,7 +245,8 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
                           high=MAX_DEPTH_SCALE)
     has_R, has_t = "cam_R_w2c" in entry, "cam_t_w2c" in entry
     if has_R != has_t:
-        raise CaptureError(f"{path}: view {im_id}: cam_R_w2c and cam_t_w2c come together (only {'cam_R_w2c' if has_R else 'cam_t_w2c'} given)")
+        raise CaptureError(f"{path}: view {im_id}: cam_R_w2c and cam_t_w2c come together "
+                           f"(only {'cam_R_w2c' if has_R else 'cam_t_w2c'} given)")
     T_world_cam = None
     if has_R:
         R = _numbers(path, f"view {im_id}: cam_R_w2c", entry["cam_R_w2c"], 9).reshape(3, 3)
@@ -385,7 +389,8 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
             if labels.dtype == np.bool_:  # a 1-bit label image: object 1
                 labels = labels.astype(np.uint8)
             if labels.shape != shape:
-                raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} != rgb size {shape[1]}x{shape[0]}")
+                raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} "
+                                   f"!= rgb size {shape[1]}x{shape[0]}")
             if not np.issubdtype(labels.dtype, np.integer):
                 raise CaptureError(f"{path}: labels must be an integer image (uint8/uint16; values ≤ 0 unlabelled), "
                                    f"got {labels.dtype}")
@@ -547,7 +552,8 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
                 T[:3, 3] = np.asarray(inst["cam_t_m2c"], float).reshape(3) / 1000.0
                 obj_id = int(inst["obj_id"])
             except (KeyError, TypeError, ValueError):
-                raise CaptureError(f"{scene_dir / 'scene_gt.json'}: image {im_id} instance {gt_idx} is malformed") from None
+                raise CaptureError(f"{scene_dir / 'scene_gt.json'}: image {im_id} instance {gt_idx} "
+                                   "is malformed") from None
             extra = info.get(im_id, []) if isinstance(info, dict) else []
             extra = extra[gt_idx] if gt_idx < len(extra) else {}
             counts[obj_id] = counts.get(obj_id, 0) + 1
@@ -582,7 +588,8 @@ def list_scenes(split_dir: Path, only: tuple[str, ...] = (), limit: int | None =
         wanted = {s.zfill(6) for s in only}
         scenes = [p for p in scenes if p.name in wanted or p.name.lstrip("0") in only]
     if not scenes:
-        raise CaptureError(f"{split_dir}: no scene folders with scene_gt.json" + (f" among {list(only)}" if only else ""))
+        raise CaptureError(f"{split_dir}: no scene folders with scene_gt.json"
+                           + (f" among {list(only)}" if only else ""))
     return scenes[:limit] if limit else scenes
 
 
@@ -672,8 +679,10 @@ def write_bop_scene(
         for gt_idx, inst in enumerate(view["instances"]):
             visib = np.asarray(inst["mask_visib"], dtype=bool)
             amodal = np.asarray(inst.get("mask", visib), dtype=bool)
-            Image.fromarray(visib.astype(np.uint8) * 255).save(scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
-            Image.fromarray(amodal.astype(np.uint8) * 255).save(scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
+            Image.fromarray(visib.astype(np.uint8) * 255).save(
+                scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
+            Image.fromarray(amodal.astype(np.uint8) * 255).save(
+                scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
             T = np.asarray(inst["T_cam_obj"])
             gts[str(im_id)].append(
                 {

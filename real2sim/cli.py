@@ -7,9 +7,13 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from real2sim.config import BuildConfig, EvalConfig, PreviewConfig, SynthConfig, TrainConfig
 from real2sim.errors import BuildError, CaptureError, Real2SimError
+
+if TYPE_CHECKING:
+    from real2sim.manifest import Report
 
 
 class RichProgress:
@@ -57,31 +61,30 @@ class RichProgress:
             self.progress.update(self.tasks[key], completed=len(self.stages) - 1, stage=stage)
 
 
-def _summary(console, report: dict, strict: bool) -> int:
+def _summary(console, report: Report, strict: bool) -> int:
     from rich.table import Table
 
-    table = Table(title=f"real2sim build → {report['out']}")
+    table = Table(title=f"real2sim build → {report.out}")
     for col in ("object", "status", "drift [mm]", "rotation [°]", "time [s]"):
         table.add_column(col)
-    for name, o in report["objects"].items():
-        if not o.get("built"):
-            table.add_row(name, f"[red]failed: {o.get('error', '')}", "-", "-", "-")
+    for name, o in report.objects.items():
+        if not o.built:
+            table.add_row(name, f"[red]failed: {o.error or ''}", "-", "-", "-")
             continue
-        status = "[green]stable" if o.get("stable") else "[yellow]unstable"
-        if o.get("static"):
+        status = "[green]stable" if o.stable else "[yellow]unstable"
+        if o.static:
             status = "[green]static"
-        elif o.get("welded_to"):
-            status += f" (welded to {o['welded_to']})"
-        drift, rotation = o.get("drift"), o.get("rotation_deg")
-        table.add_row(name, status, "-" if drift is None else f"{1000 * drift:.1f}",
-                      "-" if rotation is None else f"{rotation:.2f}", f"{sum(o.get('timings', {}).values()):.1f}")
+        elif o.welded_to:
+            status += f" (welded to {o.welded_to})"
+        table.add_row(name, status, "-" if o.drift is None else f"{1000 * o.drift:.1f}",
+                      "-" if o.rotation_deg is None else f"{o.rotation_deg:.2f}", f"{sum(o.timings.values()):.1f}")
     console.print(table)
-    if report["warnings"]:
-        console.print(f"[yellow]MuJoCo warnings: {report['warnings']}")
-    if report["usd_validation"]:
-        console.print(f"[yellow]USD validation: {len(report['usd_validation'])} issue(s), see report.json")
-    console.print(f"total {report['timings']['total']:.1f} s; scene {'stable' if report['stable'] else 'NOT stable'}")
-    if strict and (not report["stable"] or report["failed"]):
+    if report.warnings:
+        console.print(f"[yellow]MuJoCo warnings: {report.warnings}")
+    if report.usd_validation:
+        console.print(f"[yellow]USD validation: {len(report.usd_validation)} issue(s), see report.json")
+    console.print(f"total {report.timings['total']:.1f} s; scene {'stable' if report.stable else 'NOT stable'}")
+    if strict and (not report.stable or report.failed):
         return 1
     return 0
 
@@ -136,7 +139,7 @@ def _build_main(config: BuildConfig) -> int:
         return 2
     code = _summary(console, report, config.strict)
     if config.preview:
-        return preview_main(PreviewConfig(Path(report["out"]), config.preview_host, config.preview_port)) or code
+        return preview_main(PreviewConfig(Path(report.out), config.preview_host, config.preview_port)) or code
     return code
 
 

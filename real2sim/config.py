@@ -49,7 +49,8 @@ class ReconConfig:
     """Geometric: add the mask's free outline at its nearest measured depth (wider completions; on the
     third-party set about even, on the procedural tabletop worse: off by default, see README)."""
     fuse_top: int = 3
-    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most of them are); below 3 = off."""
+    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most of them are);
+    below 3 = off."""
     checkpoint: Path | None = None
     """--reconstructor recgen: checkpoint.safetensors (default: the shipped real2sim/recgen/weights/cpu-small)."""
     samples: int = 4

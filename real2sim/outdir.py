@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from real2sim.errors import OutputError
+from real2sim.manifest import GENERATOR
 
-GENERATOR = "real2sim"
 BUILD_ENTRIES = frozenset({"scene.xml", "scene.usda", "objects", "assets", "manifest.json", "report.json",
                            "preview.png"})
 """What a 0.1 build (whose manifest has no file list) writes at its top level."""
@@ -44,14 +44,15 @@ def check_output(out: Path, capture_root: Path, force: bool = False) -> Path:
     """The absolute output path, if building into it loses nothing the user has; else OutputError.
 
     Replaceable: a missing path, an empty folder, or a previous build exactly as it was written (the
-    files its manifest lists, unchanged); with force also any other folder or file. Never the capture, a folder that contains it, or a
-    path inside it.
+    files its manifest lists, unchanged); with force also any other folder or file. Never the capture, a
+    folder that contains it, or a path inside it.
     """
     out = Path(os.path.abspath(out))
     capture = Path(capture_root).resolve()
     target = out.resolve()
     if target == capture or target in capture.parents:
-        raise OutputError(f"{out}: is the capture {'folder' if target == capture else 'folder’s parent'}; choose another --out")
+        raise OutputError(f"{out}: is the capture {'folder' if target == capture else 'folder’s parent'}; "
+                          "choose another --out")
     if capture in target.parents:  # the input stays as it was: nothing is added to it either
         raise OutputError(f"{out}: is inside the capture folder {capture}; choose another --out")
     if os.path.lexists(out):
@@ -197,7 +198,8 @@ class Staging:
             raise OutputError(f"{self.out}: {problem} (it changed during the build, which was discarded); "
                               "choose another --out or pass --force")
         (self.path / PARTIAL_MARK).unlink()
-        if not os.path.lexists(self.out) or (self.out.is_dir() and not self.out.is_symlink() and not any(self.out.iterdir())):
+        if not os.path.lexists(self.out) or (self.out.is_dir() and not self.out.is_symlink()
+                                             and not any(self.out.iterdir())):
             os.replace(self.path, self.out)
             self.committed = True
             return

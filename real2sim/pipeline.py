@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures as futures
+import contextlib
 import dataclasses
 import multiprocessing
 import os
@@ -18,13 +19,16 @@ from real2sim.assets.cache import Cache, default_cache_dir, digest
 from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
 from real2sim.config import BuildConfig
 from real2sim.errors import BuildError, Real2SimError
+from real2sim.manifest import CameraRecord, Manifest, ObjectRecord, ObjectReport, Report
 from real2sim.mujoco_setup import load_mujoco
-from real2sim.outdir import GENERATOR, Staging, check_output, file_digests, write_json
+from real2sim.outdir import Staging, check_output, file_digests, write_json
 from real2sim.processes import init_pool_worker, worker_pool
-from real2sim.records import Observation
+from real2sim.records import BodyStability, Observation, StabilityResult
 from real2sim.scene import CameraView, Scene, SceneObject
 
-RECON_CACHE_VERSION = "recon-v6"  # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04 thinness weight; v6: watertight stitches slits
+# v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
+# thinness weight; v6: watertight stitches slits
+RECON_CACHE_VERSION = "recon-v6"
 
 
 @dataclasses.dataclass
@@ -48,7 +52,8 @@ def observations_for(capture: Capture, key: str, T_world_capture: np.ndarray) ->
             if other != key:
                 occluders |= m
         T_capture_cam = view.T_world_cam if view.T_world_cam is not None else np.eye(4)
-        obs.append(Observation(view.im_id, view.rgb, view.depth, view.K, T_world_capture @ T_capture_cam, mask, occluders))
+        obs.append(Observation(view.im_id, view.rgb, view.depth, view.K, T_world_capture @ T_capture_cam, mask,
+                               occluders))
     return obs
 
 
@@ -85,92 +90,98 @@ def object_cache_key(observations: list[Observation], config: BuildConfig) -> st
                   dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size)
 
 
+class StageClock:
+    """Times named stages [s] into `timings`, announcing each to a progress callback."""
+
+    def __init__(self, announce=None):
+        self.timings: dict[str, float] = {}
+        self.announce = announce
+        self.started = time.perf_counter()
+
+    @contextlib.contextmanager
+    def stage(self, name: str, label: str | None = None):
+        if self.announce is not None:
+            self.announce(label or name)
+        t = time.perf_counter()
+        yield
+        self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
+
+    def total(self) -> float:
+        return time.perf_counter() - self.started
+
+
 def build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,
                  cache_root: str | None, events=None, recon_key: str | None = None) -> ObjectResult:
-    """Reconstruct → watertight → texture → CoACD → mass for one object. Never raises."""
-    from real2sim.assets.collision import decompose, profile_for
-    from real2sim.assets.physics import mass_properties
+    """Reconstruct → watertight → texture → collision → mass for one object. Never raises."""
+    clock = StageClock(None if events is None else (lambda name: events.put((key, name))))
+    cache = Cache(Path(cache_root) if cache_root else None)
+    try:
+        recon, textured = _reconstruct_and_texture(observations, config, cache,
+                                                   recon_key or object_cache_key(observations, config), clock)
+        obj = _simulation_object(key, info, observations, recon, textured, config, cache, clock)
+        if events is not None:
+            events.put((key, "done"))
+        return ObjectResult(key, True, obj=obj, timings=clock.timings)
+    except Real2SimError as exc:
+        return ObjectResult(key, False, error=str(exc), timings=clock.timings)
+    except Exception as exc:  # isolate: one object never sinks the scene
+        tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
+        return ObjectResult(key, False, error=f"{type(exc).__name__}: {exc} ({tb})", timings=clock.timings)
+
+
+def _reconstruct_and_texture(observations: list[Observation], config: BuildConfig, cache: Cache, recon_key: str,
+                             clock: StageClock):
+    """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them."""
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import make_watertight
     from real2sim.recon.registry import get_reconstructor
 
-    timings: dict[str, float] = {}
-    cache = Cache(Path(cache_root) if cache_root else None)
-
-    def stage(name: str):
-        if events is not None:
-            events.put((key, name))
-        return time.perf_counter()
-
-    try:
-        t = stage("reconstruct")
-        recon_key = recon_key or object_cache_key(observations, config)
+    with clock.stage("reconstruct"):
         cached = cache.get("object", recon_key)
         if cached is not None:
-            recon, textured = cached
-            timings["reconstruct"] = time.perf_counter() - t
-        else:
-            recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations)
-            timings["reconstruct"] = time.perf_counter() - t
-            t = stage("watertight")
-            world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
-            timings["watertight"] = time.perf_counter() - t
-            t = stage("texture")
-            unseen = recon.appearance_at if recon.appearance is not None else None
-            textured = bake_texture(world_mesh, np.linalg.inv(recon.T_world_body()), observations,
-                                    config.assets.texture_size, unseen)
-            timings["texture"] = time.perf_counter() - t
-            cache.put("object", recon_key, (recon, textured))
-        import trimesh
+            return cached
+        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations)
+    with clock.stage("watertight"):
+        world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
+    with clock.stage("texture"):
+        unseen = recon.appearance_at if recon.appearance is not None else None
+        textured = bake_texture(world_mesh, np.linalg.inv(recon.T_world_body()), observations,
+                                config.assets.texture_size, unseen)
+    cache.put("object", recon_key, (recon, textured))
+    return recon, textured
 
-        body_mesh = trimesh.Trimesh(textured.vertices, textured.faces, process=False)
-        t = stage("collision")
-        assets = config.assets
+
+def _simulation_object(key: str, info: ObjectInfo, observations: list[Observation], recon, textured,
+                       config: BuildConfig, cache: Cache, clock: StageClock) -> SceneObject:
+    """The SceneObject of a reconstruction: its collision geometry and mass properties added."""
+    import trimesh
+
+    from real2sim.assets.collision import decompose, profile_for
+    from real2sim.assets.physics import mass_properties
+
+    body_mesh = trimesh.Trimesh(textured.vertices, textured.faces, process=False)
+    assets = config.assets
+    with clock.stage("collision"):
         profile = profile_for(assets.collision_profile, assets.max_hulls, assets.max_hull_vertices)
         collision = decompose(body_mesh, profile, assets.collision_fidelity, assets.coacd_timeout, cache,
                               recon.T_world_body()[:3, :3])
-        timings["collision"] = time.perf_counter() - t
-        t = stage("physics")
-        density = info.density or config.assets.density
+    with clock.stage("physics"):
+        density = info.density or assets.density
         if info.mass is not None:  # a weighed object: its density follows from the reconstructed volume
             density = info.mass / body_mesh.volume
-        friction = info.friction or config.assets.friction
-        mass = mass_properties(body_mesh, density, friction)
-        timings["physics"] = time.perf_counter() - t
-        obj = SceneObject(
-            key=key,
-            id=info.id,
-            name=info.safe_name,
-            display_name=info.name,
-            parent=info.parent,
-            static=info.static,
-            T_world_body=recon.T_world_body(),
-            visual=textured,
-            hulls=collision.hulls,
-            mass=mass,
-            info={
-                "scale": recon.T_world_obj.s,
-                "reconstructor": config.reconstructor,
-                "selected_hypothesis": recon.selected,
-                "hypotheses": [h.to_json() for h in recon.hypotheses],
-                "hypothesis_meshes": {name: m.copy().apply_transform(np.linalg.inv(recon.T_world_body()))
-                                      for name, m in recon.hypothesis_meshes.items()},
-                "collision": {**collision.summary(), "profile": profile.name},
-                "collision_candidates": {"cached": collision.cached, "tried": collision.candidates},
-                "texture_seen_fraction": textured.seen_fraction,
-                "views": [o.im_id for o in observations],
-                "joint": info.joint,
-                "observed_points": int(len(recon.points_world)),
-            },
-        )
-        if events is not None:
-            events.put((key, "done"))
-        return ObjectResult(key, True, obj=obj, timings=timings)
-    except Real2SimError as exc:
-        return ObjectResult(key, False, error=str(exc), timings=timings)
-    except Exception as exc:  # isolate: one object never sinks the scene
-        tb = traceback.format_exc(limit=3).strip().splitlines()[-1]
-        return ObjectResult(key, False, error=f"{type(exc).__name__}: {exc} ({tb})", timings=timings)
+        mass = mass_properties(body_mesh, density, info.friction or assets.friction)
+    T_body_world = np.linalg.inv(recon.T_world_body())
+    return SceneObject(
+        key=key, id=info.id, name=info.safe_name, display_name=info.name, parent=info.parent, static=info.static,
+        T_world_body=recon.T_world_body(), visual=textured, hulls=collision.hulls, mass=mass,
+        scale=recon.T_world_obj.s, reconstructor=config.reconstructor, selected_hypothesis=recon.selected,
+        hypotheses=[h.to_json() for h in recon.hypotheses],
+        hypothesis_meshes={name: m.copy().apply_transform(T_body_world) for name, m in recon.hypothesis_meshes.items()},
+        collision={**collision.summary(), "profile": profile.name},
+        collision_candidates={"cached": collision.cached, "tried": collision.candidates},
+        texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations], joint=info.joint,
+        observed_points=int(len(recon.points_world)),
+    )
 
 
 def _rest_on_support(scene: Scene) -> None:
@@ -267,145 +278,154 @@ def output_path(config: BuildConfig) -> Path:
     return check_output(out, config.capture, config.force)
 
 
-def build(config: BuildConfig, progress=None, capture: Capture | None = None) -> dict:
+def build(config: BuildConfig, progress=None, capture: Capture | None = None) -> Report:
     """Build the digital twin of config.capture into config.out (atomically).
 
+    Stages: read the capture → support plane → objects (in parallel) → scene → MJCF (objects MuJoCo
+    refuses are dropped) → interpenetration → stability → USD → preview.png → manifest and report.
+
     Returns:
-        the report dict (also written to OUT/report.json).
+        the report (also written to OUT/report.json), with `out` set.
 
     Raises:
         CaptureError: bad input (nothing is written).
         OutputError: the output location cannot be used (nothing is touched).
         BuildError: no object could be built (nothing is written).
     """
-    from real2sim.export.mjcf import write_mjcf, write_object_assets
     from real2sim.support import estimate_support
-    from real2sim.verify import check_stability, render_preview, resolve_interpenetration
 
     progress = progress or _NoProgress()
-    formats = config.formats()
-    t_start = time.perf_counter()
-    timings: dict[str, float] = {}
-
+    clock = StageClock(progress.stage)
     out = output_path(config)
-    t = time.perf_counter()
-    progress.stage("reading capture")
-    if capture is None:
-        capture = load_capture(config.capture, config.capture_options.max_depth,
-                               depth_8bit_mm=config.capture_options.depth_8bit_mm)
-    timings["load_capture"] = time.perf_counter() - t
-    t = time.perf_counter()
-    progress.stage("estimating support plane")
-    support = estimate_support(capture, config.support)
-    timings["support"] = time.perf_counter() - t
-
+    with clock.stage("load_capture", "reading capture"):
+        if capture is None:
+            capture = load_capture(config.capture, config.capture_options.max_depth,
+                                   depth_8bit_mm=config.capture_options.depth_8bit_mm)
+    with clock.stage("support", "estimating support plane"):
+        support = estimate_support(capture, config.support)
     cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
-    t = time.perf_counter()
-    results = _run_objects(capture, config, support.T_world_capture, cache_root, progress)
-    timings["objects"] = time.perf_counter() - t
+    with clock.stage("objects", "building objects"):
+        results = _run_objects(capture, config, support.T_world_capture, cache_root, progress)
+    built, failures = _built_objects(results, capture, config)
+    scene = _scene(capture, support, built, config)
+    _rest_on_support(scene)
+    T_estimated = {o.name: o.T_world_body.copy() for o in built}
+    scene_cache = Cache(Path(cache_root) if cache_root else None)
+
+    with Staging(out, force=config.force) as staging:
+        tmp = staging.path
+        with clock.stage("assemble", "writing assets"):
+            xml = _assemble_mjcf(tmp, scene, failures, out, scene_cache, config, progress)
+        with clock.stage("verify", "simulating 2 s in MuJoCo"):
+            stability = _stability(xml, tmp, scene, scene_cache, config)
+        usd_issues: list[str] = []
+        if "usd" in config.formats():
+            with clock.stage("usd", "writing USD"):
+                usd_issues = _write_usd(tmp, scene)
+        if config.preview_image:
+            with clock.stage("preview", "rendering preview.png"):
+                _preview_png(tmp, xml, capture, scene_cache, failures)
+        if "mjcf" not in config.formats():
+            (tmp / "scene.xml").unlink()
+            shutil.rmtree(tmp / "objects")
+        clock.timings["total"] = clock.total()
+        report = _report(capture, results, failures, stability, usd_issues, clock.timings, scene)
+        write_json(tmp / "report.json", report.to_json())
+        manifest = _manifest(capture, scene, support, T_estimated, config.formats())
+        manifest = dataclasses.replace(manifest, files=file_digests(tmp))  # what a rebuild may replace
+        write_json(tmp / "manifest.json", manifest.to_json())
+        staging.commit()
+    return dataclasses.replace(report, out=out)
+
+
+def _built_objects(results: list[ObjectResult], capture: Capture, config: BuildConfig):
+    """(the SceneObjects built, key → why each other object is missing); BuildError when none was."""
     built = [r.obj for r in results if r.ok]
     failures = {r.key: r.error for r in results if not r.ok}
     failures.update({key: reason for key, (_, reason) in capture.skipped.items()})
-    # A part whose parent failed cannot be attached: report it too.
-    for obj in list(built):
+    for obj in list(built):  # a part whose parent failed cannot be attached: report it too
         if obj.parent is not None and obj.parent in failures:
             failures[obj.key] = f"parent object {obj.parent} failed"
             built.remove(obj)
     if not built:
         detail = "; ".join(f"{k}: {v}" for k, v in failures.items())
         raise BuildError(f"{config.capture}: no object could be built ({detail})")
+    return built, failures
 
+
+def _scene(capture: Capture, support, built: list[SceneObject], config: BuildConfig) -> Scene:
     cameras = []
     for view in capture.views:
         T_capture_cam = view.T_world_cam if view.T_world_cam is not None else np.eye(4)
         h, w = view.depth.shape
         cameras.append(CameraView(view.im_id, view.K, w, h, support.T_world_capture @ T_capture_cam))
-    scene = Scene(
-        name=sanitize_name(capture.name),
-        objects=built,
-        support_min=support.extent_min,
-        support_max=support.extent_max,
-        support_thickness=config.support.thickness,
-        support_friction=config.assets.friction,
-        cameras=cameras,
-        T_world_capture=support.T_world_capture,
-        display_name=capture.name,
-    )
-    _rest_on_support(scene)
-    T_estimated = {o.name: o.T_world_body.copy() for o in built}
+    return Scene(name=sanitize_name(capture.name), objects=built, support_min=support.extent_min,
+                 support_max=support.extent_max, support_thickness=config.support.thickness,
+                 support_friction=config.assets.friction, cameras=cameras, T_world_capture=support.T_world_capture,
+                 display_name=capture.name)
 
-    with Staging(out, force=config.force) as staging:
-        tmp = staging.path
-        t = time.perf_counter()
-        progress.stage("writing assets")
-        for obj in built:
-            write_object_assets(tmp, obj)
-        xml = _loadable_mjcf(tmp, scene, failures, out)
-        progress.stage("resolving interpenetration")
-        scene_cache = Cache(Path(cache_root) if cache_root else None)
-        key = digest("offsets-v1", _files_digest(tmp), config.verify.max_penetration)
-        offsets = scene_cache.get("verify", key)
-        if offsets is None:
-            offsets = resolve_interpenetration(xml, config.verify.max_penetration)
-            scene_cache.put("verify", key, offsets)
-        for root in scene.roots():
-            if root.name in offsets:  # free bodies are the roots; their welded parts move with them
-                _move_subtree(scene, root, offsets[root.name])
-        xml = write_mjcf(tmp, scene)
-        timings["assemble"] = time.perf_counter() - t
-        t = time.perf_counter()
-        progress.stage("simulating 2 s in MuJoCo")
-        # MuJoCo is deterministic: the same written scene gives the same 2 s simulation and render
-        scene_key = _files_digest(tmp)
-        stability = scene_cache.get("verify", key := digest("stability-v1", scene_key, dataclasses.asdict(config.verify)))
-        if stability is None:
-            stability = check_stability(xml, config.verify)
-            scene_cache.put("verify", key, stability)
-        for root in scene.roots():  # a static object is held in place: stable by construction
-            if root.static:
-                stability["objects"][root.name] = {"static": True, "stable": True, "drift": 0.0, "rotation_deg": 0.0,
-                                                   "initial_penetration": 0.0}
-        for obj in scene.objects:  # a welded part moves with its root: report the root's numbers
-            parent = scene.parent_of(obj)
-            if parent is not None:
-                root = scene.root_of(obj)
-                stability["objects"][obj.name] = {**stability["objects"].get(root.name, {}), "welded_to": parent.name}
-        timings["verify"] = time.perf_counter() - t
-        usd_issues: list[str] = []
-        if "usd" in formats:
-            from real2sim.export.usd import validate_usd, write_usd
 
-            t = time.perf_counter()
-            progress.stage("writing USD")
-            usd_path = write_usd(tmp, scene)
-            usd_issues = validate_usd(usd_path)
-            timings["usd"] = time.perf_counter() - t
-        if config.preview_image:
-            t = time.perf_counter()
-            progress.stage("rendering preview.png")
-            key = digest("preview-v2", scene_key, capture.views[0].im_id, capture.views[0].rgb)
-            png = scene_cache.get("verify", key)
-            if png is not None:
-                (tmp / "preview.png").write_bytes(png)
-            else:
-                try:
-                    render_preview(xml, tmp / "preview.png", f"view_{capture.views[0].im_id}", capture.views[0].rgb)
-                    scene_cache.put("verify", key, (tmp / "preview.png").read_bytes())
-                except Exception as exc:  # no GL available: the build is still valid
-                    failures["preview.png"] = f"preview render failed: {exc}"
-            timings["preview"] = time.perf_counter() - t
-        if "mjcf" not in formats:
-            (tmp / "scene.xml").unlink()
-            shutil.rmtree(tmp / "objects")
-        timings["total"] = time.perf_counter() - t_start
-        manifest = _manifest(capture, scene, support, T_estimated, formats)
-        report = _report(capture, results, failures, stability, usd_issues, timings, scene)
-        write_json(tmp / "report.json", report)
-        manifest["files"] = file_digests(tmp)  # what a rebuild may replace: these files, unchanged
-        write_json(tmp / "manifest.json", manifest)
-        staging.commit()
-    report["out"] = str(out)
-    return report
+def _assemble_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path, scene_cache: Cache,
+                   config: BuildConfig, progress) -> Path:
+    """Object assets and scene.xml, with the free bodies moved apart where they interpenetrate."""
+    from real2sim.export.mjcf import write_mjcf, write_object_assets
+    from real2sim.verify import resolve_interpenetration
+
+    for obj in scene.objects:
+        write_object_assets(tmp, obj)
+    xml = _loadable_mjcf(tmp, scene, failures, out)
+    progress.stage("resolving interpenetration")
+    key = digest("offsets-v1", _files_digest(tmp), config.verify.max_penetration)
+    offsets = scene_cache.get("verify", key)
+    if offsets is None:
+        offsets = resolve_interpenetration(xml, config.verify.max_penetration)
+        scene_cache.put("verify", key, offsets)
+    for root in scene.roots():
+        if root.name in offsets:  # free bodies are the roots; their welded parts move with them
+            _move_subtree(scene, root, offsets[root.name])
+    return write_mjcf(tmp, scene)
+
+
+def _stability(xml: Path, tmp: Path, scene: Scene, scene_cache: Cache, config: BuildConfig) -> StabilityResult:
+    """The 2 s settle of the written scene, per object: a static one is held (stable by construction),
+    a welded part reports its root's numbers."""
+    from real2sim.verify import check_stability
+
+    # MuJoCo is deterministic: the same written scene gives the same simulation
+    key = digest("stability-v2", _files_digest(tmp), dataclasses.asdict(config.verify))
+    stability = scene_cache.get("verify", key)
+    if stability is None:
+        stability = check_stability(xml, config.verify)
+        scene_cache.put("verify", key, stability)
+    bodies = dict(stability.bodies)
+    for root in scene.roots():
+        if root.static:
+            bodies[root.name] = BodyStability(0.0, 0.0, 0.0, True)
+    return dataclasses.replace(stability, bodies=bodies)
+
+
+def _write_usd(tmp: Path, scene: Scene) -> list[str]:
+    """scene.usda; returns the USD checker's messages."""
+    from real2sim.export.usd import validate_usd, write_usd
+
+    return validate_usd(write_usd(tmp, scene))
+
+
+def _preview_png(tmp: Path, xml: Path, capture: Capture, scene_cache: Cache, failures: dict[str, str]) -> None:
+    """preview.png: the twin rendered from the first view beside its photo (no GL: reported, not fatal)."""
+    from real2sim.verify import render_preview
+
+    first = capture.views[0]
+    key = digest("preview-v2", _files_digest(tmp), first.im_id, first.rgb)
+    png = scene_cache.get("verify", key)
+    if png is not None:
+        (tmp / "preview.png").write_bytes(png)
+        return
+    try:
+        render_preview(xml, tmp / "preview.png", f"view_{first.im_id}", first.rgb)
+        scene_cache.put("verify", key, (tmp / "preview.png").read_bytes())
+    except Exception as exc:  # no GL available: the build is still valid
+        failures["preview.png"] = f"preview render failed: {exc}"
 
 
 def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path) -> Path:
@@ -450,82 +470,59 @@ def _files_digest(root: Path) -> str:
     return digest(*parts)
 
 
-def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, formats) -> dict:
-    views = {str(c.im_id): {"T_world_cam": c.T_world_cam.tolist(), "K": c.K.tolist(),
-                            "width": c.width, "height": c.height} for c in scene.cameras}
-    objects = []
-    for obj in scene.objects:
-        scale = float(obj.info["scale"])
-        sim3_cam = {}
-        for cam in scene.cameras:
-            T_cam_body = np.linalg.inv(cam.T_world_cam) @ obj.T_world_body
-            sim3_cam[str(cam.im_id)] = {"R": T_cam_body[:3, :3].tolist(), "t": T_cam_body[:3, 3].tolist(), "s": scale}
-        objects.append({
-            "id": obj.id,
-            "key": obj.key,
-            "name": obj.name,
-            "display_name": obj.display_name,
-            "parent": obj.parent,
-            "attachment": "static" if obj.static else ("welded" if scene.parent_of(obj) is not None else "free"),
-            "joint_hint": obj.info.get("joint"),
-            "static": obj.static,
-            "visual_mesh": f"assets/{obj.name}/{obj.name}.obj",
-            "texture": f"assets/{obj.name}/{obj.name}.png",
-            "T_world_body": obj.T_world_body.tolist(),
-            "T_world_body_estimated": T_estimated[obj.name].tolist(),
-            "scale": scale,
-            "canonical_note": "canonical mesh = visual_mesh vertices / scale (inside [-0.5, 0.5]^3)",
-            "sim3_cam": sim3_cam,
-            "mass": obj.mass.mass,
-            "inertia": obj.mass.inertia.tolist(),
-            "com": obj.mass.com.tolist(),
-            "density": obj.mass.density,
-            "friction": obj.mass.friction,
-            "hulls": [f"assets/{obj.name}/{obj.name}_collision_{i}.obj" for i in range(len(obj.hulls))],
-            "collision": obj.info["collision"],
-            "reconstructor": obj.info["reconstructor"],
-            "selected_hypothesis": obj.info["selected_hypothesis"],
-            "hypotheses": [{**h, "mesh": f"assets/{obj.name}/hypotheses/{h['name']}.ply"}
-                           if h["name"] in obj.info["hypothesis_meshes"] else h for h in obj.info["hypotheses"]],
-            "texture_seen_fraction": obj.info["texture_seen_fraction"],
-        })
-    return {
-        "generator": GENERATOR,
-        "format_version": 1,
-        "capture": str(capture.root),
-        "formats": list(formats),
-        "units": "metres, kilograms, seconds; Sim(3): x_cam = s R x_canonical + t",
-        "world_frame": "z up, support plane at z = 0, origin below the object centroid, x along the first view's image right",
-        "T_world_capture": support.T_world_capture.tolist(),
-        "support": {"min_xy": support.extent_min.tolist(), "max_xy": support.extent_max.tolist(),
-                    "inliers": support.inlier_count, "residual": support.residual},
-        "views": views,
-        "objects": objects,
-    }
+def _manifest(capture: Capture, scene: Scene, support, T_estimated: dict, formats) -> Manifest:
+    views = {str(c.im_id): CameraRecord(c.T_world_cam, c.K, c.width, c.height) for c in scene.cameras}
+    objects = [_object_record(obj, scene, T_estimated[obj.name]) for obj in scene.objects]
+    return Manifest(capture=str(capture.root), formats=list(formats), T_world_capture=support.T_world_capture,
+                    support={"min_xy": support.extent_min.tolist(), "max_xy": support.extent_max.tolist(),
+                             "inliers": support.inlier_count, "residual": support.residual},
+                    views=views, objects=objects)
 
 
-def _report(capture, results, failures, stability, usd_issues, timings, scene) -> dict:
-    names = {o.key: o.name for o in scene.objects}
+def _object_record(obj: SceneObject, scene: Scene, T_estimated: np.ndarray) -> ObjectRecord:
+    sim3_cam = {}
+    for cam in scene.cameras:
+        T_cam_body = np.linalg.inv(cam.T_world_cam) @ obj.T_world_body
+        sim3_cam[str(cam.im_id)] = {"R": T_cam_body[:3, :3].tolist(), "t": T_cam_body[:3, 3].tolist(),
+                                    "s": float(obj.scale)}
+    folder = f"assets/{obj.name}"
+    return ObjectRecord(
+        id=obj.id, key=obj.key, name=obj.name, display_name=obj.display_name, parent=obj.parent,
+        attachment="static" if obj.static else ("welded" if scene.parent_of(obj) is not None else "free"),
+        joint_hint=obj.joint, static=obj.static, visual_mesh=f"{folder}/{obj.name}.obj",
+        texture=f"{folder}/{obj.name}.png", T_world_body=obj.T_world_body.copy(), T_world_body_estimated=T_estimated,
+        scale=float(obj.scale), sim3_cam=sim3_cam, mass=obj.mass.mass, inertia=obj.mass.inertia, com=obj.mass.com,
+        density=obj.mass.density, friction=obj.mass.friction,
+        hulls=[f"{folder}/{obj.name}_collision_{i}.obj" for i in range(len(obj.hulls))], collision=obj.collision,
+        reconstructor=obj.reconstructor, selected_hypothesis=obj.selected_hypothesis,
+        hypotheses=[{**h, "mesh": f"{folder}/hypotheses/{h['name']}.ply"} if h["name"] in obj.hypothesis_meshes else h
+                    for h in obj.hypotheses],
+        texture_seen_fraction=obj.texture_seen_fraction,
+    )
+
+
+def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, str], stability: StabilityResult,
+            usd_issues: list[str], timings: dict[str, float], scene: Scene) -> Report:
+    by_key = {o.key: o for o in scene.objects}
     per_object = {}
     for r in results:
-        entry = {"key": r.key, "built": r.ok and r.key in names, "timings": r.timings}
-        if r.key in failures:
-            entry["error"] = failures[r.key]
-        if r.key in names:
-            entry.update(stability["objects"].get(names[r.key], {}))
+        obj = by_key.get(r.key)
+        fields: dict = {}
+        if obj is not None:
+            root, parent = scene.root_of(obj), scene.parent_of(obj)
+            body = stability.bodies.get(root.name)
+            if body is not None:
+                fields = dataclasses.asdict(body)
+            fields["static"] = root.static  # a part of a static object is held with it
+            fields["welded_to"] = parent.name if parent is not None else None
         if r.ok:
-            entry["collision"] = {**r.obj.info["collision"], **r.obj.info["collision_candidates"]}
-        per_object[names.get(r.key, capture.objects[r.key].safe_name)] = entry
+            fields["collision"] = {**r.obj.collision, **r.obj.collision_candidates}
+        name = obj.name if obj is not None else capture.objects[r.key].safe_name
+        per_object[name] = ObjectReport(key=r.key, built=obj is not None, timings=r.timings,
+                                        error=failures.get(r.key), **fields)
     for key, (name, reason) in capture.skipped.items():
-        per_object[name] = {"key": key, "built": False, "error": reason, "timings": {}}
-    return {
-        "stable": stability["stable"],
-        "built": len(scene.objects),
-        "failed": len([k for k in failures if k in capture.objects or k in capture.skipped]),
-        "warnings": stability["warnings"],
-        "initial_penetration": stability["initial_penetration"],
-        "failures": failures,
-        "usd_validation": usd_issues,
-        "objects": per_object,
-        "timings": timings,
-    }
+        per_object[name] = ObjectReport(key=key, built=False, error=reason)
+    return Report(stable=stability.stable, built=len(scene.objects),
+                  failed=len([k for k in failures if k in capture.objects or k in capture.skipped]),
+                  warnings=stability.warnings, initial_penetration=stability.initial_penetration, failures=failures,
+                  usd_validation=usd_issues, objects=per_object, timings=timings)

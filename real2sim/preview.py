@@ -11,7 +11,6 @@ body poses; dragging an object's push handle pulls it with a spring force.
 from __future__ import annotations
 
 import colorsys
-import json
 import threading
 import time
 from pathlib import Path
@@ -21,6 +20,7 @@ import trimesh
 
 from real2sim.errors import Real2SimError
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+from real2sim.manifest import Manifest, ObjectRecord, Report
 
 STREAM_HZ = 60.0
 PUSH_STIFFNESS = 60.0  # N/m per kg of the pushed body: the handle pulls like a spring ...
@@ -34,19 +34,14 @@ class BuildDir:
         self.root = Path(root)
         if not self.root.is_dir():
             raise Real2SimError(f"{self.root}: directory not found")
-        manifest = self.root / "manifest.json"
-        if not manifest.is_file():
-            raise Real2SimError(f"{self.root}: not a real2sim build (no manifest.json; run `real2sim build` first)")
-        try:
-            self.manifest = json.loads(manifest.read_text())
-        except json.JSONDecodeError as exc:
-            raise Real2SimError(f"{manifest}: not readable JSON ({exc})") from None
+        self.manifest = Manifest.load(self.root)
         report = self.root / "report.json"
-        self.report = json.loads(report.read_text()) if report.is_file() else {"objects": {}}
+        self.report = Report.load(self.root) if report.is_file() else None
         self.scene_xml = self.root / "scene.xml"
         if not self.scene_xml.is_file():
-            raise Real2SimError(f"{self.scene_xml}: not found (the preview simulates the MJCF; build with --format mjcf)")
-        self.objects = self.manifest.get("objects", [])
+            raise Real2SimError(f"{self.scene_xml}: not found (the preview simulates the MJCF; "
+                                "build with --format mjcf)")
+        self.objects = self.manifest.objects
 
 
 def _hull_colour(i: int) -> tuple[int, int, int]:
@@ -70,40 +65,41 @@ def _number(value) -> float:
     return float("nan") if value is None else float(value)
 
 
-def object_details(obj: dict, report: dict, visual: trimesh.Trimesh | None) -> str:
+def object_details(obj: ObjectRecord, report: Report | None, visual: trimesh.Trimesh | None) -> str:
     """Markdown panel of one object: identity, Sim(3), size, physics, stability, hypotheses."""
     from scipy.spatial.transform import Rotation
 
-    T = np.asarray(obj.get("T_world_body_estimated", obj["T_world_body"]))
+    T = obj.T_world_body_estimated
     euler = Rotation.from_matrix(T[:3, :3]).as_euler("xyz", degrees=True)
     quat = matrix_to_quat_wxyz(T[:3, :3])
     size = visual.extents if visual is not None else np.zeros(3)
-    stab = report.get("objects", {}).get(obj["name"], {})
-    collision = obj.get("collision", {})
+    stab = report.objects.get(obj.name) if report is not None else None
+    collision = obj.collision
+    parent = f", parent {obj.parent}" if obj.parent else ""
     lines = [
-        f"**{obj['name']}** (id {obj['id']}, key {obj['key']}{', parent ' + str(obj['parent']) if obj.get('parent') else ''})",
+        f"**{obj.name}** (id {obj.id}, key {obj.key}{parent})",
         "",
         "| | |", "|---|---|",
         f"| R (Euler xyz, °) | {_fmt(euler, 1)} |",
         f"| R (quat wxyz) | {_fmt(quat, 4)} |",
         f"| t (m, world) | {_fmt(T[:3, 3])} |",
-        f"| s (canonical → m) | {obj['scale']:.4f} |",
+        f"| s (canonical → m) | {obj.scale:.4f} |",
         f"| size (m) | {_fmt(size)} |",
-        f"| mass (kg) | {obj['mass']:.4f} |",
-        f"| collision | {collision.get('method', '?')}, {len(obj.get('hulls', []))} hulls, "
+        f"| mass (kg) | {obj.mass:.4f} |",
+        f"| collision | {collision.get('method', '?')}, {len(obj.hulls)} hulls, "
         f"≤ {collision.get('max_vertices', '?')} vertices ({collision.get('profile', '?')} profile) |",
         f"| collision fidelity | {_number(collision.get('fidelity')):.3f} |",
         f"| drop test vs dense | {_drop_test(collision.get('drop_test'))} |",
-        f"| stable | {stab.get('stable', '?')} |",
-        f"| drift (mm) | {1000 * _number(stab.get('drift')):.2f} |",
-        f"| rotation (°) | {_number(stab.get('rotation_deg')):.2f} |",
+        f"| stable | {'?' if stab is None or stab.stable is None else stab.stable} |",
+        f"| drift (mm) | {1000 * _number(stab and stab.drift):.2f} |",
+        f"| rotation (°) | {_number(stab and stab.rotation_deg):.2f} |",
         "",
         "| hypothesis | score | alignment (mm) | free-space |", "|---|---|---|---|",
     ]
-    for h in obj.get("hypotheses", []):
-        mark = " ✓" if h["name"] == obj.get("selected_hypothesis") else ""
-        lines.append(f"| {h['name']}{mark} | {_number(h.get('score')):.4f} | {1000 * _number(h.get('alignment')):.2f} | "
-                     f"{_number(h.get('free_space_violation')):.3f} |")
+    for h in obj.hypotheses:
+        mark = " ✓" if h["name"] == obj.selected_hypothesis else ""
+        lines.append(f"| {h['name']}{mark} | {_number(h.get('score')):.4f} | "
+                     f"{1000 * _number(h.get('alignment')):.2f} | {_number(h.get('free_space_violation')):.3f} |")
     return "\n".join(lines)
 
 
@@ -172,31 +168,31 @@ class ScenePreview:
     def _add_objects(self) -> None:
         scene = self.server.scene
         for obj in self.build.objects:
-            name = obj["name"]
-            T = np.asarray(obj["T_world_body"])
+            name = obj.name
+            T = obj.T_world_body
             frame = scene.add_frame(f"/objects/{name}", show_axes=False, position=T[:3, 3],
                                     wxyz=matrix_to_quat_wxyz(T[:3, :3]))
             self.frames[name] = frame
             body = self._mujoco.mj_name2id(self.model, self._mujoco.mjtObj.mjOBJ_BODY, name)
             if body >= 0:
                 self.body_ids[name] = body
-            visual_path = self.build.root / obj["visual_mesh"]
+            visual_path = self.build.root / obj.visual_mesh
             if visual_path.is_file():
                 visual = trimesh.load(visual_path, force="mesh", process=False)
                 self._visuals[name] = visual
                 self.visual_handles[name] = scene.add_mesh_trimesh(f"/objects/{name}/visual", visual)
-            for i, hull_rel in enumerate(obj.get("hulls", [])):
+            for i, hull_rel in enumerate(obj.hulls):
                 hull = trimesh.load(self.build.root / hull_rel, force="mesh", process=False)
                 self.layers["hulls"].append(scene.add_mesh_simple(
                     f"/objects/{name}/hulls/{i}", hull.vertices, hull.faces, color=_hull_colour(i), visible=False))
-            for h in obj.get("hypotheses", []):
+            for h in obj.hypotheses:
                 path = self.build.root / h.get("mesh", "")
                 if h.get("mesh") and path.is_file():
                     m = trimesh.load(path, force="mesh", process=False)
                     self.hypothesis_handles[(name, h["name"])] = scene.add_mesh_simple(
                         f"/objects/{name}/hypotheses/{h['name']}", m.vertices, m.faces, color=(255, 160, 60),
                         visible=False)
-            T_est = np.asarray(obj.get("T_world_body_estimated", T))
+            T_est = obj.T_world_body_estimated
             if visual_path.is_file():
                 self.layers["estimated"].append(scene.add_mesh_simple(
                     f"/estimated/{name}", self._visuals[name].vertices, self._visuals[name].faces, color=(80, 200, 255),
@@ -206,9 +202,9 @@ class ScenePreview:
         from real2sim.capture import CaptureError, load_capture
         from real2sim.geometry.pointmap import backproject
 
-        views = self.build.manifest.get("views", {})
+        views = self.build.manifest.views
         capture = None
-        capture_path = Path(self.build.manifest.get("capture", ""))
+        capture_path = Path(self.build.manifest.capture)
         if capture_path.is_dir():
             try:
                 capture = load_capture(capture_path, im_ids=[int(k) for k in views])
@@ -217,9 +213,7 @@ class ScenePreview:
         self.has_capture = capture is not None
         by_id = {v.im_id: v for v in capture.views} if capture else {}
         for key, view in views.items():
-            T = np.asarray(view["T_world_cam"])
-            K = np.asarray(view["K"])
-            w, h = int(view["width"]), int(view["height"])
+            T, K, w, h = view.T_world_cam, view.K, view.width, view.height
             image = None
             if int(key) in by_id:
                 rgb = by_id[int(key)].rgb
@@ -239,11 +233,11 @@ class ScenePreview:
 
     def _frame_camera(self) -> None:
         """Start the browser camera at the first capture view, looking at the objects."""
-        views = self.build.manifest.get("views", {})
-        centres = [np.asarray(o["T_world_body"])[:3, 3] for o in self.build.objects]
+        views = self.build.manifest.views
+        centres = [o.T_world_body[:3, 3] for o in self.build.objects]
         target = np.mean(centres, axis=0) if centres else np.zeros(3)
         if views:
-            eye = np.asarray(next(iter(views.values()))["T_world_cam"])[:3, 3]
+            eye = next(iter(views.values())).T_world_cam[:3, 3]
             eye = target + (eye - target) * 1.15
         else:
             eye = target + np.array([0.6, -0.6, 0.5])
@@ -255,7 +249,7 @@ class ScenePreview:
 
     def _add_gui(self) -> None:
         gui = self.server.gui
-        names = [o["name"] for o in self.build.objects]
+        names = [o.name for o in self.build.objects]
         with gui.add_folder("Scene tree"):
             gui.add_markdown("Support and objects, as named in manifest.json:")
             self.visibility = {}
@@ -298,12 +292,12 @@ class ScenePreview:
             handle.visible = visible
 
     def _select(self, name: str) -> None:
-        obj = next((o for o in self.build.objects if o["name"] == name), None)
+        obj = next((o for o in self.build.objects if o.name == name), None)
         if obj is None:
             return
         self.selected = name
         self.details.content = object_details(obj, self.build.report, self._visuals.get(name))
-        options = ["selected"] + [h["name"] for h in obj.get("hypotheses", []) if (name, h["name"]) in self.hypothesis_handles]
+        options = ["selected"] + [h["name"] for h in obj.hypotheses if (name, h["name"]) in self.hypothesis_handles]
         self.hypothesis.options = tuple(options)
         self.hypothesis.value = "selected"
         self._attach_push_handle(name)

@@ -55,10 +55,8 @@ def kill_pool(pool) -> None:
     """End a concurrent.futures.ProcessPoolExecutor now: its workers are killed, pending work dropped."""
     processes = list((getattr(pool, "_processes", None) or {}).values())
     for proc in processes:
-        try:
+        with contextlib.suppress(OSError, ValueError):
             proc.kill()
-        except (OSError, ValueError):
-            pass
     pool.shutdown(wait=False, cancel_futures=True)
     for proc in processes:
         proc.join(timeout=5)

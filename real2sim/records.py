@@ -85,3 +85,37 @@ class MassProperties:
             "density": self.density,
             "friction": self.friction,
         }
+
+
+@dataclasses.dataclass(frozen=True)
+class BodyStability:
+    """One free body after the simulated settle.
+
+    Attributes:
+        drift: displacement [m]; rotation_deg: rotation [deg] (inf when the state blew up).
+        initial_penetration: deepest initial contact with another body [m].
+        stable: all three within the VerifyConfig limits.
+    """
+
+    drift: float
+    rotation_deg: float
+    initial_penetration: float
+    stable: bool
+
+
+@dataclasses.dataclass(frozen=True)
+class StabilityResult:
+    """The MuJoCo settle of a whole scene: `duration` [s] from its initial state.
+
+    Attributes:
+        stable: every free body stable and no MuJoCo warning.
+        warnings: MuJoCo warning name → count.
+        initial_penetration: the deepest initial contact [m].
+        bodies: free body name → its BodyStability.
+    """
+
+    stable: bool
+    duration: float
+    warnings: dict[str, int]
+    initial_penetration: float
+    bodies: dict[str, BodyStability]

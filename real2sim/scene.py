@@ -40,6 +40,15 @@ class SceneObject:
         visual: textured watertight mesh in the body frame [m].
         hulls: convex collision pieces in the body frame [m].
         mass: inertial properties (body frame).
+        scale: Sim(3) scale of the reconstruction (canonical mesh = visual vertices / scale).
+        reconstructor: the backend that built it; selected_hypothesis / hypotheses: the chosen
+            completion and every candidate's scores (Hypothesis.to_json()).
+        hypothesis_meshes: candidate name → its mesh in the body frame [m] (for inspection).
+        collision: CollisionResult.summary() with its profile; collision_candidates: {"cached",
+            "tried"} (report.json only).
+        texture_seen_fraction: fraction of texels coloured from a view.
+        views: the image ids it was seen in; joint: the capture's joint description of a part.
+        observed_points: fused observed points the reconstruction used.
     """
 
     key: str
@@ -52,8 +61,17 @@ class SceneObject:
     visual: TexturedMesh
     hulls: list[trimesh.Trimesh]
     mass: MassProperties
-    info: dict = dataclasses.field(default_factory=dict)
-    """Manifest extras: sim3_cam, scale, hypotheses, collision fidelity, timings."""
+    scale: float = 1.0
+    reconstructor: str = ""
+    selected_hypothesis: str | None = None
+    hypotheses: list[dict] = dataclasses.field(default_factory=list)
+    hypothesis_meshes: dict[str, trimesh.Trimesh] = dataclasses.field(default_factory=dict)
+    collision: dict = dataclasses.field(default_factory=dict)
+    collision_candidates: dict = dataclasses.field(default_factory=dict)
+    texture_seen_fraction: float = 0.0
+    views: list[int] = dataclasses.field(default_factory=list)
+    joint: dict | str | None = None
+    observed_points: int = 0
 
 
 @dataclasses.dataclass

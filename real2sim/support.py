@@ -126,7 +126,8 @@ def estimate_support(capture: Capture, config: SupportConfig, seed: int = 0) -> 
             best = (normal, d, inliers, remaining[inliers])
         remaining = remaining[~inliers]
     if best is None:
-        raise CaptureError(f"{_depth_files(capture)}: no support plane found below the objects (RANSAC on unlabelled depth)")
+        raise CaptureError(f"{_depth_files(capture)}: no support plane found below the objects "
+                           "(RANSAC on unlabelled depth)")
     normal, d, inliers, plane_pts = best
 
     first = capture.views[0]

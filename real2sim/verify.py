@@ -8,6 +8,7 @@ import numpy as np
 
 from real2sim.config import VerifyConfig
 from real2sim.mujoco_setup import load_mujoco as _mujoco
+from real2sim.records import BodyStability, StabilityResult
 
 
 def free_bodies(model) -> dict[str, int]:
@@ -87,13 +88,8 @@ def _angle_between(q1: np.ndarray, q2: np.ndarray) -> float:
     return float(np.degrees(2 * np.arccos(min(1.0, dot))))
 
 
-def check_stability(xml_path: Path, config: VerifyConfig) -> dict:
-    """Simulate config.duration seconds from the initial state.
-
-    Returns:
-        {"stable", "duration", "warnings": {name: count}, "initial_penetration",
-         "objects": {name: {"drift", "rotation_deg", "stable"}}}.
-    """
+def check_stability(xml_path: Path, config: VerifyConfig) -> StabilityResult:
+    """Simulate config.duration seconds from the initial state."""
     mujoco = _mujoco()
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     data = mujoco.MjData(model)
@@ -121,20 +117,10 @@ def check_stability(xml_path: Path, config: VerifyConfig) -> dict:
         drift = float(np.linalg.norm(q[:3] - start[name][:3])) if ok_values else float("inf")
         rot = _angle_between(q[3:], start[name][3:]) if ok_values else float("inf")
         pen = initial_pen.get(name, 0.0)
-        objects[name] = {
-            "drift": drift,
-            "rotation_deg": rot,
-            "initial_penetration": pen,
-            "stable": drift <= config.max_drift and rot <= config.max_rotation_deg and pen <= config.max_penetration,
-        }
-    stable = all(o["stable"] for o in objects.values()) and not warnings
-    return {
-        "stable": stable,
-        "duration": config.duration,
-        "warnings": warnings,
-        "initial_penetration": max(initial_pen.values(), default=0.0),
-        "objects": objects,
-    }
+        stable = drift <= config.max_drift and rot <= config.max_rotation_deg and pen <= config.max_penetration
+        objects[name] = BodyStability(drift, rot, pen, stable)
+    return StabilityResult(all(o.stable for o in objects.values()) and not warnings, config.duration, warnings,
+                           max(initial_pen.values(), default=0.0), objects)
 
 
 def render_preview(xml_path: Path, out_png: Path, camera: str | None, reference_rgb: np.ndarray | None,

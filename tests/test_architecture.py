@@ -15,8 +15,9 @@ PACKAGE = REPO / "real2sim"
 # of its own sub-package (recon.* among themselves, ...), and the RecGen backend may import recon. The
 # reconstructor registry sits above every backend it names.
 LAYERS = [
-    ("base", ["real2sim", "real2sim.errors", "real2sim.geometry", "real2sim.processes", "real2sim.mujoco_setup",
-              "real2sim.records"]),
+    ("errors", ["real2sim", "real2sim.errors"]),
+    ("base", ["real2sim.geometry", "real2sim.processes", "real2sim.mujoco_setup",
+              "real2sim.records", "real2sim.manifest"]),
     ("data and I/O", ["real2sim.capture", "real2sim.config", "real2sim.outdir", "real2sim.scene"]),
     ("stages", ["real2sim.support", "real2sim.recon", "real2sim.recgen", "real2sim.assets", "real2sim.export",
                 "real2sim.verify"]),
@@ -125,7 +126,7 @@ def test_package_inits_import_nothing():
 def test_the_checker_finds_a_cycle_and_an_upward_import():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert cycles(graph) == [["a", "b", "c"]]
-    assert unit("real2sim.assets.texture") == (2, "real2sim.assets")
+    assert unit("real2sim.assets.texture") == (3, "real2sim.assets")
     assert unit("real2sim.recon.registry")[0] > unit("real2sim.records")[0]
 
 

@@ -79,24 +79,35 @@ def eight_bit_depth(c):
 ROTATION_2X = [2.0, 0, 0, 0, 2.0, 0, 0, 0, 2.0]
 BAD_CAPTURES = {
     # intrinsics and depth scale
-    "fy inf": (raw_camera("[300, 0, 160, 0, Infinity, 120, 0, 0, 1]"), "scene_camera.json: view 0: cam_K[4] must be a finite number, got inf"),
+    "fy inf": (raw_camera("[300, 0, 160, 0, Infinity, 120, 0, 0, 1]"),
+               "scene_camera.json: view 0: cam_K[4] must be a finite number, got inf"),
     "cx NaN": (raw_camera("[300, 0, NaN, 0, 300, 120, 0, 0, 1]"), "cam_K[2] must be a finite number, got nan"),
-    "cam_K string": (camera(lambda v: v.update(cam_K="300 0 160")), "cam_K must be a list of 9 numbers, got '300 0 160'"),
-    "cam_K 8 numbers": (camera(lambda v: v.update(cam_K=[300, 0, 160, 0, 300, 120, 0, 0])), "cam_K must be a list of 9 numbers"),
+    "cam_K string": (camera(lambda v: v.update(cam_K="300 0 160")),
+                     "cam_K must be a list of 9 numbers, got '300 0 160'"),
+    "cam_K 8 numbers": (camera(lambda v: v.update(cam_K=[300, 0, 160, 0, 300, 120, 0, 0])),
+                        "cam_K must be a list of 9 numbers"),
     "cam_K negative f": (camera(lambda v: v["cam_K"].__setitem__(0, -300)), "focal lengths in cam_K must be positive"),
     "cam_K last row": (camera(lambda v: v["cam_K"].__setitem__(8, 0)), "cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1]"),
-    "depth_scale NaN": (camera(lambda v: v.update(depth_scale=float("nan"))), "view 0: depth_scale must be a finite number, got nan"),
-    "depth_scale abc": (camera(lambda v: v.update(depth_scale="abc")), "view 0: depth_scale must be a number, got 'abc'"),
+    "depth_scale NaN": (camera(lambda v: v.update(depth_scale=float("nan"))),
+                        "view 0: depth_scale must be a finite number, got nan"),
+    "depth_scale abc": (camera(lambda v: v.update(depth_scale="abc")),
+                        "view 0: depth_scale must be a number, got 'abc'"),
     "depth_scale 0": (camera(lambda v: v.update(depth_scale=0)), "view 0: depth_scale must be ≥ 1e-06, got 0"),
     "depth_scale bool": (camera(lambda v: v.update(depth_scale=True)), "depth_scale must be a number, got True"),
     # extrinsics
-    "R not a rotation": (camera(lambda v: v.update(cam_R_w2c=ROTATION_2X, cam_t_w2c=[0, 0, 0])), "cam_R_w2c is not a rotation matrix"),
-    "t NaN": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1], cam_t_w2c=[0, float("nan"), 0])), "cam_t_w2c[1] must be a finite number"),
-    "R without t": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1])), "cam_R_w2c and cam_t_w2c come together"),
+    "R not a rotation": (camera(lambda v: v.update(cam_R_w2c=ROTATION_2X, cam_t_w2c=[0, 0, 0])),
+                         "cam_R_w2c is not a rotation matrix"),
+    "t NaN": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1], cam_t_w2c=[0, float("nan"), 0])),
+              "cam_t_w2c[1] must be a finite number"),
+    "R without t": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1])),
+                    "cam_R_w2c and cam_t_w2c come together"),
     # image ids
-    "id not an integer": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update(abc=d["0"])), "image id 'abc' is not a non-negative integer"),
-    "id twice": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update({"000000": d["0"]})), "image id 0 appears twice"),
-    "obj_id string": (lambda c: edit_json(c / "scene_gt.json", lambda d: d["0"][0].update(obj_id="one")), "scene_gt.json: image 0 instance 0: obj_id must be a non-negative integer, got 'one'"),
+    "id not an integer": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update(abc=d["0"])),
+                          "image id 'abc' is not a non-negative integer"),
+    "id twice": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update({"000000": d["0"]})),
+                 "image id 0 appears twice"),
+    "obj_id string": (lambda c: edit_json(c / "scene_gt.json", lambda d: d["0"][0].update(obj_id="one")),
+                      "scene_gt.json: image 0 instance 0: obj_id must be a non-negative integer, got 'one'"),
     # physical hints
     "density nan string": (obj("1", density="nan"), "capture.json: objects.1.density must be a number, got 'nan'"),
     "density NaN": (obj("1", density=float("nan")), "objects.1.density must be a finite number, got nan"),
@@ -110,7 +121,8 @@ BAD_CAPTURES = {
     "joint number": (obj("2", parent="1", joint=5), "objects.2.joint must be \"fixed\", \"auto\" or an object, got 5"),
     # part hierarchy
     "parent itself": (obj("1", parent="1"), "objects.1.parent is the object itself"),
-    "parent cycle": (lambda c: (obj("1", parent="2")(c), obj("2", parent="1")(c)), "the parents form a cycle (1 → 2 → 1)"),
+    "parent cycle": (lambda c: (obj("1", parent="2")(c), obj("2", parent="1")(c)),
+                     "the parents form a cycle (1 → 2 → 1)"),
     "parent unknown": (obj("1", parent="9"), "objects.1.parent '9' is not an object of the capture"),
     "parent bool": (obj("1", parent=True), "objects.1.parent must be an object id, got True"),
     # images
@@ -119,21 +131,33 @@ BAD_CAPTURES = {
     "depth_scale 1e400 integer": (raw_camera_scale("1" + "0" * 400), "depth_scale must be a finite number"),
     "cam_K 1e308": (camera(lambda v: v["cam_K"].__setitem__(1, 1e308)), "cam_K entries must lie within"),
     "fx tiny": (camera(lambda v: v["cam_K"].__setitem__(0, 1e-300)), "cam_K entries must lie within"),
-    "camera 1e308 m away": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1], cam_t_w2c=[1e308, 0, 0])), "cam_t_w2c must lie within"),
-    "superscript id": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update({"²": d["0"]})), "image id '²' is not a non-negative integer"),
-    "nested JSON": (lambda c: (c / "scene_camera.json").write_text("[" * 100000 + "]" * 100000), "not readable JSON (nested too deeply)"),
+    "camera 1e308 m away": (camera(lambda v: v.update(cam_R_w2c=[1, 0, 0, 0, 1, 0, 0, 0, 1], cam_t_w2c=[1e308, 0, 0])),
+                            "cam_t_w2c must lie within"),
+    "superscript id": (lambda c: edit_json(c / "scene_camera.json", lambda d: d.update({"²": d["0"]})),
+                       "image id '²' is not a non-negative integer"),
+    "nested JSON": (lambda c: (c / "scene_camera.json").write_text("[" * 100000 + "]" * 100000),
+                    "not readable JSON (nested too deeply)"),
     "mass 1e-300": (obj("1", mass=1e-300), "objects.1.mass must be ≥ 1e-06"),
     "unused entry": (obj("99", density=-5), "objects.99.density must be ≥ 0.01"),
-    "unused garbage": (lambda c: edit_json(c / "capture.json", lambda d: d["objects"].update({"99": "garbage"})), "objects.99 must be an object, got 'garbage'"),
+    "unused garbage": (lambda c: edit_json(c / "capture.json", lambda d: d["objects"].update({"99": "garbage"})),
+                       "objects.99 must be an object, got 'garbage'"),
     "key not an id": (obj("01", density=2), "objects key '01' is not an object id"),
-    "joint type": (obj("2", parent="1", joint={"type": "teleport"}), "objects.2.joint.type must be one of slide, hinge, fixed"),
-    "joint axis": (obj("2", parent="1", joint={"type": "hinge", "axis": "zz"}), "objects.2.joint.axis must be a list of 3 numbers"),
-    "dangling capture.json": (lambda c: ((c / "capture.json").unlink(), (c / "capture.json").symlink_to(c / "gone.json")), "capture.json: file not found"),
+    "joint type": (obj("2", parent="1", joint={"type": "teleport"}),
+                   "objects.2.joint.type must be one of slide, hinge, fixed"),
+    "joint axis": (obj("2", parent="1", joint={"type": "hinge", "axis": "zz"}),
+                   "objects.2.joint.axis must be a list of 3 numbers"),
+    "dangling capture.json": (lambda c: ((c / "capture.json").unlink(),
+                                         (c / "capture.json").symlink_to(c / "gone.json")),
+                              "capture.json: file not found"),
     "name zero-width space": (obj("1", name="\u200b"), "objects.1.name must be a string with a visible character"),
-    "two depth files": (lambda c: (c / "depth" / "000000.jpg").write_bytes(b"x"), "000000.png and 000000.jpg both exist for image 0"),
-    "mask is a folder": (lambda c: ((c / "mask_visib" / "000000_000001.png").unlink(), (c / "mask_visib" / "000000_000001.png").mkdir()), "000000_000001.png: is a folder, not an image"),
+    "two depth files": (lambda c: (c / "depth" / "000000.jpg").write_bytes(b"x"),
+                        "000000.png and 000000.jpg both exist for image 0"),
+    "mask is a folder": (lambda c: ((c / "mask_visib" / "000000_000001.png").unlink(),
+                                    (c / "mask_visib" / "000000_000001.png").mkdir()),
+                         "000000_000001.png: is a folder, not an image"),
     "table depth NaN": (nan_background_depth, "depth/000000.tif: too few valid unlabelled depth points"),
-    "RGB 16-bit": (lambda c: Image.fromarray(np.zeros((240, 320), np.uint16)).save(c / "rgb" / "000000.png"), "rgb/000000.png: colour must be an 8-bit image"),
+    "RGB 16-bit": (lambda c: Image.fromarray(np.zeros((240, 320), np.uint16)).save(c / "rgb" / "000000.png"),
+                   "rgb/000000.png: colour must be an 8-bit image"),
     "objects not a dict": (lambda c: (c / "capture.json").write_text('{"objects": [1, 2]}'), "capture.json: expected"),
 }
 
@@ -323,7 +347,8 @@ def test_nothing_is_written_outside_out(capture, tmp_path, monkeypatch):
     work = user_folder(tmp_path)
     monkeypatch.chdir(work)
     mujoco = load_mujoco()
-    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><freejoint/><geom size=".1"/></body></worldbody></mujoco>')
+    model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><body><freejoint/><geom size=".1"/></body></worldbody>'
+                                           '</mujoco>')
     data = mujoco.MjData(model)
     data.qvel[:] = np.nan  # a warning: "Nan, Inf or huge value in QVEL"
     mujoco.mj_step(model, data)
@@ -424,12 +449,12 @@ def test_out_that_changes_during_the_build_is_left_alone(tmp_path):
     from real2sim.outdir import Staging
 
     out = tmp_path / "twin"
-    with pytest.raises(OutputError, match="changed during the build"):
-        with Staging(out) as staging:  # --out did not exist when the build started ...
-            (staging.path / "scene.xml").write_text("<mujoco/>")
-            out.mkdir()  # ... and meanwhile someone saved work there
-            (out / "notes.txt").write_text("mine")
-            staging.commit()
+    # --out did not exist when the build started ...
+    with pytest.raises(OutputError, match="changed during the build"), Staging(out) as staging:
+        (staging.path / "scene.xml").write_text("<mujoco/>")
+        out.mkdir()  # ... and meanwhile someone saved work there
+        (out / "notes.txt").write_text("mine")
+        staging.commit()
     assert (out / "notes.txt").read_text() == "mine" and sorted(p.name for p in tmp_path.iterdir()) == ["twin"]
 
 
@@ -463,10 +488,15 @@ def test_other_legitimate_layouts_load(capture):
 
 
 def test_preview_reads_null_figures_of_strict_json():
+    """NaN and infinity are written as null (strict JSON); the typed records and the preview read them back."""
+    from real2sim.manifest import ObjectRecord, Report
     from real2sim.preview import object_details
 
-    obj = {"name": "a", "id": 1, "key": "1", "T_world_body": np.eye(4).tolist(), "scale": 0.1, "mass": 0.2,
-           "collision": {"fidelity": None}, "hypotheses": [
-        {"name": "h", "score": None, "alignment": None, "free_space_violation": None}]}
-    text = object_details(obj, {"objects": {"a": {"drift": None, "rotation_deg": None}}}, None)
+    obj = ObjectRecord.from_json("manifest.json", "objects[0]", {
+        "name": "a", "id": 1, "key": "1", "T_world_body": np.eye(4).tolist(), "scale": 0.1, "mass": 0.2,
+        "inertia": np.eye(3).tolist(), "com": [0, 0, 0], "visual_mesh": "a.obj", "collision": {"fidelity": None},
+        "hypotheses": [{"name": "h", "score": None, "alignment": None, "free_space_violation": None}]})
+    report = Report.from_json({"stable": False, "built": 1, "objects": {"a": {"key": "1", "built": True, "drift": None,
+                                                                              "rotation_deg": None}}})
+    text = object_details(obj, report, None)
     assert "nan" in text

@@ -53,8 +53,10 @@ def test_sanitize_name():
     [
         (lambda d: (d / "depth" / "000000.png").write_bytes(b"not a png"), "depth/000000.png: unreadable image"),
         (lambda d: (d / "rgb" / "000000.png").unlink(), "rgb/000000.png: file not found"),
-        (lambda d: Image.fromarray(np.zeros((60, 80), np.uint16)).save(d / "depth" / "000000.png"), "depth size 80x60 != rgb size 160x120"),
-        (lambda d: (d / "scene_camera.json").write_text(json.dumps({"0": {"depth_scale": 0.1}})), "no intrinsics (cam_K)"),
+        (lambda d: Image.fromarray(np.zeros((60, 80), np.uint16)).save(d / "depth" / "000000.png"),
+         "depth size 80x60 != rgb size 160x120"),
+        (lambda d: (d / "scene_camera.json").write_text(json.dumps({"0": {"depth_scale": 0.1}})),
+         "no intrinsics (cam_K)"),
     ],
 )
 def test_bad_input_names_the_file(tiny_capture, damage, fragment):

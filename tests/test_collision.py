@@ -57,7 +57,7 @@ def test_a_box_becomes_one_native_box_in_the_mjcf(tmp_path):
     np.testing.assert_allclose(again.primitive.T_body_geom, result.primitive.T_body_geom, atol=1e-6)
     # The exporter writes it as MuJoCo's own box, where the hull file says it is.
     obj = types.SimpleNamespace(name="block", T_world_body=np.eye(4), static=False, hulls=result.hulls,
-                                mass=mass_properties(box, 500.0, 0.8), info={"collision": result.summary()})
+                                mass=mass_properties(box, 500.0, 0.8), collision=result.summary())
     _, body = _body_xml(obj, None, None, "    ")
     body = [line for line in body if "visual" not in line]
     defaults = '<default><default class="r2s_collision"><geom type="mesh"/></default></default>'
@@ -132,7 +132,8 @@ def test_the_coacd_schedule_ends_at_the_budget():
 def test_profile_overrides():
     assert profile_for("physx").max_vertices == 255
     custom = profile_for("default", max_hulls=4, max_vertices=24)
-    assert (custom.max_hulls, custom.max_vertices, custom.native_primitives) == (4, 24, PROFILES["default"].native_primitives)
+    assert (custom.max_hulls, custom.max_vertices, custom.native_primitives) == (4, 24,
+                                                                                 PROFILES["default"].native_primitives)
 
 
 def test_drop_test_flags_a_collision_that_rests_differently():

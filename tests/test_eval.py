@@ -41,7 +41,8 @@ def test_cd_norm_ignores_rigid_pose_error(angle, shift):
     pred = trimesh.creation.box((0.1, 0.06, 0.05))  # a shape error of 1 cm in height
     base = metrics.score(gt, pred)
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(np.radians(angle) * np.array([0.3, 0.5, 0.8]) / np.linalg.norm([0.3, 0.5, 0.8])).as_matrix()
+    T[:3, :3] = Rotation.from_rotvec(np.radians(angle) * np.array([0.3, 0.5, 0.8])
+                                     / np.linalg.norm([0.3, 0.5, 0.8])).as_matrix()
     T[:3, 3] = shift
     moved = metrics.score(gt, pred.copy().apply_transform(T))
     assert abs(moved.cd_norm - base.cd_norm) <= 0.002
@@ -114,8 +115,8 @@ def test_eval_end_to_end_on_synthetic_data(tmp_path):
         assert len(list(csv.DictReader(f))) == len(results["samples"])
     # scoring the same builds again reuses them and gives the same numbers
     again = tmp_path / "again"
-    assert cli_main(["eval", str(tmp_path / "ds"), "--builds", str(out), "--out", str(again), "--reconstructor", "naive",
-                     "--baselines", "oracle", "--views", "1", "2"]) == 0
+    assert cli_main(["eval", str(tmp_path / "ds"), "--builds", str(out), "--out", str(again),
+                     "--reconstructor", "naive", "--baselines", "oracle", "--views", "1", "2"]) == 0
     assert json.loads((again / "results.json").read_text())["summary"]["naive"] == s["naive"]
 
 
@@ -143,13 +144,17 @@ def test_predicted_meshes_pose_at_the_estimate_or_as_written(tmp_path):
     import trimesh
 
     from real2sim.eval.harness import predicted_meshes
+    from real2sim.manifest import Manifest
 
     trimesh.creation.box((0.1, 0.1, 0.1)).export(tmp_path / "a.obj")
     estimated, written = np.eye(4), np.eye(4)
     written[:3, 3] = [0.04, 0.0, 0.0]  # pushed 4 cm by interpenetration resolution
-    manifest = {"views": {"0": {"T_world_cam": np.eye(4).tolist()}},
-                "objects": [{"key": 7, "visual_mesh": "a.obj", "T_world_body": written.tolist(),
-                             "T_world_body_estimated": estimated.tolist()}]}
+    manifest = Manifest.from_json({
+        "T_world_capture": np.eye(4).tolist(),
+        "views": {"0": {"T_world_cam": np.eye(4).tolist(), "K": np.eye(3).tolist(), "width": 4, "height": 3}},
+        "objects": [{"id": 7, "key": "7", "name": "a", "visual_mesh": "a.obj", "T_world_body": written.tolist(),
+                     "T_world_body_estimated": estimated.tolist(), "mass": 1.0, "inertia": np.eye(3).tolist(),
+                     "com": [0, 0, 0]}]})
     at_estimate = predicted_meshes(manifest, tmp_path, 0)["7"]
     as_written = predicted_meshes(manifest, tmp_path, 0, written=True)["7"]
     assert np.allclose(at_estimate.centroid, 0.0, atol=1e-9)

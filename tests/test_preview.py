@@ -64,7 +64,7 @@ def test_browser_shows_every_object_and_renders(preview, built_scene, tmp_path):
 
 
 def test_play_streams_poses_and_push_moves_an_object(preview):
-    name = preview.build.objects[0]["name"]
+    name = preview.build.objects[0].name
     preview.reset()
     start = np.asarray(preview.frames[name].position, float).copy()
     before = preview.pose_updates
@@ -81,7 +81,7 @@ def test_play_streams_poses_and_push_moves_an_object(preview):
 
 
 def test_panel_shows_numbers_and_hypotheses(preview):
-    name = preview.build.objects[0]["name"]
+    name = preview.build.objects[0].name
     preview._select(name)
     text = preview.details.content
     for field in ("R (Euler xyz", "R (quat wxyz)", "t (m, world)", "s (canonical", "mass", "hulls",

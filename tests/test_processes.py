@@ -1,5 +1,6 @@
 """A build that is killed, terminated or interrupted leaves no process of its own and no folder."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -17,7 +18,8 @@ def session_processes(sid: int) -> list[tuple[int, str]]:
         if not entry.isdigit():
             continue
         try:
-            stat = open(f"/proc/{entry}/stat").read()
+            with open(f"/proc/{entry}/stat") as f:
+                stat = f.read()
         except OSError:
             continue
         fields = stat[stat.rindex(")") + 2:].split()  # after "pid (comm) "
@@ -45,8 +47,8 @@ def test_killed_build_leaves_no_process_and_no_folder(how, code, tmp_path):
     # A finer reconstruction grid keeps both workers busy for tens of seconds: the example alone
     # now builds in ~10 s, and the signal must arrive while the objects are still being built.
     proc = subprocess.Popen([sys.executable, "-m", "real2sim.cli", "build", str(EXAMPLE), "--out", str(out),
-                             "--workers", "2", "--recon.grid-cells", "120"], start_new_session=True, stdout=subprocess.DEVNULL,
-                            preexec_fn=_as_from_a_terminal,
+                             "--workers", "2", "--recon.grid-cells", "120"], start_new_session=True,
+                            stdout=subprocess.DEVNULL, preexec_fn=_as_from_a_terminal,
                             stderr=subprocess.PIPE, env=env, cwd=tmp_path)
     try:
         deadline = time.time() + 120
@@ -65,7 +67,5 @@ def test_killed_build_leaves_no_process_and_no_folder(how, code, tmp_path):
         assert alive(proc.pid) == [], session_processes(proc.pid)
         assert not out.exists() and not list(tmp_path.glob(".twin.*"))
     finally:
-        try:
+        with contextlib.suppress(ProcessLookupError):
             os.killpg(proc.pid, signal.SIGKILL)
-        except ProcessLookupError:
-            pass

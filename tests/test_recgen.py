@@ -187,7 +187,8 @@ def test_recgen_backend_runs_through_the_build(tmp_path):
     with torch.no_grad():
         model.vae.decoder[-1].bias.fill_(5.0)
         model.appearance_steps.fill_(1)  # stage 2 runs (untrained: any colours)
-    norm = PoseNormaliser(torch.tensor([1, 0, 0, 0, 1, 0, 0, 0, 0, np.log(0.8)], dtype=torch.float32), torch.full((10,), 0.05))
+    norm = PoseNormaliser(torch.tensor([1, 0, 0, 0, 1, 0, 0, 0, 0, np.log(0.8)], dtype=torch.float32),
+                          torch.full((10,), 0.05))
     ckpt = tmp_path / "run" / "checkpoint.safetensors"
     save_checkpoint(ckpt, model, norm)
     capture = make_capture(tmp_path)
@@ -311,7 +312,8 @@ def test_training_reads_depth_as_the_build_does(tmp_path, monkeypatch):
 
     seen = []
     view_inputs = data.view_inputs
-    monkeypatch.setattr(data, "view_inputs", lambda rgb, depth, *a, **k: seen.append(depth) or view_inputs(rgb, depth, *a, **k))
+    monkeypatch.setattr(data, "view_inputs",
+                        lambda rgb, depth, *a, **k: seen.append(depth) or view_inputs(rgb, depth, *a, **k))
     tensors = data.build_dataset(tmp_path / "data", TINY, seed=0)
     assert bool(tensors["view_valid"].any())
     assert np.array_equal(seen[0], at_inference) and float(seen[0].max()) < 6.5

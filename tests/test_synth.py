@@ -160,7 +160,7 @@ def test_articulated_parts_have_parents_joints_and_masks(clean_dataset):
     meta = json.loads((scene / "capture.json").read_text())["objects"]
     parts = {k: v for k, v in meta.items() if v.get("parent")}
     assert parts, "no parts in the articulated scene"
-    for key, part in parts.items():
+    for part in parts.values():
         assert part["parent"] in meta and part["joint"]["type"] in ("slide", "hinge")
         lo, hi = part["joint"]["range"]
         assert lo <= abs(part["joint"]["value"]) <= hi

@@ -1,4 +1,6 @@
-"""Child-process entry point for CoACD: `python -m real2sim.assets.coacd_worker IN.npz OUT.npz PARAMS_JSON [PARENT_PID]`.
+"""Child-process entry point for CoACD.
+
+Usage: `python -m real2sim.assets.coacd_worker IN.npz OUT.npz PARAMS_JSON [PARENT_PID]`.
 
 Kept separate so that a crash inside the native library cannot take the build down.
 """

@@ -72,7 +72,8 @@ PROFILES = {
 def profile_for(name: str, max_hulls: int | None = None, max_vertices: int | None = None) -> CollisionProfile:
     """A named profile with optional overrides of its hull budget and vertex cap."""
     base = PROFILES[name]
-    return dataclasses.replace(base, max_hulls=max_hulls or base.max_hulls, max_vertices=max_vertices or base.max_vertices)
+    return dataclasses.replace(base, max_hulls=max_hulls or base.max_hulls,
+                               max_vertices=max_vertices or base.max_vertices)
 
 
 @dataclasses.dataclass
@@ -122,7 +123,8 @@ def _normalise(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, float]:
     return (mesh.vertices - centre) / scale, centre, scale
 
 
-def run_coacd_isolated(vertices: np.ndarray, faces: np.ndarray, params: dict, timeout: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def run_coacd_isolated(vertices: np.ndarray, faces: np.ndarray, params: dict,
+                       timeout: float) -> list[tuple[np.ndarray, np.ndarray]]:
     """Run CoACD in a child Python process.
 
     Raises:

@@ -37,6 +37,7 @@ from real2sim.capture import (
 )
 from real2sim.eval import metrics
 from real2sim.geometry.pointmap import masked_points
+from real2sim.manifest import Manifest, Report
 
 MAX_OCCLUSION = 0.7
 
@@ -63,9 +64,17 @@ def view_sets(scene: Path, views: int, max_images: int | None) -> list[ViewSet]:
     return [ViewSet(scene, tuple(ids[k:k + 2])) for k in range(0, len(ids) - 1, 2)]
 
 
+@dataclasses.dataclass(frozen=True)
+class Built:
+    """A build of one view set: its manifest and the objects it could not build (key → why)."""
+
+    manifest: Manifest
+    failures: dict[str, str]
+
+
 def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, cache_dir: Path | None,
-                 recon=None) -> dict | str:
-    """The build's manifest (built now if missing and allowed), or an error string."""
+                 recon=None) -> Built | str:
+    """The build (built now if missing and allowed), or an error string."""
     from real2sim.config import BuildConfig, ReconConfig
     from real2sim.errors import Real2SimError
     from real2sim.pipeline import build
@@ -81,38 +90,38 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, 
             build(config, None, capture)
         except Real2SimError as exc:
             return str(exc)
-    manifest = json.loads(manifest_path.read_text())
-    report_path = out / "report.json"
-    manifest["_failures"] = json.loads(report_path.read_text()).get("failures", {}) if report_path.is_file() else {}
-    return manifest
+    failures = Report.load(out).failures if (out / "report.json").is_file() else {}
+    return Built(Manifest.load(out), failures)
 
 
-def predicted_meshes(manifest: dict, build_dir: Path, im_id: int, written: bool = False) -> dict[str, trimesh.Trimesh]:
+def predicted_meshes(manifest: Manifest, build_dir: Path, im_id: int,
+                     written: bool = False) -> dict[str, trimesh.Trimesh]:
     """Object key → predicted mesh posed in camera im_id's frame [m]: at the estimated pose, or with
     `written` at the pose the twin was written with."""
-    T_cam_world = np.linalg.inv(np.asarray(manifest["views"][str(im_id)]["T_world_cam"]))
+    T_cam_world = np.linalg.inv(manifest.views[str(im_id)].T_world_cam)
     out = {}
-    for obj in manifest["objects"]:
-        mesh = trimesh.load(build_dir / obj["visual_mesh"], force="mesh", process=False)
-        pose = obj["T_world_body"] if written else obj.get("T_world_body_estimated", obj["T_world_body"])
-        out[str(obj["key"])] = mesh.apply_transform(T_cam_world @ np.asarray(pose))
+    for obj in manifest.objects:
+        mesh = trimesh.load(build_dir / obj.visual_mesh, force="mesh", process=False)
+        pose = obj.T_world_body if written else obj.T_world_body_estimated
+        out[obj.key] = mesh.apply_transform(T_cam_world @ pose)
     return out
 
 
-def hypothesis_meshes(manifest: dict, build_dir: Path, im_id: int) -> dict[str, dict[str, tuple[dict, trimesh.Trimesh]]]:
+def hypothesis_meshes(manifest: Manifest, build_dir: Path,
+                      im_id: int) -> dict[str, dict[str, tuple[dict, trimesh.Trimesh]]]:
     """Object key → hypothesis name → (its manifest entry, its mesh at the estimated pose in camera
     im_id's frame [m]), for the hypotheses whose meshes the build kept."""
-    T_cam_world = np.linalg.inv(np.asarray(manifest["views"][str(im_id)]["T_world_cam"]))
+    T_cam_world = np.linalg.inv(manifest.views[str(im_id)].T_world_cam)
     out = {}
-    for obj in manifest["objects"]:
-        T = T_cam_world @ np.asarray(obj.get("T_world_body_estimated", obj["T_world_body"]))
+    for obj in manifest.objects:
+        T = T_cam_world @ obj.T_world_body_estimated
         kept = {}
-        for hyp in obj.get("hypotheses", []):
+        for hyp in obj.hypotheses:
             path = build_dir / hyp["mesh"] if "mesh" in hyp else None
             if path is not None and path.is_file():
-                entry = {**hyp, "selected": hyp["name"] == obj.get("selected_hypothesis")}
+                entry = {**hyp, "selected": hyp["name"] == obj.selected_hypothesis}
                 kept[hyp["name"]] = (entry, trimesh.load(path, force="mesh", process=False).apply_transform(T))
-        out[str(obj["key"])] = kept
+        out[obj.key] = kept
     return out
 
 
@@ -188,11 +197,11 @@ def evaluate(config, progress=None) -> dict:
         base = builds_root / "builds" if method == config.reconstructor else builds_root / "baselines" / method
         return base / vs.scene.name / vs.tag
 
-    manifests: dict[tuple[str, ViewSet], dict | str] = {}
+    builds: dict[tuple[str, ViewSet], Built | str] = {}
     done = 0
     for vs in single_sets + multi_sets:
         for method in methods:
-            manifests[(method, vs)] = ensure_build(vs, build_dir(method, vs), method, allow_build, config.cache_dir,
+            builds[(method, vs)] = ensure_build(vs, build_dir(method, vs), method, allow_build, config.cache_dir,
                                                         config.recon if method == config.reconstructor else None)
             done += 1
             if progress:
@@ -203,15 +212,17 @@ def evaluate(config, progress=None) -> dict:
 
     loaded: dict[tuple[str, ViewSet, bool], tuple] = {}
 
-    def predictions(method: str, vs: ViewSet, written: bool = False) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
+    def predictions(method: str, vs: ViewSet,
+                    written: bool = False) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
         """Predicted meshes of a build (loaded once; single-view ones serve the pose selection too)."""
         if (method, vs, written) in loaded:
             return loaded[(method, vs, written)]
-        manifest = manifests[(method, vs)]
-        if isinstance(manifest, str):
-            result = ({}, {}, manifest)
+        built = builds[(method, vs)]
+        if isinstance(built, str):
+            result = ({}, {}, built)
         else:
-            result = (predicted_meshes(manifest, build_dir(method, vs), vs.im_ids[0], written), manifest["_failures"], None)
+            result = (predicted_meshes(built.manifest, build_dir(method, vs), vs.im_ids[0], written),
+                      built.failures, None)
         if vs in needed_single and not written:
             loaded[(method, vs, written)] = result
         return result
@@ -244,9 +255,9 @@ def evaluate(config, progress=None) -> dict:
                     samples.append(sample)
                     if not written:
                         estimates.append(sample)
-            manifest = manifests[(method, vs)]
-            if method == config.reconstructor and not isinstance(manifest, str):
-                hyps = hypothesis_meshes(manifest, build_dir(method, vs), vs.im_ids[0])
+            built = builds[(method, vs)]
+            if method == config.reconstructor and not isinstance(built, str):
+                hyps = hypothesis_meshes(built.manifest, build_dir(method, vs), vs.im_ids[0])
                 rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, estimates)
                 diagnosis += rows_h
                 samples += [_sample(vs, row, label + " · best hypothesis", s) for row, s in best]
@@ -308,7 +319,8 @@ def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trime
         label = f"{method} · 2 views · "
         if not available:
             err = per_view[a][2] or per_view[a][1].get(row["key"], "not built")
-            out += [_sample(vs, row, label + v, None, err) for v in ("first", "single-view align", "cross-view align", "oracle select")]
+            out += [_sample(vs, row, label + v, None, err)
+                    for v in ("first", "single-view align", "cross-view align", "oracle select")]
             continue
         scores = {i: metrics.score(gt_mesh, m, d_gt) for i, m in available.items()}
         points = _observed_points(capture, row["key"], T_a_from)

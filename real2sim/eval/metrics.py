@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 
 import numpy as np
@@ -44,10 +45,8 @@ def diameter(mesh_or_points) -> float:
     """Largest distance between two points of the mesh [m] (over its convex hull vertices)."""
     pts = mesh_or_points.vertices if isinstance(mesh_or_points, trimesh.Trimesh) else np.asarray(mesh_or_points)
     if len(pts) > 4:
-        try:
+        with contextlib.suppress(Exception):  # degenerate (flat) point sets: use all points
             pts = trimesh.convex.convex_hull(pts).vertices
-        except Exception:  # degenerate (flat) point sets: use all points
-            pass
     return float(pdist(pts).max()) if len(pts) > 1 else 0.0
 
 

@@ -9,8 +9,10 @@ from real2sim.eval.metrics import OCCLUSION_BINS, bin_name, summarise
 from real2sim.outdir import write_json
 
 PAPER_REFERENCE = {  # DESIGN §9: HB, 1 view
-    "RecGen (paper, HB)": {"cd_norm": 0.032, "add_sb": 0.049, "add_sb@0.1": 0.950, "add_sb@0.05": 0.738, "dre@0.05": 0.515},
-    "SAM 3D (paper, HB)": {"cd_norm": 0.033, "add_sb": 0.062, "add_sb@0.1": 0.924, "add_sb@0.05": 0.546, "dre@0.05": 0.346},
+    "RecGen (paper, HB)": {"cd_norm": 0.032, "add_sb": 0.049, "add_sb@0.1": 0.950, "add_sb@0.05": 0.738,
+                           "dre@0.05": 0.515},
+    "SAM 3D (paper, HB)": {"cd_norm": 0.033, "add_sb": 0.062, "add_sb@0.1": 0.924, "add_sb@0.05": 0.546,
+                           "dre@0.05": 0.346},
 }
 COLUMNS = ("cd_norm", "add_sb", "add_sb@0.1", "add_sb@0.05", "dre@0.05")
 
@@ -49,7 +51,8 @@ def markdown_table(results: dict, title: str | None = None) -> str:
     head = "| method | n (failed) | CD_norm ↓ | ADD-SB ↓ | ADD-SB@0.1 ↑ | ADD-SB@0.05 ↑ | DRE@0.05 ↑ |"
     lines += [head, "|" + "---|" * 7]
     for method, row in results["summary"].items():
-        lines.append(f"| {method} | {row['n']} ({row['failed']}) | " + " | ".join(_fmt(row[c], c) for c in COLUMNS) + " |")
+        lines.append(f"| {method} | {row['n']} ({row['failed']}) | "
+                     + " | ".join(_fmt(row[c], c) for c in COLUMNS) + " |")
     for method, row in PAPER_REFERENCE.items():
         lines.append(f"| *{method}* | – | " + " | ".join(_fmt(row[c], c) for c in COLUMNS) + " |")
     lines += ["", "ADD-SB@0.1 by occlusion bin (n):", "",
@@ -59,7 +62,8 @@ def markdown_table(results: dict, title: str | None = None) -> str:
         cells = [f"{_fmt(b['add_sb@0.1'], '@')} ({b['n']})" for b in bins.values()]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
     ex = results["excluded"]
-    lines += ["", f"Excluded instances: {ex['occluded_70_or_more']} occluded ≥ 70%, {ex['out_of_image']} outside the image. "
+    lines += ["", f"Excluded instances: {ex['occluded_70_or_more']} occluded ≥ 70%, "
+              f"{ex['out_of_image']} outside the image. "
               "A failed build scores 1.0 (one diameter) in CD_norm, ADD-SB and DRE and misses every threshold."]
     return "\n".join(lines) + "\n"
 

@@ -26,7 +26,7 @@ def write_object_assets(out: Path, obj: SceneObject) -> None:
     write_obj(folder / f"{obj.name}.obj", obj.visual, f"{obj.name}_material", f"{obj.name}.png")
     for i, hull in enumerate(obj.hulls):
         hull.export(folder / f"{obj.name}_collision_{i}.obj")
-    meshes = obj.info.get("hypothesis_meshes", {})
+    meshes = obj.hypothesis_meshes
     if meshes:
         (folder / "hypotheses").mkdir(exist_ok=True)
         for name, mesh in meshes.items():  # every completion candidate, body frame (for the preview)
@@ -47,7 +47,8 @@ def camera_xml(scene: Scene) -> str:
     return "".join(line + "\n" for line in lines)
 
 
-def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None, indent: str) -> tuple[list[str], list[str]]:
+def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None,
+              indent: str) -> tuple[list[str], list[str]]:
     """(asset lines, body lines) of obj and, nested in it, its welded parts (no joint)."""
     n = obj.name
     T = obj.T_world_body if T_parent is None else np.linalg.inv(T_parent) @ obj.T_world_body
@@ -60,12 +61,13 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
         f'    <mesh name="{n}_visual" file="{n}/{n}.obj"/>',
     ]
     geoms = [f'{indent}  <geom name="{n}_visual" class="r2s_visual" mesh="{n}_visual" material="{n}"/>']
-    primitive = obj.info.get("collision", {}).get("primitive")
+    primitive = obj.collision.get("primitive")
     if primitive:  # a box, cylinder or sphere as MuJoCo's own geom (its mesh form is the hull file)
         T_geom = np.asarray(primitive["T_body_geom"], float)
         geoms.append(
             f'{indent}  <geom name="{n}_collision_0" class="r2s_collision" type="{primitive["kind"]}" '
-            f'size="{_f(primitive["size"])}" pos="{_f(T_geom[:3, 3])}" quat="{_f(matrix_to_quat_wxyz(T_geom[:3, :3]))}" '
+            f'size="{_f(primitive["size"])}" pos="{_f(T_geom[:3, 3])}" '
+            f'quat="{_f(matrix_to_quat_wxyz(T_geom[:3, :3]))}" '
             f'friction="{fr:.4g} 0.005 0.0001"/>'
         )
     for i in range(0 if primitive else len(obj.hulls)):

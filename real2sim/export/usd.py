@@ -106,7 +106,8 @@ def write_usd(out: Path, scene: Scene) -> Path:
 
         vis = obj.visual
         visual = _mesh(stage, f"{root}/visual", vis.vertices, vis.faces)
-        st = UsdGeom.PrimvarsAPI(visual).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying)
+        st = UsdGeom.PrimvarsAPI(visual).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                       UsdGeom.Tokens.faceVarying)
         st.Set(Vt.Vec2fArray.FromNumpy(np.asarray(vis.uvs, dtype=np.float32)))
         st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(vis.uv_faces, dtype=np.int32).ravel()))
         UsdShade.MaterialBindingAPI.Apply(visual.GetPrim()).Bind(_visual_material(stage, obj, looks))

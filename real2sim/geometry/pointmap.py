@@ -42,7 +42,8 @@ def erode_mask(mask: np.ndarray, size: int = 3) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
 
 
-def masked_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray, erosion: int = 3) -> tuple[np.ndarray, np.ndarray]:
+def masked_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray,
+                  erosion: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Object points P_obj = M·P (after mask erosion).
 
     Returns:

@@ -165,7 +165,8 @@ def _train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps:
     generator = torch.Generator().manual_seed(seed + step)  # batch order, on the CPU
     noise = torch.Generator(device=device).manual_seed(seed + step)  # the losses' draws
     batches = _batches(tensors, min(batch, n_samples), generator)
-    phases = [("vae", vae_steps), ("flow", vae_steps + flow_steps), ("appearance", vae_steps + flow_steps + appearance_steps)]
+    phases = [("vae", vae_steps), ("flow", vae_steps + flow_steps),
+              ("appearance", vae_steps + flow_steps + appearance_steps)]
     total = phases[-1][1]
 
     def checkpoint():

@@ -198,7 +198,8 @@ class GeometricReconstructor(Reconstructor):
             return []
         align = alignment_score(points, mesh, cfg.trim)
         thin = thinness(mesh.vertices, view_dir)
-        score = align + (cfg.free_space_weight * violation + cfg.completeness_weight * thin + PRIOR.get(name, 0.0)) * size
+        score = align + (cfg.free_space_weight * violation + cfg.completeness_weight * thin
+                         + PRIOR.get(name, 0.0)) * size
         return [(Hypothesis(name, float(score), align, violation, thin, float(mesh.volume)), mesh)]
 
     def _candidates(self, points, view_dir, free_space):

@@ -245,7 +245,8 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
     mirrors = mirror_candidates(points, view_dir, free_space)
     for name, completed in mirrors.items():
         # the far plane only with its footprint on the support (floating, it overgrows flat objects)
-        variants = (("", with_floor(completed)),) if name == "mirror_far" else (("", with_floor(completed)), ("_free", completed))
+        variants = ((("", with_floor(completed)),) if name == "mirror_far"
+                    else (("", with_floor(completed)), ("_free", completed)))
         for suffix, cloud in variants:
             sdf = hull_sdf(cloud)
             if sdf:

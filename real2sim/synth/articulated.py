@@ -82,14 +82,16 @@ def cabinet(rng: np.random.Generator, size: float) -> list[Part]:
         drawer = from_manifold((tray - closed_manifold(inner)) + closed_manifold(front))
         travel = 0.75 * d
         value = float(rng.uniform(0, travel))
-        joint = {"type": "slide", "axis": [0.0, -1.0, 0.0], "pos": [0.0, 0.0, 0.0], "range": [0.0, travel], "value": value}
+        joint = {"type": "slide", "axis": [0.0, -1.0, 0.0], "pos": [0.0, 0.0, 0.0], "range": [0.0, travel],
+                 "value": value}
         parts.append(_centred_part(f"drawer_{i}", drawer, random_appearance(rng, np.array([w, d, h])),
                                    _slide_motion([0, -1, 0], value), 0, joint))
     lo, hi = door_bay
     door = _box((W - 2 * t - gap, t, hi - lo + t - gap), (0, -D / 2 - t / 2 - gap, (lo + hi) / 2))
     hinge = [-W / 2 + t, -D / 2 - gap, 0.0]
     angle = float(rng.uniform(0, np.radians(110)))
-    joint = {"type": "hinge", "axis": [0.0, 0.0, 1.0], "pos": hinge, "range": [0.0, float(np.radians(110))], "value": -angle}
+    joint = {"type": "hinge", "axis": [0.0, 0.0, 1.0], "pos": hinge, "range": [0.0, float(np.radians(110))],
+             "value": -angle}
     parts.append(_centred_part("door", door, solid(random_colour(rng), seed=int(rng.integers(1 << 30))),
                                _hinge_motion([0, 0, 1], hinge, -angle), 0, joint))
     return _to_parent_frames(parts)
@@ -105,7 +107,8 @@ def lidded_box(rng: np.random.Generator, size: float) -> list[Part]:
     lid = _box((W, D, t), (0, 0, H / 2 + t / 2 + 0.001))
     hinge = [0.0, D / 2, H / 2 + 0.001]
     angle = float(rng.uniform(0, np.radians(120)))
-    joint = {"type": "hinge", "axis": [1.0, 0.0, 0.0], "pos": hinge, "range": [0.0, float(np.radians(120))], "value": angle}
+    joint = {"type": "hinge", "axis": [1.0, 0.0, 0.0], "pos": hinge, "range": [0.0, float(np.radians(120))],
+             "value": angle}
     parts = [_centred_part("box", from_manifold(base), random_appearance(rng, np.array([W, D, H]))),
              _centred_part("lid", lid, solid(random_colour(rng), seed=int(rng.integers(1 << 30))),
                            _hinge_motion([1, 0, 0], hinge, angle), 0, joint)]

@@ -99,7 +99,7 @@ def compose(spec: SynthSpec, rng: np.random.Generator, source: ModelSource) -> l
     items.append(main)
     circles = [(main.T_world_item[:2, 3], _footprint(main, R_main))]
     half_table = spec.support_size[0] / 2 - 0.05
-    for k in range(int(rng.integers(spec.distractors.count[0], spec.distractors.count[1] + 1))):
+    for _k in range(int(rng.integers(spec.distractors.count[0], spec.distractors.count[1] + 1))):
         model = source.draw(rng, spec.distractors.families, _uniform(rng, spec.distractors.size))
         item = _Item(model.family, "distractor", [Part(model.family, model, np.eye(4))])
         R = _orientation(rng, spec.upright_probability)

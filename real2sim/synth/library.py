@@ -297,10 +297,8 @@ def make_model(family: str, rng: np.random.Generator, size: float) -> SynthModel
     mesh = mesh.copy()
     mesh.apply_translation(-centre)
     mesh.apply_scale(scale)
-    if appearance is None:
-        appearance = random_appearance(rng, mesh.extents)
-    else:  # prints are laid out in the construction frame
-        appearance = _in_frame(appearance, centre, scale)
+    appearance = (random_appearance(rng, mesh.extents) if appearance is None
+                  else _in_frame(appearance, centre, scale))  # prints are laid out in the construction frame
     return SynthModel(family, mesh, appearance)
 
 

@@ -41,7 +41,8 @@ class PosedObject:
 class Lighting:
     """A directional light with shadows. direction: unit (3,) world vector towards the light."""
 
-    direction: np.ndarray = dataclasses.field(default_factory=lambda: np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0]))
+    direction: np.ndarray = dataclasses.field(
+        default_factory=lambda: np.array([0.3, -0.4, 1.0]) / np.linalg.norm([0.3, -0.4, 1.0]))
     intensity: float = 0.65
     ambient: float = 0.35
     colour: np.ndarray = dataclasses.field(default_factory=lambda: np.ones(3))
@@ -170,7 +171,8 @@ def _shade(scene: _Scene, albedo, normals, points, hit, view_dirs, lighting: Lig
     return radiance
 
 
-def _amodal_mask(mesh_world: trimesh.Trimesh, rays: np.ndarray, K, T_world_cam, width, height, cache: dict) -> np.ndarray:
+def _amodal_mask(mesh_world: trimesh.Trimesh, rays: np.ndarray, K, T_world_cam, width, height,
+                 cache: dict) -> np.ndarray:
     """The object's full silhouette, ray cast on its own over its projected bounding box."""
     T_cam_world = np.linalg.inv(T_world_cam)
     v_cam = mesh_world.vertices @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]

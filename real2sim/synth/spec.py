@@ -66,7 +66,8 @@ class SynthSpec:
     upright_probability: float = 0.7
     """Chance that an object is dropped in its canonical upright pose (else a random rotation)."""
     user_meshes: str | None = None
-    """Folder of OBJ/PLY/GLB meshes (relative to the spec file); with user_mesh_probability they replace procedural models."""
+    """Folder of OBJ/PLY/GLB meshes (relative to the spec file); with user_mesh_probability they replace
+    procedural models."""
     user_mesh_probability: float = 0.5
 
 
@@ -79,7 +80,8 @@ def _convert(path: Path, where: str, cls, data: dict):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise SpecError(f"{path}: unknown field {where + '.' if where else ''}{unknown[0]} (expected one of {', '.join(fields)})")
+        raise SpecError(f"{path}: unknown field {where + '.' if where else ''}{unknown[0]} "
+                        f"(expected one of {', '.join(fields)})")
     values = {}
     for key, value in data.items():
         name = f"{where}.{key}" if where else key
