@@ -1,4 +1,4 @@
-"""manifest.json and report.json as typed records (DESIGN: the product contract).
+"""manifest.json and report.json as typed records (the product contract, docs/ARCHITECTURE.md §4).
 
 The pipeline writes them through `Manifest.to_json` / `Report.to_json`; the preview, eval, the loader
 API and tests read them back with `Manifest.load` / `Report.load`, so a field has one spelling and

@@ -56,6 +56,30 @@ def test_outputs_and_manifest_contract(example_build):
         assert np.isclose(sim3["s"], np.ptp(mesh.vertices @ np.eye(3), axis=0).max(), rtol=0.05)
 
 
+def test_typed_records_read_and_write_the_files_exactly(example_build, tmp_path):
+    """Manifest / Report read a build back and write the same JSON; a broken field is one clear error."""
+    from real2sim.manifest import Manifest, ManifestError, Report
+
+    out, _ = example_build
+    manifest_json = json.loads((out / "manifest.json").read_text())
+    manifest = Manifest.load(out)
+    assert json.loads(json.dumps(manifest.to_json())) == manifest_json
+    report_json = json.loads((out / "report.json").read_text())
+    report = Report.load(out)
+    assert json.loads(json.dumps(report.to_json())) == report_json
+    first = manifest.objects[0]
+    assert manifest.object(first.name) is first and first.T_world_body.shape == (4, 4)
+    assert report.objects[first.name].built and report.objects[first.name].stable
+    broken = json.loads(json.dumps(manifest_json))
+    broken["objects"][1]["T_world_body"] = [[1, 0, 0]]
+    (tmp_path / "manifest.json").write_text(json.dumps(broken))
+    with pytest.raises(ManifestError, match=r"manifest.json: objects\[1\].T_world_body must be a finite 4x4 array"):
+        Manifest.load(tmp_path)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(ManifestError, match="empty: not a real2sim build"):
+        Manifest.load(tmp_path / "empty")
+
+
 def test_mjcf_steps_without_warnings_and_is_stable(example_build):
     import mujoco
 

@@ -3,6 +3,7 @@
 import dataclasses
 import hashlib
 import json
+import re
 
 import numpy as np
 import pytest
@@ -256,6 +257,23 @@ def test_depth_models_are_noisy_but_close(model):
     err = np.abs(view["depth"][both] - clean[both])
     assert both.sum() > 0.5 * (clean > 0).sum()
     assert 0.0002 < np.median(err) < 0.006
+
+
+@pytest.mark.parametrize("text, message", [
+    ("user_meshes: 5", "user_meshes: input should be a valid string"),  # was a TypeError traceback
+    ("upright_probability: 7", "upright_probability: input should be less than or equal to 1"),
+    ("views: {min_main_visible: -3}", "views.min_main_visible: input should be greater than or equal to 0"),
+    ("views: {count: [0, 2]}", "views.count: input should be greater than or equal to 1"),
+    ("distractors: {count: [1.5, 2]}", "distractors.count: input should be a valid integer"),
+    ("image: {width: 8}", "image.width: input should be greater than or equal to 16"),
+    ("main: {size: [0.3, 0.1]}", "main.size: lo 0.3 > hi 0.1"),
+    ("main: {size: 0.3}", "main.size: input should be a valid tuple"),
+    ("[1, 2]", "a spec must be a mapping"),
+])
+def test_spec_values_out_of_range_are_named(tmp_path, text, message):
+    (tmp_path / "spec.yaml").write_text(text)
+    with pytest.raises(SpecError, match=re.escape(message)):
+        load_spec(tmp_path / "spec.yaml")
 
 
 def test_bad_spec_one_line_exit_2(tmp_path, capsys):

@@ -1,4 +1,5 @@
-"""The paper's metrics (DESIGN §9). Lengths are in metres; normalised metrics divide by the GT diameter.
+"""The paper's metrics (README "Scoring reconstructions"). Lengths are in metres; normalised metrics
+divide by the GT diameter.
 
 - adi: BOP's ADD-S one way — mean over GT points of the distance to the nearest predicted point.
 - ADD-SB: mean of both one-way ADD-S, between surface samples of the posed meshes, / d.

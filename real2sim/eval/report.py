@@ -8,7 +8,7 @@ from pathlib import Path
 from real2sim.eval.metrics import OCCLUSION_BINS, bin_name, summarise
 from real2sim.outdir import write_json
 
-PAPER_REFERENCE = {  # DESIGN §9: HB, 1 view
+PAPER_REFERENCE = {  # the paper's figures on HB, 1 view (README "Scoring reconstructions")
     "RecGen (paper, HB)": {"cd_norm": 0.032, "add_sb": 0.049, "add_sb@0.1": 0.950, "add_sb@0.05": 0.738,
                            "dre@0.05": 0.515},
     "SAM 3D (paper, HB)": {"cd_norm": 0.033, "add_sb": 0.062, "add_sb@0.1": 0.924, "add_sb@0.05": 0.546,

@@ -1,4 +1,4 @@
-"""Pointmaps from depth, object masking (DESIGN §6) and the paper's normalisation."""
+"""Pointmaps from depth, object masking and the paper's normalisation (robust centre and scale)."""
 
 from __future__ import annotations
 

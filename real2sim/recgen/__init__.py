@@ -1,1 +1,2 @@
-"""RecGen (DESIGN §6): joint shape + Sim(3) pose generation with rectified flow (torch)."""
+"""RecGen: joint shape + Sim(3) pose generation with rectified flow (torch); the paper and the
+README section "The RecGen reconstructor" describe it."""

@@ -2,7 +2,8 @@
 
 A pose vector is (10,): the first two columns of R (6), t (3), log s (1). It maps the canonical
 object (inside [-0.5, 0.5]^3) into the *normalised* camera frame of its view: x_norm =
-s·R·x_canonical + t, where x_norm = (x_cam − c_obj) / s_obj (DESIGN §6 pointmap normalisation).
+s·R·x_canonical + t, where x_norm = (x_cam − c_obj) / s_obj (the paper's pointmap normalisation,
+`geometry.pointmap.normalise_pointmap`).
 """
 
 from __future__ import annotations
