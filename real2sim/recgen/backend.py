@@ -13,6 +13,7 @@ surface.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -64,6 +65,52 @@ def occupancy_mesh(logits: np.ndarray) -> trimesh.Trimesh:
     return coarse
 
 
+class _Candidate(NamedTuple):
+    """One (seed, pose) sample of an object, as registered or as sampled."""
+
+    score: float
+    """Selection score (lower is better): the alignment score, or the registration's score."""
+    name: str
+    """Hypothesis name, e.g. seed0_view3 or seed0_view3_refined."""
+    seed: int
+    """Sample index k (row k of the sampler's output)."""
+    mesh: trimesh.Trimesh
+    """The sample's surface in the canonical cube [-0.5, 0.5]³."""
+    T_world_obj: Sim3
+    """canonical → world."""
+    world_mesh: trimesh.Trimesh
+    """`mesh` posed in the world by `T_world_obj`."""
+
+
+def _observed_points(used: list[Observation]) -> np.ndarray:
+    """(N, 3) world points [m] of the masked depth of every view in `used`."""
+    from real2sim.geometry.pointmap import masked_points
+
+    points_world = []
+    for obs in used:
+        pts, _ = masked_points(obs.depth, obs.K, obs.mask)
+        points_world.append(pts @ obs.T_world_cam[:3, :3].T + obs.T_world_cam[:3, 3])
+    return np.vstack(points_world)
+
+
+def _refine(candidates: list[_Candidate], scorer) -> tuple[list[Hypothesis], list[_Candidate]]:
+    """Per seed, its best-scoring view pose registered to the observations (`recon.register.refine`),
+    as hypotheses and candidates named *_refined (seeds in the order of their best score)."""
+    from real2sim.recon.register import refine
+
+    best_per_seed = {}
+    for c in sorted(candidates, key=lambda c: c.score):
+        best_per_seed.setdefault(c.seed, c)
+    hypotheses, refined = [], []
+    for c in best_per_seed.values():
+        reg = refine(c.mesh, c.T_world_obj, scorer)
+        world = c.mesh.copy().apply_transform(reg.T_world_obj.as_matrix())
+        hypotheses.append(Hypothesis(f"{c.name}_refined", reg.score, reg.alignment, reg.violation, 0.0,
+                                     float(world.volume)))
+        refined.append(_Candidate(reg.score, f"{c.name}_refined", c.seed, c.mesh, reg.T_world_obj, world))
+    return hypotheses, refined
+
+
 class RecGenReconstructor(Reconstructor):
     name = "recgen"
 
@@ -78,14 +125,41 @@ class RecGenReconstructor(Reconstructor):
         self.model, self.normaliser = _MODELS[key]
 
     def reconstruct(self, observations: list[Observation]) -> Reconstruction:
-        from real2sim.geometry.pointmap import masked_points
-        from real2sim.recgen.data import view_inputs
-        from real2sim.recgen.pose import decode_pose
         from real2sim.recon.geometric import camera_poses
-        from real2sim.recon.register import Scorer, refine
+        from real2sim.recon.register import Scorer
         from real2sim.recon.select import FreeSpace
 
-        cfg, config = self.model.cfg, self.config
+        config = self.config
+        batch, used, views = self._condition(observations)
+        points = _observed_points(used)
+        scorer = Scorer(points, FreeSpace(observations, config.free_space_tolerance), config.trim,
+                        config.free_space_weight)
+        all_logits, all_poses = self.model.sample(batch, steps=config.steps, cfg_scale=config.cfg_scale,
+                                                  seed=0, num_samples=max(1, config.samples))
+        hypotheses, candidates = self._candidates(all_logits, all_poses, used, views, points)
+        if not candidates:
+            raise ReconstructionError("RecGen produced no usable sample")
+        if config.refine:
+            refined_hypotheses, refined = _refine(candidates, scorer)
+            hypotheses += refined_hypotheses
+            candidates = refined + candidates
+            best = min(refined, key=lambda c: c.score)
+        else:
+            best = min(candidates, key=lambda c: c.score)
+        appearance = None
+        if int(self.model.appearance_steps) > 0 and config.appearance:
+            appearance = self._appearance(batch, used, views, all_logits[best.seed:best.seed + 1], best.T_world_obj)
+        poses = camera_poses(observations, best.T_world_obj)
+        return Reconstruction(best.mesh, best.T_world_obj, poses, hypotheses, best.name, points,
+                              {c.name: c.world_mesh for c in candidates}, appearance)
+
+    def _condition(self, observations: list[Observation]) -> tuple[dict, list[Observation], list[dict]]:
+        """The sampler's condition batch (rgb/mask/pointmap (1, V, C, S, S), view_valid (1, V)) from the
+        (up to `max_views`) observations with the most masked pixels that have enough masked depth,
+        those observations and their `view_inputs`."""
+        from real2sim.recgen.data import view_inputs
+
+        cfg = self.model.cfg
         ranked = sorted(observations, key=lambda o: -int(o.mask.sum()))
         views, used = [], []
         for obs in ranked:
@@ -99,18 +173,18 @@ class RecGenReconstructor(Reconstructor):
             raise ReconstructionError("no view has enough masked depth for RecGen")
         batch = {k: torch.from_numpy(np.stack([v[k] for v in views]))[None] for k in ("rgb", "mask", "pointmap")}
         batch["view_valid"] = torch.ones(1, len(views), dtype=torch.bool)
-        points_world = []
-        for obs in used:
-            pts, _ = masked_points(obs.depth, obs.K, obs.mask)
-            points_world.append(pts @ obs.T_world_cam[:3, :3].T + obs.T_world_cam[:3, 3])
-        points = np.vstack(points_world)
-        scorer = Scorer(points, FreeSpace(observations, config.free_space_tolerance), config.trim,
-                        config.free_space_weight)
-        K = max(1, config.samples)
-        all_logits, all_poses = self.model.sample(batch, steps=config.steps, cfg_scale=config.cfg_scale,
-                                                  seed=0, num_samples=K)
+        return batch, used, views
+
+    def _candidates(self, all_logits: torch.Tensor, all_poses: torch.Tensor, used: list[Observation],
+                    views: list[dict], points: np.ndarray) -> tuple[list[Hypothesis], list[_Candidate]]:
+        """Every (seed, view pose) pair of the samples (logits (K, 1, R, R, R), z-scored poses (K, V, 10))
+        posed in the world and scored by the paper's cross-view alignment to `points` (N, 3) [m];
+        seeds whose shape is empty are skipped."""
+        from real2sim.recgen.pose import decode_pose
+
+        config = self.config
         hypotheses, candidates = [], []
-        for seed in range(K):
+        for seed in range(all_logits.shape[0]):
             try:
                 mesh = occupancy_mesh(all_logits[seed, 0].numpy())
             except (ReconstructionError, ValueError, RuntimeError):
@@ -123,31 +197,8 @@ class RecGenReconstructor(Reconstructor):
                 score = alignment_score(points, world, config.trim, samples=5000)
                 name = f"seed{seed}_view{obs.im_id}"
                 hypotheses.append(Hypothesis(name, float(score), float(score), 0.0, 0.0, float(world.volume)))
-                candidates.append((score, name, seed, mesh, T_world_obj, world))
-        if not candidates:
-            raise ReconstructionError("RecGen produced no usable sample")
-        if config.refine:
-            # per seed, its better view pose, registered to the observations
-            best_per_seed = {}
-            for c in sorted(candidates, key=lambda c: c[0]):
-                best_per_seed.setdefault(c[2], c)
-            refined = []
-            for _, name, seed, mesh, T_world_obj, _ in best_per_seed.values():
-                reg = refine(mesh, T_world_obj, scorer)
-                world = mesh.copy().apply_transform(reg.T_world_obj.as_matrix())
-                hypotheses.append(Hypothesis(f"{name}_refined", reg.score, reg.alignment, reg.violation, 0.0,
-                                             float(world.volume)))
-                refined.append((reg.score, f"{name}_refined", seed, mesh, reg.T_world_obj, world))
-            candidates = refined + candidates
-            _, best_name, best_seed, best_mesh, T_world_obj, _ = min(refined, key=lambda c: c[0])
-        else:
-            _, best_name, best_seed, best_mesh, T_world_obj, _ = min(candidates, key=lambda c: c[0])
-        appearance = None
-        if int(self.model.appearance_steps) > 0 and config.appearance:
-            appearance = self._appearance(batch, used, views, all_logits[best_seed:best_seed + 1], T_world_obj)
-        poses = camera_poses(observations, T_world_obj)
-        return Reconstruction(best_mesh, T_world_obj, poses, hypotheses, best_name, points,
-                              {c[1]: c[5] for c in candidates}, appearance)
+                candidates.append(_Candidate(score, name, seed, mesh, T_world_obj, world))
+        return hypotheses, candidates
 
     @staticmethod
     def _world_pose(obs: Observation, inputs: dict, R, t, s) -> Sim3:

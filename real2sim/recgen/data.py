@@ -136,44 +136,59 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
     rgb/mask/pointmap (N, 2, C, S, S),
     pose_raw (N, 2, 10) un-normalised, view_valid (N, 2) bool.
     """
-    from real2sim.recgen.pose import encode_pose
-
     rng = np.random.default_rng(seed)
     models = GroundTruthModels(root, need_info=False)
-    occ_cache: dict[int, np.ndarray] = {}
-    colour_cache: dict[int, np.ndarray] = {}
+    grids: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     samples = []
     scenes = list_scenes(find_split(root))
     for n_scene, scene in enumerate(scenes):
-        capture = load_capture(scene)
-        gt = load_ground_truth(scene)
-        per_object: dict[int, list] = {}
-        for view in capture.views:
-            for row in gt.get(view.im_id, []):
-                if row["visib_fract"] is not None and 1 - row["visib_fract"] >= max_occlusion:
-                    continue
-                mask = view.masks.get(row["key"])
-                if mask is None or mask.sum() < min_pixels:
-                    continue
-                inputs = view_inputs(view.rgb, view.depth, view.K, mask, cfg.crop,
-                                     padding=float(rng.uniform(1.2, 2.0)))
-                if inputs is None:
-                    continue
-                obj_id = row["obj_id"]
-                mesh = models.mesh(obj_id)
-                if obj_id not in occ_cache:
-                    occ_cache[obj_id] = occupancy_grid(mesh, cfg.resolution)
-                    colour_cache[obj_id] = colour_grid(mesh, cfg.resolution)
-                R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
-                pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
-                                   torch.tensor(s, dtype=torch.float32))
-                per_object.setdefault(obj_id, []).append((inputs, pose))
+        per_object = _scene_views(scene, models, cfg, rng, max_occlusion, min_pixels, grids)
         for obj_id, views in per_object.items():
-            samples.append((occ_cache[obj_id], colour_cache[obj_id], views[:2]))
+            samples.append((*grids[obj_id], views[:2]))
         if progress:
             progress(n_scene + 1, len(scenes))
     if not samples:
         raise ValueError(f"{root}: no usable training samples")
+    return _stack_samples(samples, cfg)
+
+
+def _scene_views(scene, models: GroundTruthModels, cfg, rng: np.random.Generator, max_occlusion: float,
+                 min_pixels: int, grids: dict[int, tuple[np.ndarray, np.ndarray]]) -> dict[int, list[tuple]]:
+    """Per object id, the usable views of one scene in view order: (`view_inputs` dict, raw pose (10,)).
+
+    A view is usable when the object is occluded less than `max_occlusion`, has `min_pixels` mask
+    pixels and enough masked depth; the crop padding is drawn from `rng` (uniform in [1.2, 2.0]).
+    `grids` caches each object's (occupancy (R, R, R), colour (3, R, R, R)) grids; filled here.
+    """
+    from real2sim.recgen.pose import encode_pose
+
+    capture = load_capture(scene)
+    gt = load_ground_truth(scene)
+    per_object: dict[int, list] = {}
+    for view in capture.views:
+        for row in gt.get(view.im_id, []):
+            if row["visib_fract"] is not None and 1 - row["visib_fract"] >= max_occlusion:
+                continue
+            mask = view.masks.get(row["key"])
+            if mask is None or mask.sum() < min_pixels:
+                continue
+            inputs = view_inputs(view.rgb, view.depth, view.K, mask, cfg.crop, padding=float(rng.uniform(1.2, 2.0)))
+            if inputs is None:
+                continue
+            obj_id = row["obj_id"]
+            mesh = models.mesh(obj_id)
+            if obj_id not in grids:
+                grids[obj_id] = (occupancy_grid(mesh, cfg.resolution), colour_grid(mesh, cfg.resolution))
+            R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
+            pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
+                               torch.tensor(s, dtype=torch.float32))
+            per_object.setdefault(obj_id, []).append((inputs, pose))
+    return per_object
+
+
+def _stack_samples(samples: list[tuple], cfg) -> dict[str, torch.Tensor]:
+    """The dataset tensors (see `build_dataset`) of (occupancy, colour, up to 2 views) samples; an
+    absent second view stays zero, with view_valid False."""
     N, S = len(samples), cfg.crop
     out = {
         "occupancy": torch.zeros(N, 1, cfg.resolution, cfg.resolution, cfg.resolution),

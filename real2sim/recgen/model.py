@@ -1,5 +1,6 @@
-"""RecGen stage 1 (DESIGN §6): a sparse-structure VAE and a flow transformer that denoises the
-shape latent and one pose token per view jointly, conditioned on image + mask + pointmap features.
+"""RecGen stage 1 (the paper; README "The RecGen reconstructor"): a sparse-structure VAE and a flow
+transformer that denoises the shape latent and one pose token per view jointly, conditioned on image +
+mask + pointmap features.
 
 Shapes (B batch, V views, R occupancy resolution, r = R/4, C latent channels, S crop size):
 - occupancy (B, 1, R, R, R) ↔ latent (B, C, r, r, r)
@@ -307,6 +308,34 @@ class AppearanceFlow(nn.Module):
         return self.head(features + self.skip(voxels))
 
 
+# ------------------------------------------------------------------------------------ sampling
+
+
+def euler_cfg_sample(velocity, x: tuple[torch.Tensor, ...], cond: tuple[torch.Tensor, ...],
+                     uncond: tuple[torch.Tensor, ...], steps: int, cfg_scale: float,
+                     guided: bool = True) -> tuple[torch.Tensor, ...]:
+    """Euler integration of a rectified flow from noise (t = 0) to data (t = 1), with classifier-free
+    guidance v = v_u + w·(v_c − v_u) (w = `cfg_scale`), both branches in one batched call.
+
+    x: the state tensors, each (N, ...), at t = 0. cond / uncond: the condition tensors, each
+    (N, ...), of the conditional and the unconditional branch. `velocity(x, t, context)` → the
+    velocity of each state, with t (M,) and context the condition tensors: cond and uncond stacked
+    along the batch (M = 2N), or cond alone (M = N) when not `guided` (uncond is then unused).
+
+    Returns:
+        the state tensors at t = 1, each (N, ...).
+    """
+    n = x[0].shape[0]
+    context = tuple(torch.cat([c, u]) for c, u in zip(cond, uncond)) if guided else tuple(cond)
+    for i in range(steps):
+        t = torch.full((context[0].shape[0],), i / steps, device=x[0].device)
+        v = velocity(tuple(torch.cat([s, s]) for s in x) if guided else x, t, context)
+        if guided:
+            v = tuple(vi[n:] + cfg_scale * (vi[:n] - vi[n:]) for vi in v)
+        x = tuple(s + vi / steps for s, vi in zip(x, v))
+    return x
+
+
 class RecGen(nn.Module):
     """RecGen: stage 1 (VAE + flow transformer over shape latent and poses) and stage 2 (pose-
     conditioned per-voxel appearance), with their rectified-flow losses and Euler samplers."""
@@ -379,21 +408,10 @@ class RecGen(nn.Module):
             pose.append(torch.randn((B, V, POSE_DIM), generator=g))
         dev = batch["rgb"].device
         x_lat, x_pose = torch.cat(lat).to(dev), torch.cat(pose).to(dev)
-        n = x_lat.shape[0]
         cond = self.conditions(batch).repeat(num_samples, 1, 1)
         uncond = self.conditions(batch, torch.ones(B, dtype=torch.bool, device=dev)).repeat(num_samples, 1, 1)
-        guided = cfg_scale != 1.0
-        both = torch.cat([cond, uncond]) if guided else cond
-        for i in range(steps):
-            t = torch.full((both.shape[0],), i / steps, device=dev)
-            xl = torch.cat([x_lat, x_lat]) if guided else x_lat
-            xp = torch.cat([x_pose, x_pose]) if guided else x_pose
-            v_lat, v_pose = self.flow(xl, xp, t, both)
-            if guided:
-                v_lat = v_lat[n:] + cfg_scale * (v_lat[:n] - v_lat[n:])
-                v_pose = v_pose[n:] + cfg_scale * (v_pose[:n] - v_pose[n:])
-            x_lat = x_lat + v_lat / steps
-            x_pose = x_pose + v_pose / steps
+        x_lat, x_pose = euler_cfg_sample(lambda xs, t, c: self.flow(xs[0], xs[1], t, c[0]), (x_lat, x_pose),
+                                         (cond,), (uncond,), steps, cfg_scale, guided=cfg_scale != 1.0)
         return self.vae.decode(x_lat * self.latent_scale), x_pose
 
     def appearance_loss(self, batch: dict, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -421,17 +439,12 @@ class RecGen(nn.Module):
                           cfg_scale: float = 3.0, seed: int = 0) -> torch.Tensor:
         """Voxel colours (B, 3, R, R, R) in [0, 1] for a structure (B, 1, R, R, R) in [0, 1] and
         z-scored poses (B, V, 10), by Euler sampling with classifier-free guidance."""
-        B = occupancy.shape[0]
         valid = batch["view_valid"]
         cond = self.appearance.conditions(batch, pose, valid)
         uncond = self.appearance.conditions(batch, pose, torch.zeros_like(valid))
         g = torch.Generator().manual_seed(seed)
         x = torch.randn(occupancy.shape[:1] + (3,) + occupancy.shape[2:], generator=g).to(occupancy.device)
-        both = (torch.cat([cond[0], uncond[0]]), torch.cat([cond[1], uncond[1]]))
-        occ2 = torch.cat([occupancy, occupancy])
-        for i in range(steps):
-            t = torch.full((2 * B,), i / steps, device=occupancy.device)
-            v = self.appearance(torch.cat([x, x]), occ2, t, both)
-            v = v[B:] + cfg_scale * (v[:B] - v[B:])
-            x = x + v / steps
+        # context: (condition tokens, pose embedding, occupancy); both branches run even at cfg_scale 1
+        (x,) = euler_cfg_sample(lambda xs, t, c: (self.appearance(xs[0], c[2], t, (c[0], c[1])),), (x,),
+                                (*cond, occupancy), (*uncond, occupancy), steps, cfg_scale, guided=True)
         return ((x + 1) / 2).clamp(0, 1)

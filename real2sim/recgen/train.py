@@ -122,98 +122,137 @@ def _train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps:
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     t0 = time.perf_counter()
-    dataset_path = out / "dataset.pt"
-    if dataset_path.is_file():
-        tensors = torch.load(dataset_path)
-    else:
-        tensors = _prepare(data, cfg, seed, log)
-        torch.save(tensors, dataset_path)
+    tensors, normaliser = _load_tensors(out, data, cfg, seed, log)
     n_samples = int(tensors["occupancy"].shape[0])
-    valid = tensors["view_valid"]
-    normaliser = PoseNormaliser.fit(tensors["pose_raw"][valid])
-    tensors["pose"] = torch.where(valid[..., None], normaliser.normalise(tensors["pose_raw"]), torch.zeros(()))
-    del tensors["pose_raw"]
     device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model = RecGen(cfg)
-    optimisers = {
-        "vae": torch.optim.AdamW(model.vae.parameters(), lr=1e-3),
-        "flow": torch.optim.AdamW(model.flow.parameters(), lr=lr, weight_decay=0.0),
-        "appearance": torch.optim.AdamW(model.appearance.parameters(), lr=lr, weight_decay=0.0),
-    }
-    state_path = out / "state.pt"
-    step, losses = 0, []
-    if state_path.is_file():
-        state = torch.load(state_path, map_location="cpu")
-        try:
-            model.load_state_dict(state["model"])
-        except RuntimeError as exc:
-            from real2sim.errors import Real2SimError
-
-            raise Real2SimError(f"{state_path}: this run was trained with another --config or --dinov2; "
-                                "resume it with the same ones (or use a new --out)") from exc
-        for name, opt in optimisers.items():
-            if f"{name}_opt" in state:
-                opt.load_state_dict(state[f"{name}_opt"])
-        step, losses = state["step"], state["losses"]
-        log(f"resuming {out} at step {step}")
+    optimisers = _optimisers(model, lr)
+    step, losses = _resume(out, model, optimisers, log)
     model.to(device)
-    for opt in optimisers.values():  # (optimiser state loaded on the CPU follows its parameters)
-        for st in opt.state.values():
-            for k, v in st.items():
-                if torch.is_tensor(v) and k != "step":
-                    st[k] = v.to(device)
+    _optimiser_state_to(optimisers, device)
     generator = torch.Generator().manual_seed(seed + step)  # batch order, on the CPU
     noise = torch.Generator(device=device).manual_seed(seed + step)  # the losses' draws
     batches = _batches(tensors, min(batch, n_samples), generator)
     phases = [("vae", vae_steps), ("flow", vae_steps + flow_steps),
               ("appearance", vae_steps + flow_steps + appearance_steps)]
     total = phases[-1][1]
-
-    def checkpoint():
-        torch.save({"model": model.state_dict(), **{f"{k}_opt": o.state_dict() for k, o in optimisers.items()},
-                    "step": step, "losses": losses}, state_path)
-        save_checkpoint(out / "checkpoint.safetensors", model, normaliser,
-                        {"training": {"config": config_name, "data": [str(d) for d in data], "vae_steps": vae_steps,
-                                      "flow_steps": flow_steps, "appearance_steps": appearance_steps, "batch": batch,
-                                      "lr": lr, "seed": seed, "steps_done": step, "samples": n_samples,
-                                      "seconds": round(time.perf_counter() - t0, 1)}})
-        with open(out / "losses.csv", "w") as f:
-            f.write("step,phase,loss\n" + "".join(f"{r['step']},{r['phase']},{r['loss']:.6g}\n" for r in losses))
-        _plot(losses, out / "losses.png")
-
+    training = {"config": config_name, "data": [str(d) for d in data], "vae_steps": vae_steps,
+                "flow_steps": flow_steps, "appearance_steps": appearance_steps, "batch": batch, "lr": lr, "seed": seed}
     model.train()
     while step < total:
         phase = next(name for name, end in phases if step < end)
         b = {k: v.to(device) for k, v in next(batches).items()}
-        if phase == "vae":
-            loss = model.vae.loss(b["occupancy"])
-        elif phase == "flow":
-            if "latent" not in tensors:  # the VAE is frozen from here: encode the data once
-                model.vae.eval()
-                with torch.no_grad():
-                    means = torch.cat([model.vae.encode(tensors["occupancy"][i:i + 64].to(device))[0].cpu()
-                                       for i in range(0, n_samples, 64)])
-                if step == vae_steps:  # (a resumed run keeps the scale it was trained with)
-                    model.latent_scale.fill_(float(means.std().clamp_min(1e-3)))
-                tensors["latent"] = means
-                batches = _batches(tensors, min(batch, n_samples), generator)
-                b = {k: v.to(device) for k, v in next(batches).items()}
-            loss, _ = model.flow_loss(b, noise)
-        else:
-            loss = model.appearance_loss(b, noise)
-        opt = optimisers[phase]
-        opt.zero_grad()
-        loss.backward()
-        if phase != "vae":
-            torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], 1.0)
-        opt.step()
+        if phase == "flow" and "latent" not in tensors:  # the VAE is frozen from here: encode the data once
+            _cache_latents(model, tensors, device, rescale=step == vae_steps)
+            batches = _batches(tensors, min(batch, n_samples), generator)
+            b = {k: v.to(device) for k, v in next(batches).items()}
+        loss = _optimise(model, optimisers[phase], phase, b, noise)
         step += 1
-        if phase == "appearance":
-            model.appearance_steps += 1
         if step % 25 == 0 or step == total:
             losses.append({"step": step, "phase": phase, "loss": float(loss.detach())})
         if step % 250 == 0 or step == total:
             log(f"step {step}/{total} {phase} loss {float(loss.detach()):.4f} ({time.perf_counter() - t0:.0f} s)")
-            checkpoint()
+            _write_run(out, model, optimisers, normaliser, step, losses,
+                       {**training, "steps_done": step, "samples": n_samples,
+                        "seconds": round(time.perf_counter() - t0, 1)})
     return {"steps": step, "seconds": time.perf_counter() - t0, "samples": n_samples,
             "final_loss": losses[-1]["loss"] if losses else None}
+
+
+def _load_tensors(out: Path, data: list[Path], cfg, seed: int, log) -> tuple[dict[str, torch.Tensor], PoseNormaliser]:
+    """The run's training tensors (prepared once into OUT/dataset.pt, then reused) with "pose_raw"
+    replaced by z-scored "pose" (N, 2, 10) (0 for absent views), and the pose normaliser fitted on them."""
+    dataset_path = out / "dataset.pt"
+    if dataset_path.is_file():
+        tensors = torch.load(dataset_path)
+    else:
+        tensors = _prepare(data, cfg, seed, log)
+        torch.save(tensors, dataset_path)
+    valid = tensors["view_valid"]
+    normaliser = PoseNormaliser.fit(tensors["pose_raw"][valid])
+    tensors["pose"] = torch.where(valid[..., None], normaliser.normalise(tensors["pose_raw"]), torch.zeros(()))
+    del tensors["pose_raw"]
+    return tensors, normaliser
+
+
+def _optimisers(model: RecGen, lr: float) -> dict[str, torch.optim.Optimizer]:
+    """One AdamW per phase, over the parameters that phase trains."""
+    return {
+        "vae": torch.optim.AdamW(model.vae.parameters(), lr=1e-3),
+        "flow": torch.optim.AdamW(model.flow.parameters(), lr=lr, weight_decay=0.0),
+        "appearance": torch.optim.AdamW(model.appearance.parameters(), lr=lr, weight_decay=0.0),
+    }
+
+
+def _resume(out: Path, model: RecGen, optimisers: dict, log) -> tuple[int, list[dict]]:
+    """(steps done, loss rows) of the run in `out`, its weights and optimiser states loaded from
+    OUT/state.pt (on the CPU); (0, []) for a new run."""
+    state_path = out / "state.pt"
+    if not state_path.is_file():
+        return 0, []
+    state = torch.load(state_path, map_location="cpu")
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as exc:
+        from real2sim.errors import Real2SimError
+
+        raise Real2SimError(f"{state_path}: this run was trained with another --config or --dinov2; "
+                            "resume it with the same ones (or use a new --out)") from exc
+    for name, opt in optimisers.items():
+        if f"{name}_opt" in state:
+            opt.load_state_dict(state[f"{name}_opt"])
+    log(f"resuming {out} at step {state['step']}")
+    return state["step"], state["losses"]
+
+
+def _optimiser_state_to(optimisers: dict, device: torch.device) -> None:
+    """Move optimiser state loaded on the CPU to `device`, where its parameters are (step counts stay)."""
+    for opt in optimisers.values():
+        for st in opt.state.values():
+            for k, v in st.items():
+                if torch.is_tensor(v) and k != "step":
+                    st[k] = v.to(device)
+
+
+def _cache_latents(model: RecGen, tensors: dict, device: torch.device, rescale: bool) -> None:
+    """Freeze the VAE and add its latent means of every sample, "latent" (N, C, r, r, r) on the CPU, to
+    `tensors`. `rescale`: set the model's latent scale to their std (a resumed run keeps its own)."""
+    model.vae.eval()
+    n_samples = int(tensors["occupancy"].shape[0])
+    with torch.no_grad():
+        means = torch.cat([model.vae.encode(tensors["occupancy"][i:i + 64].to(device))[0].cpu()
+                           for i in range(0, n_samples, 64)])
+    if rescale:
+        model.latent_scale.fill_(float(means.std().clamp_min(1e-3)))
+    tensors["latent"] = means
+
+
+def _optimise(model: RecGen, opt: torch.optim.Optimizer, phase: str, b: dict, noise: torch.Generator) -> torch.Tensor:
+    """One optimiser step of `phase` on batch `b` (gradients clipped to norm 1 but for the VAE);
+    returns the loss."""
+    if phase == "vae":
+        loss = model.vae.loss(b["occupancy"])
+    elif phase == "flow":
+        loss, _ = model.flow_loss(b, noise)
+    else:
+        loss = model.appearance_loss(b, noise)
+    opt.zero_grad()
+    loss.backward()
+    if phase != "vae":
+        torch.nn.utils.clip_grad_norm_(opt.param_groups[0]["params"], 1.0)
+    opt.step()
+    if phase == "appearance":
+        model.appearance_steps += 1
+    return loss
+
+
+def _write_run(out: Path, model: RecGen, optimisers: dict, normaliser: PoseNormaliser, step: int, losses: list[dict],
+               training: dict) -> None:
+    """OUT/state.pt (weights, optimiser states, step, losses), checkpoint.safetensors + config.json
+    (with `training`), losses.csv and losses.png."""
+    torch.save({"model": model.state_dict(), **{f"{k}_opt": o.state_dict() for k, o in optimisers.items()},
+                "step": step, "losses": losses}, out / "state.pt")
+    save_checkpoint(out / "checkpoint.safetensors", model, normaliser, {"training": training})
+    with open(out / "losses.csv", "w") as f:
+        f.write("step,phase,loss\n" + "".join(f"{r['step']},{r['phase']},{r['loss']:.6g}\n" for r in losses))
+    _plot(losses, out / "losses.png")
