@@ -1,4 +1,4 @@
-"""Read and write captures (DESIGN §4): BOP scene folders and label-image captures.
+"""Read and write captures (docs/ARCHITECTURE.md, README "Capture format"): BOP scene folders and label-image captures.
 
 The BOP layer: every conversion between BOP millimetres and metres, object-instance keys, split and
 scene discovery and the GT models happen here and nowhere else.
@@ -341,77 +341,130 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
     scene_gt = by_image_id(root / "scene_gt.json", _read_json(root / "scene_gt.json")) if bop else {}
     meta = _read_capture_json(root).get("objects", {})
 
+    views: list[View] = []
+    seen_keys: dict[str, int] = {}
+    for im_id in _selected_ids(camera_path, cameras, im_ids):
+        K, T_world_cam, rgb, depth, depth_path = _read_view_images(root, im_id, cameras[im_id], max_depth,
+                                                                   depth_8bit_mm)
+        if bop:
+            masks, mask_files = _bop_masks(root, im_id, scene_gt.get(im_id), rgb.shape[:2], seen_keys)
+        else:
+            masks, mask_files = _label_masks(root, im_id, rgb.shape[:2], seen_keys)
+        views.append(View(im_id, rgb, depth, K, T_world_cam, masks, mask_files, depth_path))
+
+    _check_extrinsics(camera_path, views)
+    objects = _object_infos(root / "capture.json", meta, seen_keys)
+    skipped = _check_objects(root, views, objects)
+    return Capture(root=root, name=root.name, views=views, objects=objects, skipped=skipped)
+
+
+def _selected_ids(camera_path: Path, cameras: dict[int, dict], im_ids: list[int] | None) -> list[int]:
+    """The image ids to read, sorted: all of scene_camera.json, or im_ids (each must be one of them)."""
     available = sorted(cameras)
     if im_ids is not None:
         missing = sorted(set(im_ids) - set(available))
         if missing:
             raise CaptureError(f"{camera_path}: no view {missing[0]}")
         available = sorted(im_ids)
-    views: list[View] = []
-    seen_keys: dict[str, int] = {}
-    for im_id in available:
-        K, depth_scale, T_world_cam = _parse_camera(camera_path, im_id, cameras[im_id])
-        rgb_path = _find_image(root / "rgb", im_id)
-        rgb = np.ascontiguousarray(_read_image(rgb_path, "colour"))
-        shape = rgb.shape[:2]
-        depth_path = _find_image(root / "depth", im_id)
-        depth = _read_depth(depth_path, depth_scale, max_depth, depth_8bit_mm)
-        if depth.shape != shape:
-            raise CaptureError(
-                f"{depth_path}: depth size {depth.shape[1]}x{depth.shape[0]} != rgb size {shape[1]}x{shape[0]}"
-            )
-        masks: dict[str, np.ndarray] = {}
-        mask_files: dict[str, Path] = {}
-        if bop:
-            instances = scene_gt.get(im_id)
-            if not isinstance(instances, list):
-                raise CaptureError(f"{root / 'scene_gt.json'}: no list of instances for image {im_id}")
-            per_obj_count: dict[int, int] = {}
-            for gt_idx, inst in enumerate(instances):
-                obj_id = inst.get("obj_id") if isinstance(inst, dict) else None
-                if isinstance(obj_id, float) and obj_id.is_integer():  # 5.0, as some converters write it
-                    obj_id = int(obj_id)
-                if isinstance(obj_id, bool) or not isinstance(obj_id, int) or obj_id < 0:
-                    raise CaptureError(f"{root / 'scene_gt.json'}: image {im_id} instance {gt_idx}: obj_id must be "
-                                       f"a non-negative integer, got {_short(obj_id)}")
-                n = per_obj_count.get(obj_id, 0)
-                per_obj_count[obj_id] = n + 1
-                key = instance_key(obj_id, n)
-                path = root / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png"
-                masks[key] = _binary_mask(path, shape)
-                mask_files[key] = path
-                seen_keys[key] = obj_id
-        else:
-            path = _find_image(root / "labels", im_id)
-            labels = _read_image(path)
-            if labels.ndim == 3:
-                labels = labels[..., 0]
-            if labels.dtype == np.bool_:  # a 1-bit label image: object 1
-                labels = labels.astype(np.uint8)
-            if labels.shape != shape:
-                raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} "
-                                   f"!= rgb size {shape[1]}x{shape[0]}")
-            if not np.issubdtype(labels.dtype, np.integer):
-                raise CaptureError(f"{path}: labels must be an integer image (uint8/uint16; values ≤ 0 unlabelled), "
-                                   f"got {labels.dtype}")
-            for value in np.unique(labels):
-                if value <= 0:
-                    continue
-                key = str(int(value))
-                masks[key] = labels == value
-                mask_files[key] = path
-                seen_keys[key] = int(value)
-        views.append(View(im_id, rgb, depth, K, T_world_cam, masks, mask_files, depth_path))
+    return available
 
+
+def _read_view_images(root: Path, im_id: int, entry: object, max_depth: float, depth_8bit_mm: float | None
+                      ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, Path]:
+    """The camera and the images of one view.
+
+    Returns:
+        K (3, 3) [px], T_world_cam (4, 4) [m] or None, rgb (H, W, 3) uint8, depth (H, W) float32 [m]
+        and the depth image's path.
+    """
+    K, depth_scale, T_world_cam = _parse_camera(root / "scene_camera.json", im_id, entry)
+    rgb_path = _find_image(root / "rgb", im_id)
+    rgb = np.ascontiguousarray(_read_image(rgb_path, "colour"))
+    shape = rgb.shape[:2]
+    depth_path = _find_image(root / "depth", im_id)
+    depth = _read_depth(depth_path, depth_scale, max_depth, depth_8bit_mm)
+    if depth.shape != shape:
+        raise CaptureError(
+            f"{depth_path}: depth size {depth.shape[1]}x{depth.shape[0]} != rgb size {shape[1]}x{shape[0]}"
+        )
+    return K, T_world_cam, rgb, depth, depth_path
+
+
+def _bop_masks(root: Path, im_id: int, instances: object, shape: tuple[int, int],
+               seen_keys: dict[str, int]) -> tuple[dict[str, np.ndarray], dict[str, Path]]:
+    """The (H, W) bool visible masks of one view of a BOP scene (mask_visib/<im_id>_<gt_idx>.png).
+
+    Args:
+        instances: the view's scene_gt.json entry (a list of instances with obj_id).
+        seen_keys: object key → obj_id of every object seen so far; updated.
+
+    Returns:
+        object key → mask, and object key → its mask file.
+    """
+    if not isinstance(instances, list):
+        raise CaptureError(f"{root / 'scene_gt.json'}: no list of instances for image {im_id}")
+    masks: dict[str, np.ndarray] = {}
+    mask_files: dict[str, Path] = {}
+    per_obj_count: dict[int, int] = {}
+    for gt_idx, inst in enumerate(instances):
+        obj_id = inst.get("obj_id") if isinstance(inst, dict) else None
+        if isinstance(obj_id, float) and obj_id.is_integer():  # 5.0, as some converters write it
+            obj_id = int(obj_id)
+        if isinstance(obj_id, bool) or not isinstance(obj_id, int) or obj_id < 0:
+            raise CaptureError(f"{root / 'scene_gt.json'}: image {im_id} instance {gt_idx}: obj_id must be "
+                               f"a non-negative integer, got {_short(obj_id)}")
+        n = per_obj_count.get(obj_id, 0)
+        per_obj_count[obj_id] = n + 1
+        key = instance_key(obj_id, n)
+        path = root / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png"
+        masks[key] = _binary_mask(path, shape)
+        mask_files[key] = path
+        seen_keys[key] = obj_id
+    return masks, mask_files
+
+
+def _label_masks(root: Path, im_id: int, shape: tuple[int, int],
+                 seen_keys: dict[str, int]) -> tuple[dict[str, np.ndarray], dict[str, Path]]:
+    """The (H, W) bool masks of one view of a label-image capture (labels/<im_id>: value = object id).
+
+    Args:
+        seen_keys: object key → obj_id of every object seen so far; updated.
+
+    Returns:
+        object key → mask, and object key → the label image.
+    """
+    path = _find_image(root / "labels", im_id)
+    labels = _read_image(path)
+    if labels.ndim == 3:
+        labels = labels[..., 0]
+    if labels.dtype == np.bool_:  # a 1-bit label image: object 1
+        labels = labels.astype(np.uint8)
+    if labels.shape != shape:
+        raise CaptureError(f"{path}: label size {labels.shape[1]}x{labels.shape[0]} "
+                           f"!= rgb size {shape[1]}x{shape[0]}")
+    if not np.issubdtype(labels.dtype, np.integer):
+        raise CaptureError(f"{path}: labels must be an integer image (uint8/uint16; values ≤ 0 unlabelled), "
+                           f"got {labels.dtype}")
+    masks: dict[str, np.ndarray] = {}
+    mask_files: dict[str, Path] = {}
+    for value in np.unique(labels):
+        if value <= 0:
+            continue
+        key = str(int(value))
+        masks[key] = labels == value
+        mask_files[key] = path
+        seen_keys[key] = int(value)
+    return masks, mask_files
+
+
+def _check_extrinsics(camera_path: Path, views: list[View]) -> None:
+    """Several views must each have extrinsics (a lone view may lack them)."""
     if len(views) > 1:
         for view in views:
             if view.T_world_cam is None:
                 raise CaptureError(
                     f"{camera_path}: {len(views)} views but view {view.im_id} has no extrinsics (cam_R_w2c, cam_t_w2c)"
                 )
-    objects = _object_infos(root / "capture.json", meta, seen_keys)
-    skipped = _check_objects(root, views, objects)
-    return Capture(root=root, name=root.name, views=views, objects=objects, skipped=skipped)
 
 
 def _object_infos(path: Path, meta: dict, seen_keys: dict[str, int]) -> dict[str, ObjectInfo]:
@@ -657,51 +710,19 @@ def write_bop_scene(
         objects: obj_id → capture.json fields (name, density, parent, ...).
         depth_scale: PNG value × depth_scale = millimetres.
     """
-    from PIL import Image
-
     scene_dir = Path(scene_dir)
     for sub in ("rgb", "depth", "mask", "mask_visib"):
         (scene_dir / sub).mkdir(parents=True, exist_ok=True)
     cameras, gts, gt_infos = {}, {}, {}
     for view in views:
         im_id = int(view["im_id"])
-        Image.fromarray(view["rgb"]).save(scene_dir / "rgb" / f"{im_id:06d}.png", compress_level=PNG_LEVEL)
-        depth_png = np.round(np.asarray(view["depth"]) * 1000.0 / depth_scale)
-        depth_png = np.clip(depth_png, 0, SATURATED_DEPTH - 1).astype(np.uint16)
-        Image.fromarray(depth_png).save(scene_dir / "depth" / f"{im_id:06d}.png", compress_level=PNG_LEVEL)
-        cam = {"cam_K": np.asarray(view["K"]).reshape(-1).tolist(), "depth_scale": depth_scale}
-        if view.get("T_world_cam") is not None:
-            T_cam_world = np.linalg.inv(view["T_world_cam"])
-            cam["cam_R_w2c"] = T_cam_world[:3, :3].reshape(-1).tolist()
-            cam["cam_t_w2c"] = (T_cam_world[:3, 3] * 1000.0).tolist()
-        cameras[str(im_id)] = cam
+        _write_view_images(scene_dir, im_id, view, depth_scale)
+        cameras[str(im_id)] = _camera_entry(view, depth_scale)
         gts[str(im_id)], gt_infos[str(im_id)] = [], []
         for gt_idx, inst in enumerate(view["instances"]):
-            visib = np.asarray(inst["mask_visib"], dtype=bool)
-            amodal = np.asarray(inst.get("mask", visib), dtype=bool)
-            Image.fromarray(visib.astype(np.uint8) * 255).save(
-                scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
-            Image.fromarray(amodal.astype(np.uint8) * 255).save(
-                scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
-            T = np.asarray(inst["T_cam_obj"])
-            gts[str(im_id)].append(
-                {
-                    "cam_R_m2c": T[:3, :3].reshape(-1).tolist(),
-                    "cam_t_m2c": (T[:3, 3] * 1000.0).tolist(),
-                    "obj_id": int(inst["obj_id"]),
-                }
-            )
-            n_all, n_vis = int(amodal.sum()), int(visib.sum())
-            gt_infos[str(im_id)].append(
-                {
-                    "bbox_obj": _bbox(amodal),
-                    "bbox_visib": _bbox(visib),
-                    "px_count_all": n_all,
-                    "px_count_valid": int((visib & (np.asarray(view["depth"]) > 0)).sum()),
-                    "px_count_visib": n_vis,
-                    "visib_fract": float(n_vis / n_all) if n_all else 0.0,
-                }
-            )
+            gt, gt_info = _write_instance(scene_dir, im_id, gt_idx, inst, view["depth"])
+            gts[str(im_id)].append(gt)
+            gt_infos[str(im_id)].append(gt_info)
     (scene_dir / "scene_camera.json").write_text(json.dumps(cameras, indent=2))
     (scene_dir / "scene_gt.json").write_text(json.dumps(gts, indent=2))
     (scene_dir / "scene_gt_info.json").write_text(json.dumps(gt_infos, indent=2))
@@ -709,6 +730,60 @@ def write_bop_scene(
         (scene_dir / "capture.json").write_text(
             json.dumps({"objects": {str(k): v for k, v in objects.items()}}, indent=2)
         )
+
+
+def _write_view_images(scene_dir: Path, im_id: int, view: dict, depth_scale: float) -> None:
+    """rgb/<im_id>.png and depth/<im_id>.png (uint16, value × depth_scale = mm) of one view."""
+    from PIL import Image
+
+    Image.fromarray(view["rgb"]).save(scene_dir / "rgb" / f"{im_id:06d}.png", compress_level=PNG_LEVEL)
+    depth_png = np.round(np.asarray(view["depth"]) * 1000.0 / depth_scale)
+    depth_png = np.clip(depth_png, 0, SATURATED_DEPTH - 1).astype(np.uint16)
+    Image.fromarray(depth_png).save(scene_dir / "depth" / f"{im_id:06d}.png", compress_level=PNG_LEVEL)
+
+
+def _camera_entry(view: dict, depth_scale: float) -> dict:
+    """The scene_camera.json entry of one view: cam_K [px], depth_scale and, with extrinsics, the
+    world → camera cam_R_w2c and cam_t_w2c [mm]."""
+    cam = {"cam_K": np.asarray(view["K"]).reshape(-1).tolist(), "depth_scale": depth_scale}
+    if view.get("T_world_cam") is not None:
+        T_cam_world = np.linalg.inv(view["T_world_cam"])
+        cam["cam_R_w2c"] = T_cam_world[:3, :3].reshape(-1).tolist()
+        cam["cam_t_w2c"] = (T_cam_world[:3, 3] * 1000.0).tolist()
+    return cam
+
+
+def _write_instance(scene_dir: Path, im_id: int, gt_idx: int, inst: dict, depth) -> tuple[dict, dict]:
+    """Write the visible and amodal masks of one instance of a view; return its scene_gt.json entry
+    (cam_R_m2c, cam_t_m2c [mm], obj_id) and its scene_gt_info.json entry (boxes [px], pixel counts).
+
+    Args:
+        depth: the view's (H, W) depth [m] (0 = no measurement).
+    """
+    from PIL import Image
+
+    visib = np.asarray(inst["mask_visib"], dtype=bool)
+    amodal = np.asarray(inst.get("mask", visib), dtype=bool)
+    Image.fromarray(visib.astype(np.uint8) * 255).save(
+        scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
+    Image.fromarray(amodal.astype(np.uint8) * 255).save(
+        scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
+    T = np.asarray(inst["T_cam_obj"])
+    gt = {
+        "cam_R_m2c": T[:3, :3].reshape(-1).tolist(),
+        "cam_t_m2c": (T[:3, 3] * 1000.0).tolist(),
+        "obj_id": int(inst["obj_id"]),
+    }
+    n_all, n_vis = int(amodal.sum()), int(visib.sum())
+    gt_info = {
+        "bbox_obj": _bbox(amodal),
+        "bbox_visib": _bbox(visib),
+        "px_count_all": n_all,
+        "px_count_valid": int((visib & (np.asarray(depth) > 0)).sum()),
+        "px_count_visib": n_vis,
+        "visib_fract": float(n_vis / n_all) if n_all else 0.0,
+    }
+    return gt, gt_info
 
 
 def write_bop_model(models_dir: Path, obj_id: int, mesh, vertex_colours: np.ndarray | None = None) -> dict:

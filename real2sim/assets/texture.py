@@ -29,21 +29,14 @@ def _rasterise_uv(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> np.ndarra
     return ids
 
 
-def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observations: list[Observation],
-                 size: int = 512, unseen_colour=None) -> TexturedMesh:
-    """Unwrap mesh_world and bake a texture from the observations.
+def _unwrap(mesh_world: trimesh.Trimesh, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """xatlas UV atlas of mesh_world for a (size, size) texture.
 
-    Args:
-        mesh_world: watertight mesh in the world frame.
-        T_body_world: (4, 4) world → body transform applied to the returned vertices.
-        observations: the object's views (world-frame extrinsics).
-        size: texture side [px].
-        unseen_colour: optional (N, 3) world points [m] → (N, 3) RGB 0–255 for texels no view
-            sees (a generated appearance); by default they copy the nearest seen texel.
+    Returns:
+        vertices (V, 3) float32 [m], vmapping (U,) atlas vertex → mesh vertex, uv_faces (F, 3) and
+        uvs (U, 2) in [0, 1].
     """
     import xatlas
-    from scipy import ndimage
-    from scipy.spatial import cKDTree
 
     vertices = np.asarray(mesh_world.vertices, dtype=np.float32)
     faces = np.asarray(mesh_world.faces, dtype=np.uint32)
@@ -54,7 +47,16 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
     pack.resolution = size
     atlas.generate(pack_options=pack)
     vmapping, uv_faces, uvs = atlas[0]
-    ids = _rasterise_uv(uvs, uv_faces, size)
+    return vertices, vmapping, uv_faces, uvs
+
+
+def _place_texels(vertices: np.ndarray, vmapping: np.ndarray, uv_faces: np.ndarray, uvs: np.ndarray,
+                  ids: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The surface point of each covered texel centre (barycentric in its UV triangle).
+
+    Returns:
+        rows, cols (T,) texel indices, face (T,) face index and points (T, 3) world points [m].
+    """
     rows, cols = np.nonzero(ids >= 0)
     face = ids[rows, cols]
     # Barycentric coordinates of texel centres in their UV triangle.
@@ -69,8 +71,21 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
     bary /= bary.sum(axis=1, keepdims=True)
     corners = vertices[vmapping[uv_faces[face]]]  # (T, 3, 3)
     points = np.einsum("tk,tkd->td", bary, corners)
-    normals = np.asarray(mesh_world.face_normals)[face]
+    return rows, cols, face, points
 
+
+def _colour_from_views(points: np.ndarray, normals: np.ndarray,
+                       observations: list[Observation]) -> tuple[np.ndarray, np.ndarray]:
+    """Colour each point from the view that sees it most frontally.
+
+    Args:
+        points: (T, 3) world points [m].
+        normals: (T, 3) unit world normals of their faces.
+
+    Returns:
+        colour (T, 3) float32 RGB 0–255 (0 where unseen) and best (T,) cosine of the chosen view's
+        angle to the normal (-inf where no view sees the point).
+    """
     colour = np.zeros((len(points), 3), dtype=np.float32)
     best = np.full(len(points), -np.inf)
     for obs in observations:
@@ -89,7 +104,19 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
         better = visible & (facing > best)
         colour[better] = obs.rgb[vv[better], uu[better]]
         best[better] = facing[better]
-    seen = np.isfinite(best)
+    return colour, best
+
+
+def _fill_unseen(colour: np.ndarray, seen: np.ndarray, points: np.ndarray, unseen_colour) -> None:
+    """Colour (in place) the texels no view sees: unseen_colour, else the nearest seen texel, else grey.
+
+    Args:
+        colour: (T, 3) float32 RGB 0–255.
+        seen: (T,) bool.
+        points: (T, 3) world points [m].
+    """
+    from scipy.spatial import cKDTree
+
     if unseen_colour is not None and (~seen).any():
         colour[~seen] = unseen_colour(points[~seen])
     elif seen.any() and (~seen).any():
@@ -102,6 +129,13 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
         colour[~seen] = colour[seen_idx][nearest]
     elif not seen.any():
         colour[:] = 160.0
+
+
+def _texture_image(ids: np.ndarray, rows: np.ndarray, cols: np.ndarray, colour: np.ndarray,
+                   size: int) -> np.ndarray:
+    """(size, size, 3) float32 texture of the texel colours, the gutter between charts filled."""
+    from scipy import ndimage
+
     texture = np.zeros((size, size, 3), dtype=np.float32)
     texture[rows, cols] = colour
     # Fill the gutter between charts with the nearest chart texel (no dark seams when mip-mapped).
@@ -109,6 +143,29 @@ def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observat
     if empty.any() and (~empty).any():
         _, (ri, ci) = ndimage.distance_transform_edt(empty, return_indices=True)
         texture = texture[ri, ci]
+    return texture
+
+
+def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observations: list[Observation],
+                 size: int = 512, unseen_colour=None) -> TexturedMesh:
+    """Unwrap mesh_world and bake a texture from the observations.
+
+    Args:
+        mesh_world: watertight mesh in the world frame.
+        T_body_world: (4, 4) world → body transform applied to the returned vertices.
+        observations: the object's views (world-frame extrinsics).
+        size: texture side [px].
+        unseen_colour: optional (N, 3) world points [m] → (N, 3) RGB 0–255 for texels no view
+            sees (a generated appearance); by default they copy the nearest seen texel.
+    """
+    vertices, vmapping, uv_faces, uvs = _unwrap(mesh_world, size)
+    ids = _rasterise_uv(uvs, uv_faces, size)
+    rows, cols, face, points = _place_texels(vertices, vmapping, uv_faces, uvs, ids, size)
+    normals = np.asarray(mesh_world.face_normals)[face]
+    colour, best = _colour_from_views(points, normals, observations)
+    seen = np.isfinite(best)
+    _fill_unseen(colour, seen, points, unseen_colour)
+    texture = _texture_image(ids, rows, cols, colour, size)
     tex_uvs = np.asarray(uvs, dtype=np.float64)
     body_vertices = transform_points(T_body_world, vertices.astype(np.float64))
     return TexturedMesh(

@@ -63,15 +63,25 @@ def _physics_material(stage, path: str, friction: float):
     return mat
 
 
-def write_usd(out: Path, scene: Scene) -> Path:
-    """Write scene.usda (assets must already be in out/assets). Returns its path."""
-    from pxr import Gf, Sdf, Usd, UsdGeom, UsdPhysics, UsdShade, Vt
+LOOKS = "/World/Looks"
+PHYSICS = "/World/PhysicsMaterials"  # apart from /World/Looks: no object name can collide with these
+
+
+def _open_stage(out: Path, scene: Scene):
+    """out/scene.usda from the template, with the Looks scope and the support box. Returns (path, stage)."""
+    from pxr import Usd, UsdGeom
 
     path = out / "scene.usda"
     shutil.copyfile(template_path("usd", "scene.usda"), path)
     stage = Usd.Stage.Open(str(path))
-    looks = "/World/Looks"
-    UsdGeom.Scope.Define(stage, looks)
+    UsdGeom.Scope.Define(stage, LOOKS)
+    _support(stage, scene)
+    return path, stage
+
+
+def _support(stage, scene: Scene) -> None:
+    """/World/Support: the static support box [m] (a scaled 2 m cube) with its physics material."""
+    from pxr import Gf, UsdGeom, UsdPhysics, UsdShade
 
     centre, half = scene.support_box()
     support = UsdGeom.Cube.Define(stage, "/World/Support")
@@ -81,63 +91,101 @@ def write_usd(out: Path, scene: Scene) -> Path:
     support.AddScaleOp().Set(Gf.Vec3f(*map(float, half)))
     support.CreateDisplayColorAttr([(0.42, 0.39, 0.35)])
     UsdPhysics.CollisionAPI.Apply(support.GetPrim())
-    physics = "/World/PhysicsMaterials"  # apart from /World/Looks: no object name can collide with these
-    UsdGeom.Scope.Define(stage, physics)
-    support_phys = _physics_material(stage, f"{physics}/support", scene.support_friction)
+    UsdGeom.Scope.Define(stage, PHYSICS)
+    support_phys = _physics_material(stage, f"{PHYSICS}/support", scene.support_friction)
     UsdShade.MaterialBindingAPI.Apply(support.GetPrim()).Bind(
         support_phys, UsdShade.Tokens.weakerThanDescendants, "physics"
     )
 
+
+def _object_prim(stage, obj: SceneObject) -> None:
+    """/World/Objects/<name>: the body (pose, mass), its textured visual mesh and its colliders."""
+    root = f"/World/Objects/{obj.name}"
+    _body(stage, obj, root)
+    _visual(stage, obj, root)
+    _colliders(stage, obj, root)
+
+
+def _body(stage, obj: SceneObject, root: str) -> None:
+    """The object's Xform at T_world_body [m], a rigid body unless static, with mass [kg], centre of mass
+    [m] and principal inertia [kg m^2]."""
+    from pxr import Gf, UsdGeom, UsdPhysics
+
+    xform = UsdGeom.Xform.Define(stage, root)
+    xform.AddTransformOp().Set(_matrix(obj.T_world_body))
+    prim = xform.GetPrim()
+    if not obj.static:
+        UsdPhysics.RigidBodyAPI.Apply(prim)
+    mass = UsdPhysics.MassAPI.Apply(prim)
+    mass.CreateMassAttr(float(obj.mass.mass))
+    mass.CreateCenterOfMassAttr(Gf.Vec3f(*map(float, obj.mass.com)))
+    moments, axes = obj.mass.principal()
+    mass.CreateDiagonalInertiaAttr(Gf.Vec3f(*map(float, moments)))
+    q = matrix_to_quat_wxyz(axes)
+    mass.CreatePrincipalAxesAttr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+
+
+def _visual(stage, obj: SceneObject, root: str) -> None:
+    """<root>/visual: the visual mesh with face-varying UVs (st), bound to its textured material."""
+    from pxr import Sdf, UsdGeom, UsdShade, Vt
+
+    vis = obj.visual
+    visual = _mesh(stage, f"{root}/visual", vis.vertices, vis.faces)
+    st = UsdGeom.PrimvarsAPI(visual).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                   UsdGeom.Tokens.faceVarying)
+    st.Set(Vt.Vec2fArray.FromNumpy(np.asarray(vis.uvs, dtype=np.float32)))
+    st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(vis.uv_faces, dtype=np.int32).ravel()))
+    UsdShade.MaterialBindingAPI.Apply(visual.GetPrim()).Bind(_visual_material(stage, obj, LOOKS))
+
+
+def _colliders(stage, obj: SceneObject, root: str) -> None:
+    """<root>/collision/hull_<i>: one convex-hull collider (guide purpose) per hull, with the object's
+    physics material (its friction)."""
+    from pxr import UsdGeom, UsdPhysics, UsdShade
+
+    phys_mat = _physics_material(stage, f"{PHYSICS}/{obj.name}", obj.mass.friction)
+    UsdGeom.Scope.Define(stage, f"{root}/collision")
+    for i, hull in enumerate(obj.hulls):
+        mesh = _mesh(stage, f"{root}/collision/hull_{i}", hull.vertices, hull.faces)
+        mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
+        UsdPhysics.CollisionAPI.Apply(mesh.GetPrim())
+        UsdPhysics.MeshCollisionAPI.Apply(mesh.GetPrim()).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(
+            phys_mat, UsdShade.Tokens.weakerThanDescendants, "physics"
+        )
+
+
+def _weld(stage, obj: SceneObject, parent: SceneObject) -> None:
+    """/World/Joints/weld_<name>: a fixed joint holding obj where it was reconstructed relative to parent."""
+    from pxr import Gf, Sdf, UsdGeom, UsdPhysics
+
+    UsdGeom.Scope.Define(stage, "/World/Joints")
+    # a welded part (one parent each: the part's name keeps joint names unique): a fixed joint
+    # holding it where it was reconstructed relative to its parent
+    joint = UsdPhysics.FixedJoint.Define(stage, f"/World/Joints/weld_{obj.name}")
+    joint.CreateBody0Rel().SetTargets([Sdf.Path(f"/World/Objects/{parent.name}")])
+    joint.CreateBody1Rel().SetTargets([Sdf.Path(f"/World/Objects/{obj.name}")])
+    T = np.linalg.inv(parent.T_world_body) @ obj.T_world_body
+    q = matrix_to_quat_wxyz(T[:3, :3])
+    joint.CreateLocalPos0Attr(Gf.Vec3f(*map(float, T[:3, 3])))
+    joint.CreateLocalRot0Attr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+    joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
+    joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
+
+
+def write_usd(out: Path, scene: Scene) -> Path:
+    """Write scene.usda (assets must already be in out/assets). Returns its path."""
+    from pxr import UsdGeom
+
+    path, stage = _open_stage(out, scene)
     UsdGeom.Scope.Define(stage, "/World/Objects")
     for obj in scene.objects:
-        root = f"/World/Objects/{obj.name}"
-        xform = UsdGeom.Xform.Define(stage, root)
-        xform.AddTransformOp().Set(_matrix(obj.T_world_body))
-        prim = xform.GetPrim()
-        if not obj.static:
-            UsdPhysics.RigidBodyAPI.Apply(prim)
-        mass = UsdPhysics.MassAPI.Apply(prim)
-        mass.CreateMassAttr(float(obj.mass.mass))
-        mass.CreateCenterOfMassAttr(Gf.Vec3f(*map(float, obj.mass.com)))
-        moments, axes = obj.mass.principal()
-        mass.CreateDiagonalInertiaAttr(Gf.Vec3f(*map(float, moments)))
-        q = matrix_to_quat_wxyz(axes)
-        mass.CreatePrincipalAxesAttr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
-
-        vis = obj.visual
-        visual = _mesh(stage, f"{root}/visual", vis.vertices, vis.faces)
-        st = UsdGeom.PrimvarsAPI(visual).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
-                                                       UsdGeom.Tokens.faceVarying)
-        st.Set(Vt.Vec2fArray.FromNumpy(np.asarray(vis.uvs, dtype=np.float32)))
-        st.SetIndices(Vt.IntArray.FromNumpy(np.asarray(vis.uv_faces, dtype=np.int32).ravel()))
-        UsdShade.MaterialBindingAPI.Apply(visual.GetPrim()).Bind(_visual_material(stage, obj, looks))
-
-        phys_mat = _physics_material(stage, f"{physics}/{obj.name}", obj.mass.friction)
-        UsdGeom.Scope.Define(stage, f"{root}/collision")
-        for i, hull in enumerate(obj.hulls):
-            mesh = _mesh(stage, f"{root}/collision/hull_{i}", hull.vertices, hull.faces)
-            mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
-            UsdPhysics.CollisionAPI.Apply(mesh.GetPrim())
-            UsdPhysics.MeshCollisionAPI.Apply(mesh.GetPrim()).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
-            UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(
-                phys_mat, UsdShade.Tokens.weakerThanDescendants, "physics"
-            )
+        _object_prim(stage, obj)
     for obj in scene.objects:
         parent = scene.parent_of(obj)
         if parent is None:
             continue
-        UsdGeom.Scope.Define(stage, "/World/Joints")
-        # a welded part (one parent each: the part's name keeps joint names unique): a fixed joint
-        # holding it where it was reconstructed relative to its parent
-        joint = UsdPhysics.FixedJoint.Define(stage, f"/World/Joints/weld_{obj.name}")
-        joint.CreateBody0Rel().SetTargets([Sdf.Path(f"/World/Objects/{parent.name}")])
-        joint.CreateBody1Rel().SetTargets([Sdf.Path(f"/World/Objects/{obj.name}")])
-        T = np.linalg.inv(parent.T_world_body) @ obj.T_world_body
-        q = matrix_to_quat_wxyz(T[:3, :3])
-        joint.CreateLocalPos0Attr(Gf.Vec3f(*map(float, T[:3, 3])))
-        joint.CreateLocalRot0Attr(Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
-        joint.CreateLocalPos1Attr(Gf.Vec3f(0.0, 0.0, 0.0))
-        joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
+        _weld(stage, obj, parent)
     stage.GetRootLayer().Save()
     return path
 
