@@ -137,3 +137,15 @@ def test_registry_lists_every_backend_the_config_accepts():
     from real2sim.recon.registry import BACKENDS
 
     assert set(BACKENDS) == set(typing.get_args(ReconstructorName))
+
+
+def test_no_function_longer_than_60_lines():
+    """Long units hide their steps: outside the command line, no function or method exceeds 60 lines."""
+    long = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if module_name(path) == "real2sim.cli":
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.end_lineno - node.lineno >= 60:
+                long.append(f"{path.relative_to(REPO)}:{node.lineno} {node.name} ({node.end_lineno - node.lineno + 1})")
+    assert long == []

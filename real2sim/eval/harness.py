@@ -178,98 +178,121 @@ def evaluate(config, progress=None) -> dict:
     """Run the evaluation of config (an EvalConfig); writes results.json/csv, table.md, plots."""
     from real2sim.eval import report
 
-    out = Path(config.out)
-    builds_root = Path(config.builds) if config.builds else out
-    allow_build = config.builds is None
-    scenes = list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
-    models = GroundTruthModels(config.dataset)
-    methods = [config.reconstructor] + [m for m in config.baselines if m not in ("oracle", config.reconstructor)]
-    plan = [(vs, v) for v in sorted(set(config.views)) for scene in scenes
-            for vs in view_sets(scene, v, config.max_images)]
-    needed_single = {ViewSet(vs.scene, (i,)) for vs, v in plan if v == 2 for i in vs.im_ids}
-    single_sets = sorted({vs for vs, v in plan if v == 1} | needed_single, key=lambda s: (s.scene.name, s.im_ids))
-    multi_sets = [vs for vs, v in plan if v == 2]
-    total = (len(single_sets) + len(multi_sets)) * len(methods)
-    if progress:
-        progress(0, total, "building")
+    run = _Evaluation(config, progress)
+    run.build_all()
+    samples: list[dict] = []
+    diagnosis: list[dict] = []
+    excluded = {"occluded_70_or_more": 0, "out_of_image": 0}
+    for vs, n_views in run.plan:
+        rows = gt_instances(vs, run.models)
+        excluded["out_of_image"] += sum(1 for r in rows if not r["in_image"])
+        excluded["occluded_70_or_more"] += sum(1 for r in rows if r["in_image"] and r["occlusion"] >= MAX_OCCLUSION)
+        scored = [r for r in rows if r["in_image"] and r["occlusion"] < MAX_OCCLUSION]
+        view_samples, view_diagnosis = run.score(vs, n_views, scored)
+        samples += view_samples
+        diagnosis += view_diagnosis
+        run.report_progress(f"scored {vs.scene.name}/{vs.tag}")
+    results = report.assemble(config, samples, excluded)
+    results["diagnosis"] = report.diagnosis_summary(diagnosis)
+    report.write_all(results, Path(config.out), diagnosis)
+    return results
 
-    def build_dir(method: str, vs: ViewSet) -> Path:
-        base = builds_root / "builds" if method == config.reconstructor else builds_root / "baselines" / method
+
+class _Evaluation:
+    """One `real2sim eval` run: which view sets, their builds (made once), their predictions."""
+
+    def __init__(self, config, progress=None):
+        self.config, self.progress = config, progress
+        self.builds_root = Path(config.builds) if config.builds else Path(config.out)
+        scenes = list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
+        self.models = GroundTruthModels(config.dataset)
+        self.methods = [config.reconstructor] + [m for m in config.baselines
+                                                 if m not in ("oracle", config.reconstructor)]
+        self.plan = [(vs, v) for v in sorted(set(config.views)) for scene in scenes
+                     for vs in view_sets(scene, v, config.max_images)]
+        # the 2-view pose-selection variants choose between the single-view builds of each pair
+        self.needed_single = {ViewSet(vs.scene, (i,)) for vs, v in self.plan if v == 2 for i in vs.im_ids}
+        self.builds: dict[tuple[str, ViewSet], Built | str] = {}
+        self._loaded: dict[tuple[str, ViewSet, bool], tuple] = {}
+        self.done = self.total = 0
+
+    def report_progress(self, what: str) -> None:
+        if self.progress:
+            self.progress(self.done, self.total, what)
+
+    def build_dir(self, method: str, vs: ViewSet) -> Path:
+        root = self.builds_root
+        base = root / "builds" if method == self.config.reconstructor else root / "baselines" / method
         return base / vs.scene.name / vs.tag
 
-    builds: dict[tuple[str, ViewSet], Built | str] = {}
-    done = 0
-    for vs in single_sets + multi_sets:
-        for method in methods:
-            builds[(method, vs)] = ensure_build(vs, build_dir(method, vs), method, allow_build, config.cache_dir,
-                                                        config.recon if method == config.reconstructor else None)
-            done += 1
-            if progress:
-                progress(done, total, f"{method} {vs.scene.name}/{vs.tag}")
+    def build_all(self) -> None:
+        """Every method's build of every view set (existing builds are reused)."""
+        single = sorted({vs for vs, v in self.plan if v == 1} | self.needed_single,
+                        key=lambda s: (s.scene.name, s.im_ids))
+        multi = [vs for vs, v in self.plan if v == 2]
+        self.total = (len(single) + len(multi)) * len(self.methods)
+        self.report_progress("building")
+        for vs in single + multi:
+            for method in self.methods:
+                recon = self.config.recon if method == self.config.reconstructor else None
+                self.builds[(method, vs)] = ensure_build(vs, self.build_dir(method, vs), method,
+                                                         self.config.builds is None, self.config.cache_dir, recon)
+                self.done += 1
+                self.report_progress(f"{method} {vs.scene.name}/{vs.tag}")
 
-    samples: list[dict] = []
-    excluded = {"occluded_70_or_more": 0, "out_of_image": 0}
-
-    loaded: dict[tuple[str, ViewSet, bool], tuple] = {}
-
-    def predictions(method: str, vs: ViewSet,
+    def predictions(self, method: str, vs: ViewSet,
                     written: bool = False) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
-        """Predicted meshes of a build (loaded once; single-view ones serve the pose selection too)."""
-        if (method, vs, written) in loaded:
-            return loaded[(method, vs, written)]
-        built = builds[(method, vs)]
+        """(key → predicted mesh, key → why not built, the build's error) of a build (loaded once;
+        single-view ones serve the pose selection too)."""
+        if (method, vs, written) in self._loaded:
+            return self._loaded[(method, vs, written)]
+        built = self.builds[(method, vs)]
         if isinstance(built, str):
             result = ({}, {}, built)
         else:
-            result = (predicted_meshes(built.manifest, build_dir(method, vs), vs.im_ids[0], written),
+            result = (predicted_meshes(built.manifest, self.build_dir(method, vs), vs.im_ids[0], written),
                       built.failures, None)
-        if vs in needed_single and not written:
-            loaded[(method, vs, written)] = result
+        if vs in self.needed_single and not written:
+            self._loaded[(method, vs, written)] = result
         return result
 
-    diagnosis: list[dict] = []
-
-    for vs, n_views in plan:
-        rows = gt_instances(vs, models)
-        scored = [r for r in rows if r["in_image"] and r["occlusion"] < MAX_OCCLUSION]
-        excluded["out_of_image"] += sum(1 for r in rows if not r["in_image"])
-        excluded["occluded_70_or_more"] += sum(1 for r in rows if r["in_image"] and r["occlusion"] >= MAX_OCCLUSION)
+    def score(self, vs: ViewSet, n_views: int, scored: list[dict]) -> tuple[list[dict], list[dict]]:
+        """(samples, diagnosis rows) of one view set's scored GT instances, every method."""
         suffix = "" if n_views == 1 else " · 2 views"
-        gt_meshes = [posed_gt(models, row) for row in scored]
-        for row, gt_mesh in zip(scored, gt_meshes):
-            oracle = metrics.score(gt_mesh, gt_mesh, row["diameter"], seed=7)
-            samples.append(_sample(vs, row, "oracle" + suffix, oracle))
-        for method in methods:
+        gt_meshes = [posed_gt(self.models, row) for row in scored]
+        samples = [_sample(vs, row, "oracle" + suffix, metrics.score(gt_mesh, gt_mesh, row["diameter"], seed=7))
+                   for row, gt_mesh in zip(scored, gt_meshes)]
+        diagnosis: list[dict] = []
+        for method in self.methods:
             label = method + ("" if n_views == 1 else " · 2 views · fused")
             estimates = []
             for written in (False, True):
-                preds, failures, build_error = predictions(method, vs, written)
-                for row, gt_mesh in zip(scored, gt_meshes):
-                    mesh = preds.get(row["key"])
-                    name = label + " · as written" * written
-                    if mesh is None:
-                        error = build_error or failures.get(row["key"], "not built")
-                        sample = _sample(vs, row, name, None, error)
-                    else:
-                        sample = _sample(vs, row, name, metrics.score(gt_mesh, mesh, row["diameter"]))
-                    samples.append(sample)
-                    if not written:
-                        estimates.append(sample)
-            built = builds[(method, vs)]
-            if method == config.reconstructor and not isinstance(built, str):
-                hyps = hypothesis_meshes(built.manifest, build_dir(method, vs), vs.im_ids[0])
+                method_samples = self._method_samples(vs, method, label, written, scored, gt_meshes)
+                samples += method_samples
+                if not written:
+                    estimates = method_samples
+            built = self.builds[(method, vs)]
+            if method == self.config.reconstructor and not isinstance(built, str):
+                hyps = hypothesis_meshes(built.manifest, self.build_dir(method, vs), vs.im_ids[0])
                 rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, estimates)
                 diagnosis += rows_h
                 samples += [_sample(vs, row, label + " · best hypothesis", s) for row, s in best]
             if n_views == 2:
-                samples += _pose_selection(vs, scored, gt_meshes, method, predictions)
-        if progress:
-            progress(done, total, f"scored {vs.scene.name}/{vs.tag}")
+                samples += _pose_selection(vs, scored, gt_meshes, method, self.predictions)
+        return samples, diagnosis
 
-    results = report.assemble(config, samples, excluded)
-    results["diagnosis"] = report.diagnosis_summary(diagnosis)
-    report.write_all(results, out, diagnosis)
-    return results
+    def _method_samples(self, vs: ViewSet, method: str, label: str, written: bool, scored: list[dict],
+                        gt_meshes: list[trimesh.Trimesh]) -> list[dict]:
+        preds, failures, build_error = self.predictions(method, vs, written)
+        name = label + " · as written" * written
+        out = []
+        for row, gt_mesh in zip(scored, gt_meshes):
+            mesh = preds.get(row["key"])
+            if mesh is None:
+                out.append(_sample(vs, row, name, None, build_error or failures.get(row["key"], "not built")))
+            else:
+                out.append(_sample(vs, row, name, metrics.score(gt_mesh, mesh, row["diameter"])))
+        return out
 
 
 def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], hyps: dict,
