@@ -1,6 +1,6 @@
 # Two commands do all set-up on a fresh Debian machine:
 #   make demo   builds the bundled example capture into out/example
-#   make test   lints (ruff) and runs the test suite
+#   make test   lints (ruff, mypy) and runs the test suite
 VENV ?= .venv
 PY := $(VENV)/bin/python
 DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
@@ -26,6 +26,7 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/ruff check .
+	$(VENV)/bin/mypy
 	$(PY) -m pytest -q
 
 bench: setup

@@ -201,9 +201,9 @@ def _read_image(path: Path, kind: str = "raw") -> np.ndarray:
                 if im.mode not in COLOUR_MODES:
                     raise CaptureError(f"{path}: colour must be an 8-bit image (RGB, grey, palette), "
                                        f"got mode {im.mode}")
-                im = im.convert("RGB")
-            elif kind == "mask" and im.mode in ("P", "PA", "LA"):
-                im = im.convert("L")
+                return np.array(im.convert("RGB"))
+            if kind == "mask" and im.mode in ("P", "PA", "LA"):
+                return np.array(im.convert("L"))
             return np.array(im)
     except CaptureError:
         raise
@@ -597,7 +597,7 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
         raise CaptureError(f"{scene_dir / 'scene_gt.json'}: expected {{im_id: [instances]}}")
     out: dict[int, list[dict]] = {}
     for im_id, instances in gt.items():
-        rows, counts = [], {}
+        rows, counts = [], {}  # type: list[dict], dict[int, int]
         for gt_idx, inst in enumerate(instances):
             try:
                 T = np.eye(4)
@@ -713,7 +713,9 @@ def write_bop_scene(
     scene_dir = Path(scene_dir)
     for sub in ("rgb", "depth", "mask", "mask_visib"):
         (scene_dir / sub).mkdir(parents=True, exist_ok=True)
-    cameras, gts, gt_infos = {}, {}, {}
+    cameras: dict[str, dict] = {}
+    gts: dict[str, list] = {}
+    gt_infos: dict[str, list] = {}
     for view in views:
         im_id = int(view["im_id"])
         _write_view_images(scene_dir, im_id, view, depth_scale)

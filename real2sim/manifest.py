@@ -194,7 +194,7 @@ class Manifest:
     generator: str = GENERATOR
     format_version: int = FORMAT_VERSION
 
-    def object(self, name: str) -> ObjectRecord:
+    def object_named(self, name: str) -> ObjectRecord:
         """The object called `name` (KeyError naming the ones there are)."""
         for obj in self.objects:
             if obj.name == name:

@@ -129,7 +129,7 @@ def _pid_alive(pid: int) -> bool:
 
 def remove_stale(parent: Path) -> list[Path]:
     """Remove the staging folders of builds that died (killed mid-write) in parent; returns them."""
-    removed = []
+    removed: list[Path] = []
     if not parent.is_dir():
         return removed
     for path in parent.iterdir():

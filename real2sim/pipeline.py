@@ -340,7 +340,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
 
 def _built_objects(results: list[ObjectResult], capture: Capture, config: BuildConfig):
     """(the SceneObjects built, key → why each other object is missing); BuildError when none was."""
-    built = [r.obj for r in results if r.ok]
+    built = [r.obj for r in results if r.obj is not None]
     failures = {r.key: r.error for r in results if not r.ok}
     failures.update({key: reason for key, (_, reason) in capture.skipped.items()})
     for obj in list(built):  # a part whose parent failed cannot be attached: report it too
@@ -515,7 +515,7 @@ def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, s
                 fields = dataclasses.asdict(body)
             fields["static"] = root.static  # a part of a static object is held with it
             fields["welded_to"] = parent.name if parent is not None else None
-        if r.ok:
+        if r.obj is not None:
             fields["collision"] = {**r.obj.collision, **r.obj.collision_candidates}
         name = obj.name if obj is not None else capture.objects[r.key].safe_name
         per_object[name] = ObjectReport(key=r.key, built=obj is not None, timings=r.timings,

@@ -94,7 +94,7 @@ def check_stability(xml_path: Path, config: VerifyConfig) -> StabilityResult:
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    initial_pen = {}
+    initial_pen: dict[str, float] = {}
     for b1, b2, depth, _ in penetrations(model, data):
         for b in (b1, b2):
             initial_pen[b] = max(initial_pen.get(b, 0.0), depth)
@@ -140,7 +140,8 @@ def render_preview(xml_path: Path, out_png: Path, camera: str | None, reference_
     if fit < 1.0:
         width, height = max(1, int(width * fit)), max(1, int(height * fit))
         if reference_rgb is not None:
-            reference_rgb = np.asarray(Image.fromarray(reference_rgb[..., :3]).resize((width, height), Image.LANCZOS))
+            resized = Image.fromarray(reference_rgb[..., :3]).resize((width, height), Image.Resampling.LANCZOS)
+            reference_rgb = np.asarray(resized)
     with mujoco.Renderer(model, height=height, width=width) as renderer:
         if camera is not None:
             renderer.update_scene(data, camera=camera)

@@ -68,7 +68,7 @@ def test_typed_records_read_and_write_the_files_exactly(example_build, tmp_path)
     report = Report.load(out)
     assert json.loads(json.dumps(report.to_json())) == report_json
     first = manifest.objects[0]
-    assert manifest.object(first.name) is first and first.T_world_body.shape == (4, 4)
+    assert manifest.object_named(first.name) is first and first.T_world_body.shape == (4, 4)
     assert report.objects[first.name].built and report.objects[first.name].stable
     broken = json.loads(json.dumps(manifest_json))
     broken["objects"][1]["T_world_body"] = [[1, 0, 0]]

@@ -39,6 +39,7 @@ class Cache:
         self.root = Path(root) if root is not None else None
 
     def _path(self, namespace: str, key: str) -> Path:
+        assert self.root is not None  # callers check self.root first
         return self.root / namespace / key[:2] / f"{key}.pkl"
 
     def contains(self, namespace: str, key: str) -> bool:

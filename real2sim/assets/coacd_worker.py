@@ -22,11 +22,11 @@ def main() -> None:
     coacd.set_log_level("error")
     data = np.load(src)
     parts = coacd.run_coacd(coacd.Mesh(data["vertices"], data["faces"]), **params)
-    arrays = {"count": np.array(len(parts))}
+    arrays: dict[str, np.ndarray] = {"count": np.array(len(parts))}
     for i, (v, f) in enumerate(parts):
         arrays[f"v{i}"] = np.asarray(v, dtype=np.float64)
         arrays[f"f{i}"] = np.asarray(f, dtype=np.int64)
-    np.savez(dst, **arrays)
+    np.savez(dst, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds like allow_pickle
 
 
 if __name__ == "__main__":

@@ -398,7 +398,8 @@ def decompose(mesh: trimesh.Trimesh, profile: CollisionProfile, target: float, t
         drops[id(c)] = _safe_drop_test(mesh, c, R)
         return not drops[id(c)]["flagged"]
 
-    found, messages = [], []
+    found: list[_Candidate] = []
+    messages: list[str] = []
     for item in _candidates(mesh, profile, timeout, accept):
         (messages if isinstance(item, str) else found).append(item)
     passed = [c for c in found if id(c) in drops and not drops[id(c)]["flagged"]]

@@ -61,6 +61,8 @@ class Reconstruction:
         """(N, 3) RGB 0–255 of the generated appearance at world points (trilinear over voxels)."""
         from scipy.ndimage import map_coordinates
 
+        if self.appearance is None:
+            raise ValueError("this reconstruction has no generated appearance")
         R = self.appearance.shape[0]
         index = ((self.T_world_obj.inverse().apply(points_world) + 0.5) * R - 0.5).T
         return np.stack([map_coordinates(self.appearance[..., c].astype(np.float32), index, order=1, mode="nearest")

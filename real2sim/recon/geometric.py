@@ -178,8 +178,8 @@ class GeometricReconstructor(Reconstructor):
             raise ReconstructionError("every completion hypothesis failed")
         if cfg.fuse_top >= 3 and len(scored) >= 3:
             top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
-            scored += self._score("fused", *median_sdf([candidates[n] for n in top]), points, view_dir, size,
-                                  free_space)
+            fused_sdf, fused_bounds = median_sdf([candidates[n] for n in top])
+            scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space)
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
