@@ -11,7 +11,6 @@ body poses; dragging an object's push handle pulls it with a spring force.
 from __future__ import annotations
 
 import colorsys
-import threading
 import time
 from pathlib import Path
 
@@ -21,10 +20,7 @@ import trimesh
 from real2sim.errors import Real2SimError
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.manifest import Manifest, ObjectRecord, Report
-
-STREAM_HZ = 60.0
-PUSH_STIFFNESS = 60.0  # N/m per kg of the pushed body: the handle pulls like a spring ...
-PUSH_DAMPING = 8.0  # ... with damping, so a drag never launches the object
+from real2sim.simulation import SceneSimulation
 
 
 class BuildDir:
@@ -115,26 +111,15 @@ class ScenePreview:
     def __init__(self, build_dir: Path, host: str = "127.0.0.1", port: int = 8080, point_stride: int = 3):
         from real2sim.mujoco_setup import load_mujoco
 
-        mujoco = load_mujoco()
-
         t0 = time.perf_counter()
         self.build = BuildDir(build_dir)
-        try:
-            self.model = mujoco.MjModel.from_xml_path(str(self.build.scene_xml))
-        except ValueError as exc:
-            raise Real2SimError(f"{self.build.scene_xml}: MuJoCo cannot load it ({str(exc).splitlines()[0]})") from None
-        self.data = mujoco.MjData(self.model)
-        self._mujoco = mujoco
+        self._mujoco = load_mujoco()
+        self.sim = SceneSimulation(self.build.scene_xml, [o.name for o in self.build.objects], self._stream)
+        self.model, self.data = self.sim.model, self.sim.data
         self.server = start_server(host, port)
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_default_lights(True, cast_shadow=True)
         self.frames: dict[str, object] = {}
-        self.body_ids: dict[str, int] = {}
-        self.pose_updates = 0
-        self.running = False
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._push_target: dict[str, np.ndarray] = {}
         self._visuals: dict[str, trimesh.Trimesh] = {}
         self.layers: dict[str, list] = {"hulls": [], "estimated": [], "camera": [], "points": []}
         self.visual_handles: dict[str, object] = {}
@@ -147,8 +132,6 @@ class ScenePreview:
         self._add_views(point_stride)
         self._add_gui()
         self._frame_camera()
-        self._thread = threading.Thread(target=self._simulate, name="real2sim-sim", daemon=True)
-        self._thread.start()
         self.ready_seconds = time.perf_counter() - t0
 
     # ------------------------------------------------------------------ scene
@@ -173,9 +156,6 @@ class ScenePreview:
             frame = scene.add_frame(f"/objects/{name}", show_axes=False, position=T[:3, 3],
                                     wxyz=matrix_to_quat_wxyz(T[:3, :3]))
             self.frames[name] = frame
-            body = self._mujoco.mj_name2id(self.model, self._mujoco.mjtObj.mjOBJ_BODY, name)
-            if body >= 0:
-                self.body_ids[name] = body
             visual_path = self.build.root / obj.visual_mesh
             if visual_path.is_file():
                 visual = trimesh.load(visual_path, force="mesh", process=False)
@@ -318,7 +298,7 @@ class ScenePreview:
         if self._push_handle is not None:
             self._push_handle.remove()
         self._push_handle = None
-        if name not in self.body_ids:
+        if name not in self.sim.body_ids:
             return
         frame = self.frames[name]
         handle = self.server.scene.add_transform_controls("/push", scale=0.12, disable_rotations=True,
@@ -328,76 +308,45 @@ class ScenePreview:
         @handle.on_update
         def _(event) -> None:
             if event.phase == "end":
-                self._push_target.pop(name, None)
+                self.sim.push(name, None)
                 handle.position = self.frames[name].position
             else:
-                self._push_target[name] = np.asarray(handle.position, float)
-                if not self.running:
-                    self.play()
+                self.sim.push(name, np.asarray(handle.position, float))
+                if not self.sim.running:
+                    self.sim.play()
+
+    # ------------------------------------------------------------------ simulation (SceneSimulation)
 
     def push(self, name: str, target: np.ndarray | None) -> None:
         """Pull object `name` towards a world point [m] with the handle's spring (None releases it)."""
-        if target is None:
-            self._push_target.pop(name, None)
-        else:
-            self._push_target[name] = np.asarray(target, float)
+        self.sim.push(name, target)
 
     def play(self) -> None:
-        self.running = True
+        self.sim.play()
 
     def pause(self) -> None:
-        self.running = False
+        self.sim.pause()
 
     def reset(self) -> None:
-        with self._lock:
-            self._mujoco.mj_resetData(self.model, self.data)
-            self._mujoco.mj_forward(self.model, self.data)
-            self._push_target.clear()
-        self.running = False
-        self._stream()
+        self.sim.reset()
 
-    def _apply_pushes(self) -> None:
-        self.data.xfrc_applied[:] = 0
-        for name, target in list(self._push_target.items()):
-            body = self.body_ids.get(name)
-            if body is None:
-                continue
-            mass = float(self.model.body_subtreemass[body])
-            velocity = np.zeros(6)
-            self._mujoco.mj_objectVelocity(self.model, self.data, self._mujoco.mjtObj.mjOBJ_BODY, body, velocity, 0)
-            force = mass * (PUSH_STIFFNESS * (target - self.data.xipos[body]) - PUSH_DAMPING * velocity[3:])
-            self.data.xfrc_applied[body, :3] = force
+    @property
+    def pose_updates(self) -> int:
+        """Pose frames streamed to the browser so far."""
+        return self.sim.updates
 
-    def _stream(self) -> None:
+    def _stream(self, poses, sim_time: float) -> None:
+        if not hasattr(self, "status"):  # the simulation thread starts before the scene is complete
+            return
         with self.server.atomic():
-            for name, body in self.body_ids.items():
-                self.frames[name].position = self.data.xpos[body].copy()
-                self.frames[name].wxyz = self.data.xquat[body].copy()
-        self.pose_updates += 1
-
-    def _simulate(self) -> None:
-        period = 1.0 / STREAM_HZ
-        steps = max(1, int(round(period / self.model.opt.timestep)))
-        next_frame = time.perf_counter()
-        while not self._stop.is_set():
-            if self.running:
-                with self._lock:
-                    for _ in range(steps):
-                        self._apply_pushes()
-                        self._mujoco.mj_step(self.model, self.data)
-                self._stream()
-                if self.pose_updates % 15 == 0:
-                    self.status.content = f"playing · t = {self.data.time:.2f} s"
-            next_frame += period
-            delay = next_frame - time.perf_counter()
-            if delay > 0:
-                time.sleep(delay)
-            else:
-                next_frame = time.perf_counter()
+            for name, (position, wxyz) in poses.items():
+                self.frames[name].position = position
+                self.frames[name].wxyz = wxyz
+        if self.sim.running and self.sim.updates % 15 == 0:
+            self.status.content = f"playing · t = {sim_time:.2f} s"
 
     def close(self) -> None:
-        self._stop.set()
-        self._thread.join(timeout=2)
+        self.sim.close()
         self.server.stop()
 
 

@@ -22,7 +22,8 @@ LAYERS = [
     ("stages", ["real2sim.support", "real2sim.recon", "real2sim.recgen", "real2sim.assets", "real2sim.export",
                 "real2sim.verify"]),
     ("registry", ["real2sim.recon.registry"]),
-    ("pipeline", ["real2sim.pipeline", "real2sim.preview"]),
+    ("pipeline", ["real2sim.pipeline", "real2sim.simulation"]),
+    ("preview", ["real2sim.preview"]),
     ("tools", ["real2sim.eval", "real2sim.synth"]),
     ("command line", ["real2sim.cli"]),
 ]
