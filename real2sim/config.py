@@ -116,6 +116,9 @@ class BuildConfig:
     """Capture directory (a BOP scene folder, or rgb/ depth/ labels/ with scene_camera.json)."""
     format: str = "mjcf"
     """Comma-separated outputs: mjcf, usd (e.g. mjcf,usd)."""
+    mjcf_single_file: bool = False
+    """Write every object into scene.xml itself (no <include>s), for tools that cannot follow includes;
+    objects/<name>.xml are written either way."""
     out: Path | None = None
     """Output directory (default: out/<capture name>). Only a previous build is replaced (atomically);
     any other existing file or folder is an error unless --force."""

@@ -373,7 +373,7 @@ def _assemble_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path,
 
     for obj in scene.objects:
         write_object_assets(tmp, obj)
-    xml = _loadable_mjcf(tmp, scene, failures, out)
+    xml = _loadable_mjcf(tmp, scene, failures, out, config.mjcf_single_file)
     progress.stage("resolving interpenetration")
     key = digest("offsets-v1", _files_digest(tmp), config.verify.max_penetration)
     offsets = scene_cache.get("verify", key)
@@ -383,7 +383,7 @@ def _assemble_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path,
     for root in scene.roots():
         if root.name in offsets:  # free bodies are the roots; their welded parts move with them
             _move_subtree(scene, root, offsets[root.name])
-    return write_mjcf(tmp, scene)
+    return write_mjcf(tmp, scene, config.mjcf_single_file)
 
 
 def _stability(xml: Path, tmp: Path, scene: Scene, scene_cache: Cache, config: BuildConfig) -> StabilityResult:
@@ -428,14 +428,14 @@ def _preview_png(tmp: Path, xml: Path, capture: Capture, scene_cache: Cache, fai
         failures["preview.png"] = f"preview render failed: {exc}"
 
 
-def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path) -> Path:
+def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path, single_file: bool = False) -> Path:
     """Write the MJCF; an object whose assets or body MuJoCo refuses is dropped (reported), not the scene."""
     from real2sim.export.mjcf import write_mjcf
 
     mujoco = load_mujoco()
 
     for _ in range(len(scene.objects) + 1):
-        xml = write_mjcf(tmp, scene)
+        xml = write_mjcf(tmp, scene, single_file)
         try:
             mujoco.MjModel.from_xml_path(str(xml))
             return xml

@@ -1,4 +1,6 @@
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -47,3 +49,22 @@ def tiny_capture(tmp_path):
 @pytest.fixture
 def cache_dir(tmp_path):
     return tmp_path / "cache"
+
+
+def run_cli(*args, cache=None):
+    """`real2sim ARGS` in a fresh interpreter (as a user runs it), with its own cache folder."""
+    env = dict(os.environ, MUJOCO_GL="osmesa")
+    if cache is not None:
+        env["REAL2SIM_CACHE"] = str(cache)
+    return subprocess.run([sys.executable, "-m", "real2sim.cli", *map(str, args)], capture_output=True, text=True,
+                          env=env, timeout=900)
+
+
+@pytest.fixture(scope="session")
+def example_build(tmp_path_factory):
+    """The bundled example built once per test session (mjcf + usd): (out dir, its cache dir). Read-only."""
+    out = tmp_path_factory.mktemp("build") / "example"
+    cache = tmp_path_factory.mktemp("cache")
+    proc = run_cli("build", EXAMPLE, "--format", "mjcf,usd", "--out", out, cache=cache)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return out, cache

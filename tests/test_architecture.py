@@ -15,17 +15,18 @@ PACKAGE = REPO / "real2sim"
 # of its own sub-package (recon.* among themselves, ...), and the RecGen backend may import recon. The
 # reconstructor registry sits above every backend it names.
 LAYERS = [
-    ("errors", ["real2sim", "real2sim.errors"]),
+    ("errors", ["real2sim.errors"]),
     ("base", ["real2sim.geometry", "real2sim.processes", "real2sim.mujoco_setup",
               "real2sim.records", "real2sim.manifest"]),
     ("data and I/O", ["real2sim.capture", "real2sim.config", "real2sim.outdir", "real2sim.scene"]),
     ("stages", ["real2sim.support", "real2sim.recon", "real2sim.recgen", "real2sim.assets", "real2sim.export",
                 "real2sim.verify"]),
     ("registry", ["real2sim.recon.registry"]),
-    ("pipeline", ["real2sim.pipeline", "real2sim.simulation"]),
+    ("pipeline", ["real2sim.pipeline", "real2sim.simulation", "real2sim.twin"]),
     ("preview", ["real2sim.preview"]),
     ("tools", ["real2sim.eval", "real2sim.synth"]),
     ("command line", ["real2sim.cli"]),
+    ("library API", ["real2sim"]),  # the package itself: `real2sim.load`, imported lazily
 ]
 ALSO_ALLOWED = {("real2sim.recgen", "real2sim.recon")}
 
@@ -95,7 +96,8 @@ def unit(module: str) -> tuple[int, str]:
     best = None
     for level, (_, prefixes) in enumerate(LAYERS):
         for prefix in prefixes:
-            if (module == prefix or module.startswith(prefix + ".")) and (best is None or len(prefix) > len(best[1])):
+            nested = prefix != "real2sim" and module.startswith(prefix + ".")
+            if (module == prefix or nested) and (best is None or len(prefix) > len(best[1])):
                 best = (level, prefix)
     assert best is not None, f"{module} is in no layer: add it to LAYERS"
     return best
@@ -118,9 +120,12 @@ def test_imports_point_down_the_layers():
 
 
 def test_package_inits_import_nothing():
-    """Importing real2sim.recon.base must not import a backend (that is how the old cycle ran)."""
+    """Importing real2sim.recon.base must not import a backend (that is how the old cycle ran); the
+    top-level package imports its library API only when asked for it (a function-level import)."""
     for init in PACKAGE.rglob("__init__.py"):
-        imports = [n for n in ast.walk(ast.parse(init.read_text())) if isinstance(n, (ast.Import, ast.ImportFrom))]
+        tree = ast.parse(init.read_text())
+        nodes = tree.body if init.parent == PACKAGE else list(ast.walk(tree))
+        imports = [n for n in nodes if isinstance(n, (ast.Import, ast.ImportFrom))]
         assert not imports, init
 
 

@@ -8,26 +8,9 @@ import sys
 import numpy as np
 import pytest
 import trimesh
-from conftest import EXAMPLE, FIXTURE, REPO, make_capture
+from conftest import EXAMPLE, FIXTURE, REPO, make_capture, run_cli
 
 from real2sim.cli import main
-
-
-def run_cli(*args, cache=None):
-    env = dict(os.environ, MUJOCO_GL="osmesa")
-    if cache is not None:
-        env["REAL2SIM_CACHE"] = str(cache)
-    return subprocess.run([sys.executable, "-m", "real2sim.cli", *map(str, args)], capture_output=True, text=True,
-                          env=env, timeout=900)
-
-
-@pytest.fixture(scope="module")
-def example_build(tmp_path_factory):
-    out = tmp_path_factory.mktemp("build") / "example"
-    cache = tmp_path_factory.mktemp("cache")
-    proc = run_cli("build", EXAMPLE, "--format", "mjcf,usd", "--out", out, cache=cache)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    return out, cache
 
 
 def test_outputs_and_manifest_contract(example_build):
@@ -117,7 +100,7 @@ ROBOT = """<mujoco model="arm">
 
 def test_scene_composes_with_a_menagerie_style_robot(example_build, tmp_path):
     """A wrapper that <include>s the scene and a robot with its own visual/collision classes compiles:
-    real2sim's default classes are namespaced (r2s_visual, r2s_collision)."""
+    real2sim's geoms carry their settings themselves and define no default class."""
     import shutil
 
     import mujoco

@@ -60,8 +60,7 @@ def test_a_box_becomes_one_native_box_in_the_mjcf(tmp_path):
                                 mass=mass_properties(box, 500.0, 0.8), collision=result.summary())
     _, body = _body_xml(obj, None, None, "    ")
     body = [line for line in body if "visual" not in line]
-    defaults = '<default><default class="r2s_collision"><geom type="mesh"/></default></default>'
-    model = mujoco.MjModel.from_xml_string(f"<mujoco>{defaults}<worldbody>{''.join(body)}</worldbody></mujoco>")
+    model = mujoco.MjModel.from_xml_string(f"<mujoco><worldbody>{''.join(body)}</worldbody></mujoco>")
     assert model.ngeom == 1 and model.geom_type[0] == mujoco.mjtGeom.mjGEOM_BOX
     np.testing.assert_allclose(model.geom_size[0], result.primitive.size, atol=1e-6)
     data = mujoco.MjData(model)

@@ -1,4 +1,11 @@
-"""MJCF export in MuJoCo Menagerie style: scene.xml includes objects/<name>.xml."""
+"""MJCF export in MuJoCo Menagerie style: scene.xml includes objects/<name>.xml (or, with
+single_file, holds every body itself).
+
+Each objects/<name>.xml also loads on its own: its asset paths are relative to the objects/ folder
+("../assets/<name>/…", which scene.xml's meshdir="assets" resolves to the same files) and its geoms
+carry their contact settings themselves rather than through default classes, so that any number of
+object files, a Menagerie robot and the scene compose without a repeated class name.
+"""
 
 from __future__ import annotations
 
@@ -12,6 +19,13 @@ from PIL import Image
 from real2sim.export.obj import write_obj
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.scene import Scene, SceneObject, template_path
+
+VISUAL = 'contype="0" conaffinity="0" group="2"'
+"""A visual geom: drawn in group 2, never in contact."""
+COLLISION = 'group="3" condim="4" solref="0.004 1"'
+"""A collision geom: group 3 (hidden by default), torsional friction, a stiff but stable contact."""
+ASSETS = "../assets"
+"""Asset paths in object files: relative to objects/ (and, through meshdir="assets", to OUT/)."""
 
 
 def _f(values) -> str:
@@ -56,24 +70,24 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
     full = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
     fr = obj.mass.friction
     assets = [
-        f'    <texture name="{n}" type="2d" file="{n}/{n}.png"/>',
+        f'    <texture name="{n}" type="2d" file="{ASSETS}/{n}/{n}.png"/>',
         f'    <material name="{n}" texture="{n}" specular="0.2" shininess="0.2"/>',
-        f'    <mesh name="{n}_visual" file="{n}/{n}.obj"/>',
+        f'    <mesh name="{n}_visual" file="{ASSETS}/{n}/{n}.obj"/>',
     ]
-    geoms = [f'{indent}  <geom name="{n}_visual" class="r2s_visual" mesh="{n}_visual" material="{n}"/>']
+    geoms = [f'{indent}  <geom name="{n}_visual" type="mesh" {VISUAL} mesh="{n}_visual" material="{n}"/>']
     primitive = obj.collision.get("primitive")
     if primitive:  # a box, cylinder or sphere as MuJoCo's own geom (its mesh form is the hull file)
         T_geom = np.asarray(primitive["T_body_geom"], float)
         geoms.append(
-            f'{indent}  <geom name="{n}_collision_0" class="r2s_collision" type="{primitive["kind"]}" '
+            f'{indent}  <geom name="{n}_collision_0" type="{primitive["kind"]}" {COLLISION} '
             f'size="{_f(primitive["size"])}" pos="{_f(T_geom[:3, 3])}" '
             f'quat="{_f(matrix_to_quat_wxyz(T_geom[:3, :3]))}" '
             f'friction="{fr:.4g} 0.005 0.0001"/>'
         )
     for i in range(0 if primitive else len(obj.hulls)):
-        assets.append(f'    <mesh name="{n}_collision_{i}" file="{n}/{n}_collision_{i}.obj"/>')
+        assets.append(f'    <mesh name="{n}_collision_{i}" file="{ASSETS}/{n}/{n}_collision_{i}.obj"/>')
         geoms.append(
-            f'{indent}  <geom name="{n}_collision_{i}" class="r2s_collision" mesh="{n}_collision_{i}" '
+            f'{indent}  <geom name="{n}_collision_{i}" type="mesh" {COLLISION} mesh="{n}_collision_{i}" '
             f'friction="{fr:.4g} 0.005 0.0001"/>'
         )
     joint = [] if obj.static or T_parent is not None else [f'{indent}  <freejoint name="{n}_free"/>']
@@ -91,34 +105,43 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
     return assets, body
 
 
-def object_xml(obj: SceneObject, scene: Scene | None = None) -> str:
-    """objects/<name>.xml: the object's assets and body, with its welded parts nested inside."""
+def _object_sections(obj: SceneObject, scene: Scene | None) -> list[str]:
+    """The object's <asset> and <worldbody> sections, its welded parts nested in its body."""
     assets, body = _body_xml(obj, scene, None, "    ")
-    return "\n".join(
-        [f'<mujoco model="{obj.name}">', "  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>",
-         "</mujoco>", ""]
-    )
+    return ["  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>"]
 
 
-def scene_xml(scene: Scene) -> str:
+def object_xml(obj: SceneObject, scene: Scene | None = None) -> str:
+    """objects/<name>.xml: the object's assets and body, loadable on its own or included by scene.xml."""
+    return "\n".join([f'<mujoco model="{obj.name}">', '  <compiler angle="radian" autolimits="true"/>',
+                      *_object_sections(obj, scene), "</mujoco>", ""])
+
+
+def scene_xml(scene: Scene, single_file: bool = False) -> str:
+    """scene.xml: options, lights, ground plane, support, cameras and the objects (included from
+    objects/<name>.xml, or written in place with single_file)."""
     centre, half = scene.support_box()
-    includes = "".join(f'  <include file="objects/{o.name}.xml"/>\n' for o in scene.roots())
+    if single_file:
+        includes = "".join(line + "\n" for o in scene.roots() for line in _object_sections(o, scene))
+    else:
+        includes = "".join(f'  <include file="objects/{o.name}.xml"/>\n' for o in scene.roots())
     template = string.Template(template_path("mjcf", "scene.xml").read_text())
     return template.substitute(
         model=xml_escape(scene.display_name or scene.name, {'"': "&quot;"}),
         support_pos=_f(centre),
         support_size=_f(half),
         support_friction=f"{scene.support_friction:.4g}",
+        floor_z=_f([centre[2] - half[2]]),
         cameras=camera_xml(scene),
         includes=includes,
     )
 
 
-def write_mjcf(out: Path, scene: Scene) -> Path:
+def write_mjcf(out: Path, scene: Scene, single_file: bool = False) -> Path:
     """Write scene.xml and objects/*.xml (assets must already be in out/assets). Returns scene.xml."""
     (out / "objects").mkdir(parents=True, exist_ok=True)
     for obj in scene.roots():
         (out / "objects" / f"{obj.name}.xml").write_text(object_xml(obj, scene))
     path = out / "scene.xml"
-    path.write_text(scene_xml(scene))
+    path.write_text(scene_xml(scene, single_file))
     return path
