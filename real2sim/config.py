@@ -6,6 +6,8 @@ import dataclasses
 from pathlib import Path
 from typing import Literal
 
+FORMATS = ("mjcf", "usd", "urdf")
+"""Output formats of `real2sim build --format`."""
 ReconstructorName = Literal["geometric", "naive", "recgen"]
 """The reconstruction backends (`recon.registry.BACKENDS`)."""
 
@@ -115,7 +117,7 @@ class BuildConfig:
     capture: Path
     """Capture directory (a BOP scene folder, or rgb/ depth/ labels/ with scene_camera.json)."""
     format: str = "mjcf"
-    """Comma-separated outputs: mjcf, usd (e.g. mjcf,usd)."""
+    """Comma-separated outputs: mjcf, usd, urdf (e.g. mjcf,usd)."""
     mjcf_single_file: bool = False
     """Write every object into scene.xml itself (no <include>s), for tools that cannot follow includes;
     objects/<name>.xml are written either way."""
@@ -177,14 +179,14 @@ class BuildConfig:
     def formats(self) -> tuple[str, ...]:
         names = tuple(f.strip().lower() for f in self.format.split(",") if f.strip())
         for name in names:
-            if name not in ("mjcf", "usd"):
+            if name not in FORMATS:
                 from real2sim.errors import Real2SimError
 
-                raise Real2SimError(f"--format: unknown format {name!r} (valid: mjcf, usd)")
+                raise Real2SimError(f"--format: unknown format {name!r} (valid: {', '.join(FORMATS)})")
         if not names:
             from real2sim.errors import Real2SimError
 
-            raise Real2SimError("--format: empty (valid: mjcf, usd)")
+            raise Real2SimError(f"--format: empty (valid: {', '.join(FORMATS)})")
         return names
 
 

@@ -318,10 +318,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
             xml = _assemble_mjcf(tmp, scene, failures, out, scene_cache, config, progress)
         with clock.stage("verify", "simulating 2 s in MuJoCo"):
             stability = _stability(xml, tmp, scene, scene_cache, config)
-        usd_issues: list[str] = []
-        if "usd" in config.formats():
-            with clock.stage("usd", "writing USD"):
-                usd_issues = _write_usd(tmp, scene)
+        usd_issues = _write_other_formats(tmp, scene, config.formats(), clock)
         if config.preview_image:
             with clock.stage("preview", "rendering preview.png"):
                 _preview_png(tmp, xml, capture, scene_cache, failures)
@@ -404,11 +401,20 @@ def _stability(xml: Path, tmp: Path, scene: Scene, scene_cache: Cache, config: B
     return dataclasses.replace(stability, bodies=bodies)
 
 
-def _write_usd(tmp: Path, scene: Scene) -> list[str]:
-    """scene.usda; returns the USD checker's messages."""
-    from real2sim.export.usd import validate_usd, write_usd
+def _write_other_formats(tmp: Path, scene: Scene, formats: tuple[str, ...], clock: StageClock) -> list[str]:
+    """scene.usda and urdf/ when asked for; returns the USD checker's messages."""
+    usd_issues: list[str] = []
+    if "usd" in formats:
+        from real2sim.export.usd import validate_usd, write_usd
 
-    return validate_usd(write_usd(tmp, scene))
+        with clock.stage("usd", "writing USD"):
+            usd_issues = validate_usd(write_usd(tmp, scene))
+    if "urdf" in formats:
+        from real2sim.export.urdf import write_urdf
+
+        with clock.stage("urdf", "writing URDF"):
+            write_urdf(tmp, scene)
+    return usd_issues
 
 
 def _preview_png(tmp: Path, xml: Path, capture: Capture, scene_cache: Cache, failures: dict[str, str]) -> None:

@@ -62,9 +62,9 @@ def run_cli(*args, cache=None):
 
 @pytest.fixture(scope="session")
 def example_build(tmp_path_factory):
-    """The bundled example built once per test session (mjcf + usd): (out dir, its cache dir). Read-only."""
+    """The bundled example built once per test session (mjcf, usd, urdf): (out dir, its cache dir). Read-only."""
     out = tmp_path_factory.mktemp("build") / "example"
     cache = tmp_path_factory.mktemp("cache")
-    proc = run_cli("build", EXAMPLE, "--format", "mjcf,usd", "--out", out, cache=cache)
+    proc = run_cli("build", EXAMPLE, "--format", "mjcf,usd,urdf", "--out", out, cache=cache)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return out, cache

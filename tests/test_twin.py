@@ -148,3 +148,39 @@ def test_readme_first_script_runs(example_build, robot_xml, tmp_path, monkeypatc
     namespace: dict = {}
     exec(compile(textwrap.dedent(script).replace("panda.xml", "arm/arm.xml"), "README", "exec"), namespace)
     assert namespace["data"].time > 0.5
+
+
+def test_urdf_loads_in_yourdfpy_and_rests_in_pybullet_at_the_manifest_poses(example_build):
+    """--format urdf: one URDF per object (link frame = body frame) and a fixed support."""
+    import pybullet
+    import yourdfpy
+    from scipy.spatial.transform import Rotation
+
+    out, _ = example_build
+    twin = real2sim.load(out)
+    assert sorted(p.name for p in (out / "urdf").glob("*.urdf")) == sorted(
+        [f"{o.name}.urdf" for o in twin.objects] + ["support.urdf"])
+    for obj in twin.objects:
+        urdf = yourdfpy.URDF.load(str(out / "urdf" / f"{obj.name}.urdf"))
+        assert urdf.validate() and len(urdf.scene.geometry) >= 1  # the visual mesh found and read
+        link = urdf.link_map[obj.name]
+        assert np.isclose(link.inertial.mass, obj.mass) and link.collisions
+    client = pybullet.connect(pybullet.DIRECT)
+    try:
+        pybullet.setGravity(0, 0, -9.81, physicsClientId=client)
+        pybullet.loadURDF(str(out / "urdf" / "support.urdf"), useFixedBase=True, physicsClientId=client)
+        bodies = {o.name: pybullet.loadURDF(str(out / "urdf" / f"{o.name}.urdf"), basePosition=o.T_world_body[:3, 3],
+                                            baseOrientation=Rotation.from_matrix(o.T_world_body[:3, :3]).as_quat(),
+                                            physicsClientId=client) for o in twin.objects}
+        def position(body):
+            return np.array(pybullet.getBasePositionAndOrientation(body, physicsClientId=client)[0])
+
+        start = {name: position(body) for name, body in bodies.items()}
+        for _ in range(480):  # 2 s at PyBullet's 240 Hz
+            pybullet.stepSimulation(physicsClientId=client)
+        drift = {name: np.linalg.norm(position(body) - start[name]) for name, body in bodies.items()}
+        assert max(drift.values()) < 0.01, drift
+        for name, body in bodies.items():
+            assert np.isclose(pybullet.getDynamicsInfo(body, -1, physicsClientId=client)[0], twin.object(name).mass)
+    finally:
+        pybullet.disconnect(client)
