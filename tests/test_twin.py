@@ -184,3 +184,19 @@ def test_urdf_loads_in_yourdfpy_and_rests_in_pybullet_at_the_manifest_poses(exam
             assert np.isclose(pybullet.getDynamicsInfo(body, -1, physicsClientId=client)[0], twin.object(name).mass)
     finally:
         pybullet.disconnect(client)
+
+
+def test_example_panda_pushes_an_object_without_penetration(example_build):
+    """examples/push_with_panda.py: a real arm (gymnasium-robotics' Franka Panda) beside the table
+    pushes an object more than 2 cm; no contact of the arm or the object goes deeper than 5 mm."""
+    import importlib.util
+
+    from conftest import REPO
+
+    spec = importlib.util.spec_from_file_location("push_with_panda", REPO / "examples" / "push_with_panda.py")
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    out, _ = example_build
+    result = example.push(out)
+    assert result["moved"] > 0.02, result
+    assert result["max_penetration"] < 0.005, result
