@@ -5,6 +5,7 @@ from __future__ import annotations
 import concurrent.futures as futures
 import contextlib
 import dataclasses
+import functools
 import multiprocessing
 import os
 import re
@@ -64,7 +65,10 @@ def _obs_digest(observations: list[Observation]) -> str:
     return digest(*parts)
 
 
-_WEIGHT_DIGESTS: dict[tuple, str] = {}
+@functools.cache
+def _files_content_digest(files: tuple[tuple[str, int, int], ...]) -> str:
+    """Digest of files' contents, computed once per (path, mtime_ns, size) version of each."""
+    return digest(*[Path(name).read_bytes() for name, _, _ in files])
 
 
 def _weights_digest(config: BuildConfig) -> str:
@@ -76,10 +80,7 @@ def _weights_digest(config: BuildConfig) -> str:
 
     path = Path(config.recon.checkpoint or WEIGHTS)
     files = [f for f in (path, path.with_name("config.json")) if f.is_file()]
-    key = tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files)
-    if key not in _WEIGHT_DIGESTS:
-        _WEIGHT_DIGESTS[key] = digest(*[f.read_bytes() for f in files])
-    return _WEIGHT_DIGESTS[key]
+    return _files_content_digest(tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files))
 
 
 def object_cache_key(observations: list[Observation], config: BuildConfig) -> str:

@@ -12,6 +12,7 @@ surface.
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 from typing import NamedTuple
 
@@ -25,7 +26,15 @@ from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconst
 from real2sim.recon.select import alignment_score
 
 WEIGHTS = Path(__file__).resolve().parent / "weights" / "cpu-small" / "checkpoint.safetensors"
-_MODELS: dict[str, tuple] = {}
+
+
+@functools.cache
+def _loaded_checkpoint(path: str, mtime_ns: int, size: int) -> tuple:
+    """(RecGen, PoseNormaliser) of a checkpoint, loaded once per file version (a checkpoint
+    retrained at the same path is loaded again)."""
+    from real2sim.recgen.train import load_checkpoint
+
+    return load_checkpoint(Path(path))
 
 
 SURFACE_LEVEL = 0.85
@@ -119,10 +128,11 @@ class RecGenReconstructor(Reconstructor):
 
         self.config = config
         path = Path(config.checkpoint) if getattr(config, "checkpoint", None) else WEIGHTS
-        key = str(path)
-        if key not in _MODELS:
-            _MODELS[key] = load_checkpoint(path)
-        self.model, self.normaliser = _MODELS[key]
+        stat = path.stat() if path.is_file() else None
+        if stat is None:
+            self.model, self.normaliser = load_checkpoint(path)  # its own clear error
+        else:
+            self.model, self.normaliser = _loaded_checkpoint(str(path), stat.st_mtime_ns, stat.st_size)
 
     def reconstruct(self, observations: list[Observation]) -> Reconstruction:
         from real2sim.recon.geometric import camera_poses
