@@ -16,40 +16,10 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+from real2sim.eval.harness import centre_errors
 
 REPO = Path(__file__).resolve().parent.parent
 DEFAULT_SCENE = REPO.parent / "shared" / "fixtures" / "dexycb_tabletop" / "test" / "000001"
-
-
-def centre_errors(scene: Path, out: Path) -> dict[str, float]:
-    """Per GT instance: |built bbox centre − GT bbox centre| / GT diameter, in the camera frame."""
-    import trimesh
-
-    gt = json.loads((scene / "scene_gt.json").read_text())
-    info = json.loads((scene.parent.parent / "models" / "models_info.json").read_text())
-    manifest = json.loads((out / "manifest.json").read_text())
-    im_id = next(iter(manifest["views"]))
-    by_key = {o["key"]: o for o in manifest["objects"]}
-    errors = {}
-    for inst in gt[im_id]:
-        key = str(inst["obj_id"])
-        m = info[key]
-        R = np.array(inst["cam_R_m2c"]).reshape(3, 3)
-        lo = np.array([m["min_x"], m["min_y"], m["min_z"]])
-        size = np.array([m["size_x"], m["size_y"], m["size_z"]])
-        gt_centre = (R @ (lo + size / 2) + np.array(inst["cam_t_m2c"])) / 1000.0
-        if key not in by_key:
-            errors[key] = float("inf")
-            continue
-        obj = by_key[key]
-        mesh = trimesh.load(out / obj["visual_mesh"], process=False, force="mesh")
-        T_cam_world = np.linalg.inv(np.array(manifest["views"][im_id]["T_world_cam"]))
-        T = T_cam_world @ np.array(obj["T_world_body"])
-        centre_body = mesh.bounds.mean(axis=0)
-        centre = T[:3, :3] @ centre_body + T[:3, 3]
-        errors[obj["name"]] = float(np.linalg.norm(centre - gt_centre) / (m["diameter"] / 1000.0))
-    return errors
 
 
 def _build(scene: Path, out: Path, cache: Path, *extra: str) -> float:

@@ -15,10 +15,12 @@ import argparse
 import importlib.util
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 import real2sim
+from real2sim.mujoco_setup import load_mujoco
+
+mujoco = load_mujoco()  # MuJoCo's warnings to the `real2sim.mujoco` logger, not to MUJOCO_LOG.TXT
 
 REPO = Path(__file__).resolve().parent.parent
 CAPTURE = REPO / "examples" / "tabletop_capture" / "test" / "000001"
@@ -79,7 +81,8 @@ def push(out: Path, name: str | None = None, seconds_per_leg: float = 1.5) -> di
     """Attach the Panda beside the support, push object `name` (default: the first free one).
 
     Returns:
-        {"object", "moved" [m], "max_penetration" [m], "tip_error" [m] at the end of each leg}.
+        {"object", "moved" [m], "along_push" (cosine between its displacement and the push
+        direction), "max_penetration" [m], "tip_error" [m] at the end of each leg}.
     """
     twin = real2sim.load(out)
     obj = twin.object(name) if name else next(o for o in twin.objects if not o.static and o.parent is None)
@@ -117,8 +120,10 @@ def push(out: Path, name: str | None = None, seconds_per_leg: float = 1.5) -> di
                     deepest = max(deepest, -c.dist)
         tip = arm.tip()
         errors.append(float(np.linalg.norm(tip - leg)))
-    moved = float(np.linalg.norm(data.xpos[body] - start))
-    return {"object": obj.name, "moved": moved, "max_penetration": deepest, "tip_error": errors}
+    displacement = data.xpos[body] - start
+    moved = float(np.linalg.norm(displacement))
+    along = float(displacement @ direction / moved) if moved > 0 else 0.0
+    return {"object": obj.name, "moved": moved, "along_push": along, "max_penetration": deepest, "tip_error": errors}
 
 
 def main() -> None:

@@ -3,7 +3,7 @@
 `real2sim.load(out_dir)` opens a build for policy code (see `real2sim.twin`).
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 __all__ = ["Twin", "load"]
 
 

@@ -319,13 +319,15 @@ def read_scene_camera(root: Path) -> dict[int, dict]:
 
 
 def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = None,
-                 depth_8bit_mm: float | None = None) -> Capture:
+                 depth_8bit_mm: float | None = None, allow_empty: bool = False) -> Capture:
     """Read a capture directory (a BOP scene folder or a label-image capture).
 
     Args:
         max_depth: depths beyond this are no measurement [m].
         im_ids: read only these views (default: all), e.g. one image of a BOP test scene.
         depth_8bit_mm: accept 8-bit depth images, one unit being this many millimetres.
+        allow_empty: views that show no object with valid depth give a Capture without objects
+            instead of an error (training reads BOP scenes one view at a time).
 
     Raises:
         CaptureError: naming the file, the key and the value at fault.
@@ -354,7 +356,7 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
 
     _check_extrinsics(camera_path, views)
     objects = _object_infos(root / "capture.json", meta, seen_keys)
-    skipped = _check_objects(root, views, objects)
+    skipped = _check_objects(root, views, objects, allow_empty)
     return Capture(root=root, name=root.name, views=views, objects=objects, skipped=skipped)
 
 
@@ -540,12 +542,13 @@ def _joint(path: Path, where: str, joint: object) -> dict | str | None:
     return joint
 
 
-def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]) -> dict[str, tuple[str, str]]:
+def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo],
+                   allow_empty: bool = False) -> dict[str, tuple[str, str]]:
     """Drop (and return) objects no view shows with valid depth; the rest must be consistent.
 
     BOP datasets list fully occluded instances too, so one unseen object is reported, not fatal.
     """
-    if not objects:
+    if not objects and not allow_empty:
         raise CaptureError(f"{root}: no labelled objects in any mask")
     path = root / "capture.json"
     for key, info in objects.items():
@@ -568,7 +571,7 @@ def _check_objects(root: Path, views: list[View], objects: dict[str, ObjectInfo]
             skipped[key] = (info.safe_name, f"{files[0]}: empty mask for object {key}")
         elif not any((v.masks[key] & (v.depth > 0)).any() for v in views if key in v.masks):
             skipped[key] = (info.safe_name, f"{files[0]}: mask of object {key} has no valid depth")
-    if len(skipped) == len(objects):
+    if len(skipped) == len(objects) and objects and not allow_empty:
         raise CaptureError(next(iter(skipped.values()))[1] + " (no object is visible with valid depth)")
     for key in skipped:
         del objects[key]
@@ -620,7 +623,7 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
 
 
 def find_split(dataset: Path, split: str | None = None) -> Path:
-    """The folder of scene folders: DATASET/<split>, DATASET/test*, or DATASET itself if it is one scene."""
+    """The folder of scene folders: DATASET/<split> when given, else the first DATASET/test* folder."""
     dataset = Path(dataset)
     if not dataset.is_dir():
         raise CaptureError(f"{dataset}: dataset directory not found")
@@ -682,6 +685,16 @@ class GroundTruthModels:
                 raise CaptureError(f"{path}: GT model not found")
             self._meshes[obj_id] = trimesh.load(path, force="mesh", process=False).apply_scale(0.001)
         return self._meshes[obj_id]
+
+    def bbox_centre(self, obj_id: int) -> np.ndarray:
+        """(3,) centre of the model's bounding box from models_info.json (min_*, size_*) [m], model frame."""
+        entry = self._read_info().get(str(obj_id))
+        if not isinstance(entry, dict):
+            raise CaptureError(f"{self._info_path}: no entry for object {obj_id}")
+        where = str(obj_id)
+        lo = [_number(self._info_path, f"{where}.min_{a}", entry.get(f"min_{a}")) for a in "xyz"]
+        size = [_number(self._info_path, f"{where}.size_{a}", entry.get(f"size_{a}"), low=0.0) for a in "xyz"]
+        return (np.array(lo) + np.array(size) / 2) / 1000.0
 
     def diameter(self, obj_id: int) -> float:
         """The model's diameter from models_info.json [m]."""

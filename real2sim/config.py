@@ -51,8 +51,8 @@ class ReconConfig:
     """Geometric: add the mask's free outline at its nearest measured depth (wider completions; on the
     third-party set about even, on the procedural tabletop worse: off by default, see README)."""
     fuse_top: int = 3
-    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most of them are);
-    below 3 = off."""
+    """Geometric: the best this many hypotheses also vote as one more ("fused": inside where most of
+    them are); below 3 = off."""
     checkpoint: Path | None = None
     """--reconstructor recgen: checkpoint.safetensors (default: the shipped real2sim/recgen/weights/cpu-small)."""
     samples: int = 4
@@ -119,8 +119,8 @@ class BuildConfig:
     format: str = "mjcf"
     """Comma-separated outputs: mjcf, usd, urdf (e.g. mjcf,usd)."""
     mjcf_single_file: bool = False
-    """Write every object into scene.xml itself (no <include>s), for tools that cannot follow includes;
-    objects/<name>.xml are written either way."""
+    """Write every object into scene.xml itself (no <include>s), for tools that cannot follow
+    includes (objects/<name>.xml are written either way)."""
     out: Path | None = None
     """Output directory (default: out/<capture name>). Only a previous build is replaced (atomically);
     any other existing file or folder is an error unless --force."""

@@ -19,6 +19,7 @@ FORMAT_VERSION = 1
 GENERATOR = "real2sim"
 UNITS = "metres, kilograms, seconds; Sim(3): x_cam = s R x_canonical + t"
 WORLD_FRAME = "z up, support plane at z = 0, origin below the object centroid, x along the first view's image right"
+ATTACHMENTS = ("free", "welded", "static")
 CANONICAL_NOTE = "canonical mesh = visual_mesh vertices / scale (inside [-0.5, 0.5]^3)"
 
 
@@ -54,11 +55,54 @@ class _Fields:
             raise ManifestError(f"{self.path}: {self._name(key)} must be a finite {'x'.join(map(str, shape))} array")
         return array
 
-    def number(self, key: str, default=dataclasses.MISSING) -> float:
+    def _wrong(self, key: str, what: str, value: object) -> ManifestError:
+        return ManifestError(f"{self.path}: {self._name(key)} must be {what}, got {value!r:.60}")
+
+    def number(self, key: str, default=dataclasses.MISSING, low: float | None = None) -> float:
+        """A finite JSON number (not a bool), at least `low` when given."""
         value = self.get(key, default)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ManifestError(f"{self.path}: {self._name(key)} must be a number, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise self._wrong(key, "a finite number", value)
+        if low is not None and value < low:
+            raise self._wrong(key, f"at least {low:g}", value)
         return float(value)
+
+    def optional_number(self, key: str) -> float | None:
+        """A number, or None where strict JSON wrote NaN / infinity as null (or the key is absent)."""
+        return None if self.get(key, None) is None else self.number(key)
+
+    def integer(self, key: str, default=dataclasses.MISSING, low: int | None = None) -> int:
+        value = self.get(key, default)
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        if isinstance(value, bool) or not isinstance(value, int) or (low is not None and value < low):
+            raise self._wrong(key, "an integer" + (f" ≥ {low}" if low is not None else ""), value)
+        return value
+
+    def boolean(self, key: str, default=dataclasses.MISSING) -> bool:
+        value = self.get(key, default)
+        if not isinstance(value, bool):
+            raise self._wrong(key, "true or false", value)
+        return value
+
+    def text(self, key: str, default=dataclasses.MISSING, choices: tuple[str, ...] = ()) -> str:
+        value = self.get(key, default)
+        if not isinstance(value, str) or (choices and value not in choices):
+            raise self._wrong(key, "one of " + ", ".join(choices) if choices else "a string", value)
+        return value
+
+    def key(self, key: str = "key") -> str:
+        """An object key: a string ("3", "3_1"), or the integer obj_id a 0.1 manifest may hold."""
+        value = self.get(key)
+        if isinstance(value, bool) or not isinstance(value, (str, int)):
+            raise self._wrong(key, "an object key (a string)", value)
+        return str(value)
+
+    def strings(self, key: str, default=dataclasses.MISSING) -> list[str]:
+        value = self.get(key, default)
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise self._wrong(key, "a list of strings", value)
+        return list(value)
 
     def kind(self, key: str, types: type | tuple[type, ...], default=dataclasses.MISSING):
         value = self.get(key, default)
@@ -92,8 +136,8 @@ class CameraRecord:
     @classmethod
     def from_json(cls, path, where: str, data: object) -> CameraRecord:
         f = _Fields(path, where, data)
-        return cls(f.matrix("T_world_cam", (4, 4)), f.matrix("K", (3, 3)), int(f.number("width")),
-                   int(f.number("height")))
+        return cls(f.matrix("T_world_cam", (4, 4)), f.matrix("K", (3, 3)), f.integer("width", low=1),
+                   f.integer("height", low=1))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,18 +200,25 @@ class ObjectRecord:
     def from_json(cls, path, where: str, data: object) -> ObjectRecord:
         f = _Fields(path, where, data)
         T = f.matrix("T_world_body", (4, 4))
+        if not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-6) or not np.allclose(T[3], [0, 0, 0, 1]):
+            raise ManifestError(f"{path}: {where}.T_world_body must be a rigid transform")
+        name = f.text("name")
+        parent = f.get("parent", None)
+        parent = None if parent is None else f.key("parent")
+        static = f.boolean("static", False)
+        implied = "static" if static else ("welded" if parent is not None else "free")  # 0.1 wrote no attachment
         return cls(
-            id=int(f.number("id")), key=str(f.get("key")), name=f.kind("name", str),
-            display_name=str(f.get("display_name", f.get("name"))), parent=f.kind("parent", (str, type(None)), None),
-            attachment=f.kind("attachment", str, "free"), joint_hint=f.get("joint_hint", None),
-            static=bool(f.get("static", False)), visual_mesh=f.kind("visual_mesh", str),
-            texture=f.kind("texture", str, ""),
+            id=f.integer("id", low=0), key=f.key(), name=name, display_name=f.text("display_name", name),
+            parent=parent, attachment=f.text("attachment", implied, ATTACHMENTS), joint_hint=f.get("joint_hint", None),
+            static=static, visual_mesh=f.text("visual_mesh"), texture=f.text("texture", ""),
             T_world_body=T, T_world_body_estimated=f.matrix("T_world_body_estimated", (4, 4), T.tolist()),
-            scale=f.number("scale", 1.0), sim3_cam=f.kind("sim3_cam", dict, {}), mass=f.number("mass"),
-            inertia=f.matrix("inertia", (3, 3)), com=f.matrix("com", (3,)), density=f.number("density", 0.0),
-            friction=f.number("friction", 1.0), hulls=list(f.kind("hulls", list, [])),
-            collision=f.kind("collision", dict, {}), reconstructor=str(f.get("reconstructor", "")),
-            selected_hypothesis=f.get("selected_hypothesis", None), hypotheses=list(f.kind("hypotheses", list, [])),
+            scale=f.number("scale", 1.0, low=0.0), sim3_cam=f.kind("sim3_cam", dict, {}),
+            mass=f.number("mass", low=0.0), inertia=f.matrix("inertia", (3, 3)), com=f.matrix("com", (3,)),
+            density=f.number("density", 0.0, low=0.0), friction=f.number("friction", 1.0, low=0.0),
+            hulls=f.strings("hulls", []), collision=f.kind("collision", dict, {}),
+            reconstructor=f.text("reconstructor", ""),
+            selected_hypothesis=f.kind("selected_hypothesis", (str, type(None)), None),
+            hypotheses=list(f.kind("hypotheses", list, [])),
             texture_seen_fraction=f.number("texture_seen_fraction", 0.0),
         )
 
@@ -213,17 +264,17 @@ class Manifest:
     @classmethod
     def from_json(cls, data: object, path: Path | str = "manifest.json") -> Manifest:
         f = _Fields(path, "", data)
-        version = f.get("format_version", None)
-        if version is not None and version != FORMAT_VERSION:
+        version = f.get("format_version", FORMAT_VERSION)
+        if isinstance(version, bool) or version != FORMAT_VERSION or not isinstance(version, int):
             raise ManifestError(f"{path}: format_version {version!r}: this real2sim reads version {FORMAT_VERSION}")
         views = f.kind("views", dict)
         objects = f.kind("objects", list)
         return cls(
-            capture=str(f.get("capture", "")), formats=list(f.kind("formats", list, ["mjcf"])),
+            capture=f.text("capture", ""), formats=f.strings("formats", ["mjcf"]),
             T_world_capture=f.matrix("T_world_capture", (4, 4)), support=f.kind("support", dict, {}),
             views={str(k): CameraRecord.from_json(path, f"views.{k}", v) for k, v in views.items()},
             objects=[ObjectRecord.from_json(path, f"objects[{i}]", o) for i, o in enumerate(objects)],
-            files=f.kind("files", dict, {}), generator=str(f.get("generator", GENERATOR)),
+            files=f.kind("files", dict, {}), generator=f.text("generator", GENERATOR),
             format_version=FORMAT_VERSION,
         )
 
@@ -245,12 +296,12 @@ class ObjectReport:
     built: bool
     timings: dict[str, float] = dataclasses.field(default_factory=dict)
     error: str | None = None
-    stable: bool | None = None
     drift: float | None = None
     """Displacement after the simulated settle [m] (a welded part: its root's)."""
     rotation_deg: float | None = None
     initial_penetration: float | None = None
     """Deepest initial contact with any other body [m]."""
+    stable: bool | None = None
     static: bool = False
     welded_to: str | None = None
     collision: dict | None = None
@@ -266,8 +317,17 @@ class ObjectReport:
     @classmethod
     def from_json(cls, path, where: str, data: object) -> ObjectReport:
         f = _Fields(path, where, data)
-        known = {field.name for field in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in f.data.items() if k in known and k != "key"}, key=str(f.get("key", "")))
+        stable = f.get("stable", None)
+        welded_to, error = f.get("welded_to", None), f.get("error", None)
+        return cls(
+            key=f.key(), built=f.boolean("built"), timings=f.kind("timings", dict, {}),
+            error=None if error is None else f.text("error"), drift=f.optional_number("drift"),
+            rotation_deg=f.optional_number("rotation_deg"),
+            initial_penetration=f.optional_number("initial_penetration"),
+            stable=None if stable is None else f.boolean("stable"), static=f.boolean("static", False),
+            welded_to=None if welded_to is None else f.text("welded_to"),
+            collision=f.kind("collision", (dict, type(None)), None),
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -304,7 +364,7 @@ class Report:
         f = _Fields(path, "", data)
         objects = f.kind("objects", dict, {})
         return cls(
-            stable=bool(f.get("stable")), built=int(f.number("built")), failed=int(f.number("failed", 0)),
+            stable=f.boolean("stable"), built=f.integer("built", low=0), failed=f.integer("failed", 0, low=0),
             warnings=f.kind("warnings", dict, {}), initial_penetration=f.number("initial_penetration", 0.0),
             failures=f.kind("failures", dict, {}), usd_validation=list(f.kind("usd_validation", list, [])),
             objects={k: ObjectReport.from_json(path, f"objects.{k}", v) for k, v in objects.items()},

@@ -297,6 +297,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
 
     progress = progress or _NoProgress()
     clock = StageClock(progress.stage)
+    config.formats()  # a bad --format fails before any work
     out = output_path(config)
     with clock.stage("load_capture", "reading capture"):
         if capture is None:

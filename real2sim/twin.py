@@ -17,6 +17,7 @@ import numpy as np
 
 from real2sim.errors import Real2SimError
 from real2sim.manifest import Manifest, ManifestError, ObjectRecord, Report
+from real2sim.mujoco_setup import load_mujoco
 
 
 @dataclasses.dataclass(frozen=True)
@@ -82,9 +83,7 @@ class Twin:
 
     def spec(self):
         """A fresh mujoco.MjSpec of scene.xml (edit it freely; the files are not touched)."""
-        import mujoco
-
-        return mujoco.MjSpec.from_file(str(self.scene_xml))
+        return load_mujoco().MjSpec.from_file(str(self.scene_xml))
 
     def model(self):
         """The compiled mujoco.MjModel of the scene."""
@@ -102,8 +101,7 @@ class Twin:
             prefix: prepended to every name of the robot (non-empty: MuJoCo cannot save a model
                 whose attached names are not prefixed).
         """
-        import mujoco
-
+        mujoco = load_mujoco()
         if not prefix:
             raise Real2SimError("attach_robot: prefix must not be empty (the robot's names would clash)")
         if isinstance(robot, mujoco.MjSpec):
@@ -131,12 +129,13 @@ class Twin:
             friction: each object's sliding friction scales by a factor from [1 − friction, 1 + friction].
             pose_noise: (xy [m], yaw [rad]): each free object moves by a uniform offset in ±xy and
                 turns about z by ±yaw (parts move with their object; static objects stay).
-            spec: randomise this spec (e.g. one with a robot attached) instead of a fresh one.
+            spec: randomise a copy of this spec (e.g. one with a robot attached) instead of a fresh
+                one; the spec passed in is not changed.
         """
         for name, value in (("mass", mass), ("friction", friction)):
             if not 0.0 <= value < 1.0:
                 raise Real2SimError(f"randomize: {name} must be in [0, 1), got {value}")
-        spec = self.spec() if spec is None else spec
+        spec = self.spec() if spec is None else spec.copy()
         for obj in self.objects:
             body = spec.body(obj.name)
             if body is None:

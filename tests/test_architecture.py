@@ -107,16 +107,21 @@ def test_no_import_cycle():
     assert cycles(import_graph()) == []
 
 
-def test_imports_point_down_the_layers():
+def wrong_way_imports(graph: dict[str, set[str]]) -> list[str]:
+    """Imports of a higher layer, or of another sub-package of the same layer."""
     wrong = []
-    for module, targets in sorted(import_graph().items()):
+    for module, targets in sorted(graph.items()):
         level, owner = unit(module)
         for target in sorted(targets):
             t_level, t_owner = unit(target)
             if t_level < level or t_owner == owner or (owner, t_owner) in ALSO_ALLOWED:
                 continue
             wrong.append(f"{module} ({LAYERS[level][0]}) imports {target} ({LAYERS[t_level][0]})")
-    assert wrong == []
+    return wrong
+
+
+def test_imports_point_down_the_layers():
+    assert wrong_way_imports(import_graph()) == []
 
 
 def test_package_inits_import_nothing():
@@ -134,6 +139,12 @@ def test_the_checker_finds_a_cycle_and_an_upward_import():
     assert cycles(graph) == [["a", "b", "c"]]
     assert unit("real2sim.assets.texture") == (3, "real2sim.assets")
     assert unit("real2sim.recon.registry")[0] > unit("real2sim.records")[0]
+    assert wrong_way_imports({"real2sim.assets.texture": {"real2sim.recon.base"},  # the old stage → stage
+                              "real2sim.geometry.sim3": {"real2sim.capture"},  # base → I/O
+                              "real2sim.recgen.backend": {"real2sim.recon.base"},  # allowed
+                              "real2sim.pipeline": {"real2sim.assets.texture"}}) == [
+        "real2sim.assets.texture (stages) imports real2sim.recon.base (stages)",
+        "real2sim.geometry.sim3 (base) imports real2sim.capture (data and I/O)"]
 
 
 def test_registry_lists_every_backend_the_config_accepts():

@@ -213,7 +213,7 @@ def test_real_capture_acceptance(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads((out / "report.json").read_text())
     assert report["built"] == 4 and report["stable"] and not report["usd_validation"]
-    from benchmarks.bench_build import centre_errors
+    from real2sim.eval.harness import centre_errors
 
     errors = centre_errors(FIXTURE, out)
     assert sum(e < 0.15 for e in errors.values()) >= 3, errors

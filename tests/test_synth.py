@@ -269,6 +269,8 @@ def test_depth_models_are_noisy_but_close(model):
     ("main: {size: [0.3, 0.1]}", "main.size: lo 0.3 > hi 0.1"),
     ("main: {size: 0.3}", "main.size: input should be a valid tuple"),
     ("[1, 2]", "a spec must be a mapping"),
+    ("image: {width: '640'}", "image.width: input should be a valid integer"),  # a string is not a number
+    ("support_size: ['0.9', '1.4']", "support_size: input should be a valid number"),
 ])
 def test_spec_values_out_of_range_are_named(tmp_path, text, message):
     (tmp_path / "spec.yaml").write_text(text)

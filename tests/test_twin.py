@@ -200,3 +200,5 @@ def test_example_panda_pushes_an_object_without_penetration(example_build):
     result = example.push(out)
     assert result["moved"] > 0.02, result
     assert result["max_penetration"] < 0.005, result
+    assert result["tip_error"][0] < 0.03, result  # the fingertips reached the approach point above the object
+    assert result["along_push"] > 0.8, result  # and it moved away from the robot, as pushed

@@ -125,6 +125,28 @@ def hypothesis_meshes(manifest: Manifest, build_dir: Path,
     return out
 
 
+def centre_errors(scene: Path, out: Path) -> dict[str, float]:
+    """Per GT instance of a build's first view: |built bbox centre − GT bbox centre| / GT diameter,
+    in that camera's frame (an instance the build lacks: inf, under its key)."""
+    manifest = Manifest.load(out)
+    models = GroundTruthModels(scene.parent.parent)  # DATASET/<split>/<scene>
+    im_id = next(iter(manifest.views))
+    T_cam_world = np.linalg.inv(manifest.views[im_id].T_world_cam)
+    by_key = {o.key: o for o in manifest.objects}
+    errors = {}
+    for inst in load_ground_truth(scene).get(int(im_id), []):
+        gt_centre = inst["T_cam_obj"][:3, :3] @ models.bbox_centre(inst["obj_id"]) + inst["T_cam_obj"][:3, 3]
+        obj = by_key.get(inst["key"])
+        if obj is None:
+            errors[inst["key"]] = float("inf")
+            continue
+        mesh = trimesh.load(out / obj.visual_mesh, process=False, force="mesh")
+        T = T_cam_world @ obj.T_world_body
+        centre = T[:3, :3] @ mesh.bounds.mean(axis=0) + T[:3, 3]
+        errors[obj.name] = float(np.linalg.norm(centre - gt_centre) / models.diameter(inst["obj_id"]))
+    return errors
+
+
 def gt_instances(vs: ViewSet, models: GroundTruthModels) -> list[dict]:
     """GT instances of the reference view, with key, occlusion and pose."""
     gt = load_ground_truth(vs.scene)

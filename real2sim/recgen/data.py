@@ -13,7 +13,14 @@ import numpy as np
 import torch
 import trimesh
 
-from real2sim.capture import GroundTruthModels, find_split, list_scenes, load_capture, load_ground_truth
+from real2sim.capture import (
+    GroundTruthModels,
+    find_split,
+    list_scenes,
+    load_capture,
+    load_ground_truth,
+    read_scene_camera,
+)
 from real2sim.geometry.pointmap import backproject, erode_mask, normalise_pointmap
 
 
@@ -129,7 +136,7 @@ def build_dataset(root: Path, cfg, max_occlusion: float = 0.7, min_pixels: int =
                   progress=None) -> dict[str, torch.Tensor]:
     """Training tensors from every scene of a BOP dataset: per (scene, object) up to 2 views.
 
-    The views are read by `load_capture`, the reader `real2sim build` uses, so that the network
+    The views are read (one at a time) by `load_capture`, the reader `real2sim build` uses, so that the network
     trains on the inputs it sees at inference (depth in metres, saturated and too-far depth masked).
 
     Returns dict of tensors: occupancy (N, 1, R, R, R) soft, colour (N, 3, R, R, R) uint8,
@@ -162,11 +169,14 @@ def _scene_views(scene, models: GroundTruthModels, cfg, rng: np.random.Generator
     """
     from real2sim.recgen.pose import encode_pose
 
-    capture = load_capture(scene)
     gt = load_ground_truth(scene)
     per_object: dict[int, list] = {}
-    for view in capture.views:
-        for row in gt.get(view.im_id, []):
+    for im_id in sorted(read_scene_camera(scene)):
+        if not gt.get(im_id):
+            continue
+        # one view at a time: a BOP scene may hold a thousand images
+        view = load_capture(scene, im_ids=[im_id], allow_empty=True).views[0]
+        for row in gt[im_id]:
             if row["visib_fract"] is not None and 1 - row["visib_fract"] >= max_occlusion:
                 continue
             mask = view.masks.get(row["key"])

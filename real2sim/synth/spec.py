@@ -10,15 +10,18 @@ from pathlib import Path
 from typing import Annotated
 
 import yaml
-from pydantic import BeforeValidator, ConfigDict, Field
+from pydantic import BeforeValidator, ConfigDict, Field, Strict
 
 from real2sim.errors import SpecError
 from real2sim.synth.articulated import ASSEMBLIES
 from real2sim.synth.library import FAMILIES
 from real2sim.synth.noise import MODELS
 
-Positive = Annotated[float, Field(gt=0)]
-Fraction = Annotated[float, Field(ge=0, le=1)]
+# Strict(): a YAML string is not a number ("640" stays an error, as before); ints are floats
+Number = Annotated[float, Strict()]
+Whole = Annotated[int, Strict()]
+Positive = Annotated[float, Strict(), Field(gt=0)]
+Fraction = Annotated[float, Strict(), Field(ge=0, le=1)]
 Names = Annotated[tuple[str, ...], BeforeValidator(lambda v: [v] if isinstance(v, str) else v)]
 """A list of names (a single name is a list of one)."""
 STRICT = ConfigDict(extra="forbid")
@@ -27,8 +30,8 @@ STRICT = ConfigDict(extra="forbid")
 @dataclasses.dataclass(frozen=True)
 class ImageSpec:
     __pydantic_config__ = STRICT
-    width: Annotated[int, Field(ge=16)] = 640
-    height: Annotated[int, Field(ge=16)] = 480
+    width: Annotated[Whole, Field(ge=16)] = 640
+    height: Annotated[Whole, Field(ge=16)] = 480
     fx: Positive = 600.0
     fy: Positive = 600.0
 
@@ -36,9 +39,10 @@ class ImageSpec:
 @dataclasses.dataclass(frozen=True)
 class ViewSpec:
     __pydantic_config__ = STRICT
-    count: tuple[Annotated[int, Field(ge=1)], Annotated[int, Field(ge=1)]] = (1, 2)
-    azimuth_deg: tuple[float, float] = (0.0, 360.0)
-    elevation_deg: tuple[Annotated[float, Field(ge=-90, le=90)], Annotated[float, Field(ge=-90, le=90)]] = (25.0, 65.0)
+    count: tuple[Annotated[Whole, Field(ge=1)], Annotated[Whole, Field(ge=1)]] = (1, 2)
+    azimuth_deg: tuple[Number, Number] = (0.0, 360.0)
+    elevation_deg: tuple[Annotated[Number, Field(ge=-90, le=90)], Annotated[Number, Field(ge=-90, le=90)]] = (
+        25.0, 65.0)
     distance: tuple[Positive, Positive] = (0.45, 0.8)
     """Camera distance to the main object [m]."""
     min_main_visible: Fraction = 0.3
@@ -59,10 +63,10 @@ class MainSpec:
 @dataclasses.dataclass(frozen=True)
 class DistractorSpec:
     __pydantic_config__ = STRICT
-    count: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]] = (3, 6)
+    count: tuple[Annotated[Whole, Field(ge=0)], Annotated[Whole, Field(ge=0)]] = (3, 6)
     families: Names = tuple(FAMILIES)
     size: tuple[Positive, Positive] = (0.05, 0.14)
-    gap: tuple[Annotated[float, Field(ge=0)], Annotated[float, Field(ge=0)]] = (0.01, 0.2)
+    gap: tuple[Annotated[Number, Field(ge=0)], Annotated[Number, Field(ge=0)]] = (0.01, 0.2)
     """Gap between the main object's footprint circle and a distractor's [m]."""
 
 
