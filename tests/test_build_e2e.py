@@ -220,7 +220,8 @@ def test_real_capture_acceptance(tmp_path):
 
 
 def test_parts_are_welded_to_their_parent(tmp_path):
-    """An articulated synthetic capture: parts nest in the parent body (MJCF) / get a fixed joint (USD)."""
+    """An articulated synthetic capture: parts nest in the parent body (MJCF) / get a fixed joint (USD,
+    URDF: a child link of the parent's file)."""
     import dataclasses
 
     import mujoco
@@ -236,7 +237,7 @@ def test_parts_are_welded_to_their_parent(tmp_path):
                                distractors=DistractorSpec(count=(1, 1)))
     generate(spec, tmp_path / "ds", scenes=1, seed=3)
     out = tmp_path / "out"
-    assert main(["build", str(tmp_path / "ds" / "test" / "000001"), "--out", str(out), "--format", "mjcf,usd",
+    assert main(["build", str(tmp_path / "ds" / "test" / "000001"), "--out", str(out), "--format", "mjcf,usd,urdf",
                  "--reconstructor", "naive", "--no-cache", "--no-preview-image"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     by_key = {o["key"]: o for o in manifest["objects"]}
@@ -267,3 +268,15 @@ def test_parts_are_welded_to_their_parent(tmp_path):
     usda = (out / "scene.usda").read_text()
     assert usda.count("PhysicsFixedJoint") == len(parts)
     assert validate_usd(out / "scene.usda") == []
+    import yourdfpy
+
+    for part in parts:
+        root = by_key[part["parent"]]
+        while root["parent"]:
+            root = by_key[root["parent"]]
+        assert not (out / "urdf" / f"{part['name']}.urdf").exists()  # inside its root's file
+        urdf = yourdfpy.URDF.load(str(out / "urdf" / f"{root['name']}.urdf"))
+        joint = urdf.joint_map[f"{part['name']}_weld"]
+        assert joint.type == "fixed" and joint.child == part["name"]
+        T_parent = np.array(next(o for o in manifest["objects"] if o["name"] == joint.parent)["T_world_body"])
+        np.testing.assert_allclose(T_parent @ joint.origin, np.array(part["T_world_body"]), atol=1e-6)
