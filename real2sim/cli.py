@@ -6,8 +6,9 @@ Exit codes: 0 ok, 1 build failed or (--strict) unstable, 2 bad input.
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from real2sim.config import BuildConfig, EvalConfig, PreviewConfig, SynthConfig, TrainConfig
 from real2sim.errors import BuildError, CaptureError, Real2SimError
@@ -139,6 +140,8 @@ def _build_main(config: BuildConfig) -> int:
         return 2
     code = _summary(console, report, config.strict)
     if config.preview:
+        if report.out is None:  # build() always sets it
+            raise RuntimeError("build() returned a report without its output directory")
         return preview_main(PreviewConfig(Path(report.out), config.preview_host, config.preview_port)) or code
     return code
 
@@ -249,12 +252,21 @@ def _with_positional(cls: type, field: str) -> type:
     return dataclasses.make_dataclass(cls.__name__, [(field, tyro.conf.Positional[Path])], bases=(cls,), frozen=True)
 
 
+class _Command(NamedTuple):
+    """A subcommand: its frozen config class, the function that runs it, its one-line help."""
+
+    config: type
+    run: Callable[..., int]
+    """Takes an instance of `config` (the pairing differs per command, so the type cannot say which)."""
+    description: str
+
+
 COMMANDS = {
-    "build": (BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
-    "eval": (EvalConfig, eval_main, "Score reconstructions on a BOP dataset with the paper's metrics."),
-    "train": (TrainConfig, train_main, "Train the RecGen reconstructor on real2sim synth data."),
-    "preview": (PreviewConfig, preview_main, "Look at a built scene in the browser (viser) and simulate it."),
-    "synth": (SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
+    "build": _Command(BuildConfig, build_main, "Build a MuJoCo / USD digital twin from an RGB-D capture."),
+    "eval": _Command(EvalConfig, eval_main, "Score reconstructions on a BOP dataset with the paper's metrics."),
+    "train": _Command(TrainConfig, train_main, "Train the RecGen reconstructor on real2sim synth data."),
+    "preview": _Command(PreviewConfig, preview_main, "Look at a built scene in the browser (viser) and simulate it."),
+    "synth": _Command(SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
 }
 
 POSITIONAL = {"build": "capture", "eval": "dataset", "preview": "build", "synth": "spec"}
@@ -268,13 +280,13 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
         usage = f"usage: real2sim {{{','.join(COMMANDS)}}} ...\n\n" + "\n".join(
-            f"  {k:8s}{v[2]}" for k, v in COMMANDS.items())
+            f"  {k:8s}{v.description}" for k, v in COMMANDS.items())
         print(usage, file=sys.stderr if argv and argv[0] not in ("-h", "--help") else sys.stdout)
         return 0 if argv and argv[0] in ("-h", "--help") else 2
     cls, run, description = COMMANDS[argv[0]]
     if argv[0] in POSITIONAL:
-        parsed = tyro.cli(_with_positional(cls, POSITIONAL[argv[0]]), args=argv[1:], prog=f"real2sim {argv[0]}",
-                          description=description)
+        parsed: object = tyro.cli(_with_positional(cls, POSITIONAL[argv[0]]), args=argv[1:], prog=f"real2sim {argv[0]}",
+                                  description=description)
         config = cls(**{f.name: getattr(parsed, f.name) for f in dataclasses.fields(cls)})  # picklable again
     else:
         config = tyro.cli(cls, args=argv[1:], prog=f"real2sim {argv[0]}", description=description)

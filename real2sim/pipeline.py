@@ -360,6 +360,7 @@ def _scene(capture: Capture, support, built: list[SceneObject], config: BuildCon
         cameras.append(CameraView(view.im_id, view.K, w, h, support.T_world_capture @ T_capture_cam))
     return Scene(name=sanitize_name(capture.name), objects=built, support_min=support.extent_min,
                  support_max=support.extent_max, support_thickness=config.support.thickness,
+                 support_plane=config.assets.collision_profile == "mjx",
                  support_friction=config.assets.friction, cameras=cameras, T_world_capture=support.T_world_capture,
                  display_name=capture.name)
 

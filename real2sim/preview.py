@@ -13,6 +13,7 @@ from __future__ import annotations
 import colorsys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
@@ -21,6 +22,9 @@ from real2sim.errors import Real2SimError
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.manifest import Manifest, ObjectRecord, Report
 from real2sim.simulation import SceneSimulation
+
+if TYPE_CHECKING:
+    import viser
 
 
 class BuildDir:
@@ -38,6 +42,13 @@ class BuildDir:
             raise Real2SimError(f"{self.scene_xml}: not found (the preview simulates the MJCF; "
                                 "build with --format mjcf)")
         self.objects = self.manifest.objects
+
+
+def _load_mesh(path: Path) -> trimesh.Trimesh:
+    mesh = trimesh.load(path, force="mesh", process=False)
+    if not isinstance(mesh, trimesh.Trimesh):  # force="mesh" makes one; trimesh.load is annotated as any Geometry
+        raise Real2SimError(f"{path}: not a triangle mesh")
+    return mesh
 
 
 def _hull_colour(i: int) -> tuple[int, int, int]:
@@ -119,11 +130,11 @@ class ScenePreview:
         self.server = start_server(host, port)
         self.server.scene.set_up_direction("+z")
         self.server.scene.configure_default_lights(True, cast_shadow=True)
-        self.frames: dict[str, object] = {}
+        self.frames: dict[str, viser.FrameHandle] = {}
         self._visuals: dict[str, trimesh.Trimesh] = {}
         self.layers: dict[str, list] = {"hulls": [], "estimated": [], "camera": [], "points": []}
-        self.visual_handles: dict[str, object] = {}
-        self.hypothesis_handles: dict[tuple[str, str], object] = {}
+        self.visual_handles: dict[str, viser.GlbHandle] = {}
+        self.hypothesis_handles: dict[tuple[str, str], viser.MeshHandle] = {}
         self._push_handle = None
         self.selected: str | None = None
         self.support = None
@@ -145,8 +156,11 @@ class ScenePreview:
         gid = self._mujoco.mj_name2id(self.model, self._mujoco.mjtObj.mjOBJ_GEOM, "support")
         if gid < 0:
             return
-        self.support = self.server.scene.add_box("/support", dimensions=tuple(self.model.geom_size[gid] * 2),
-                                                 color=(150, 140, 128), position=tuple(self.model.geom_pos[gid]))
+        size, position = self.model.geom_size[gid] * 2, self.model.geom_pos[gid].copy()
+        if self.model.geom_type[gid] == self._mujoco.mjtGeom.mjGEOM_PLANE:  # the mjx profile's support
+            size[2], position[2] = 0.01, -0.005
+        self.support = self.server.scene.add_box("/support", dimensions=tuple(size), color=(150, 140, 128),
+                                                 position=tuple(position))
 
     def _add_objects(self) -> None:
         scene = self.server.scene
@@ -158,17 +172,17 @@ class ScenePreview:
             self.frames[name] = frame
             visual_path = self.build.root / obj.visual_mesh
             if visual_path.is_file():
-                visual = trimesh.load(visual_path, force="mesh", process=False)
+                visual = _load_mesh(visual_path)
                 self._visuals[name] = visual
                 self.visual_handles[name] = scene.add_mesh_trimesh(f"/objects/{name}/visual", visual)
             for i, hull_rel in enumerate(obj.hulls):
-                hull = trimesh.load(self.build.root / hull_rel, force="mesh", process=False)
+                hull = _load_mesh(self.build.root / hull_rel)
                 self.layers["hulls"].append(scene.add_mesh_simple(
                     f"/objects/{name}/hulls/{i}", hull.vertices, hull.faces, color=_hull_colour(i), visible=False))
             for h in obj.hypotheses:
                 path = self.build.root / h.get("mesh", "")
                 if h.get("mesh") and path.is_file():
-                    m = trimesh.load(path, force="mesh", process=False)
+                    m = _load_mesh(path)
                     self.hypothesis_handles[(name, h["name"])] = scene.add_mesh_simple(
                         f"/objects/{name}/hypotheses/{h['name']}", m.vertices, m.faces, color=(255, 160, 60),
                         visible=False)

@@ -95,6 +95,9 @@ class Scene:
     T_world_capture: np.ndarray
     display_name: str = ""
     """The capture's own name (the MJCF model name); `name` is its sanitised form."""
+    support_plane: bool = False
+    """MJCF: the support is a plane at z = 0 instead of a box (MJX: its box–mesh contacts are
+    unreliable, a plane's are not); USD and URDF keep the box."""
 
     def support_box(self) -> tuple[np.ndarray, np.ndarray]:
         """Centre (3,) and half-size (3,) of the static support box (top face at z = 0) [m]."""

@@ -202,3 +202,28 @@ def test_example_panda_pushes_an_object_without_penetration(example_build):
     assert result["max_penetration"] < 0.005, result
     assert result["tip_error"][0] < 0.03, result  # the fingertips reached the approach point above the object
     assert result["along_push"] > 0.8, result  # and it moved away from the robot, as pushed
+
+
+def test_mjx_steps_a_twin_built_with_the_mjx_profile(tiny_capture, tmp_path):
+    """MJX: a twin built with --assets.collision-profile mjx goes through put_model and a jitted step,
+    and its objects stay on the support (the default profile's native cylinders would stop put_model)."""
+    jax = pytest.importorskip("jax")
+    from conftest import run_cli
+    from mujoco import mjx
+
+    out = tmp_path / "twin"
+    proc = run_cli("build", tiny_capture, "--out", out, "--assets.collision-profile", "mjx", "--no-preview-image",
+                   cache=tmp_path / "cache")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    twin = real2sim.load(out)
+    model = twin.model()
+    mx = mjx.put_model(model)
+    dx = mjx.put_data(model, mujoco.MjData(model))
+    step = jax.jit(mjx.step)
+    for _ in range(100):  # 0.2 s
+        dx = step(mx, dx)
+    qpos = np.asarray(dx.qpos)
+    assert np.isfinite(qpos).all()
+    for obj in twin.objects:
+        adr = model.jnt_qposadr[model.body(obj.name).jntadr[0]]
+        assert np.linalg.norm(qpos[adr:adr + 3] - obj.T_world_body[:3, 3]) < 0.005, obj.name

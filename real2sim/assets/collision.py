@@ -22,7 +22,7 @@ from real2sim.assets.cache import Cache, digest
 from real2sim.assets.primitives import Primitive, fit_primitives
 from real2sim.assets.watertight import decimate
 
-COLLISION_CACHE_VERSION = "collision-v3"
+COLLISION_CACHE_VERSION = "collision-v4"  # v4: mjx cylinders are 20-sided prisms
 PRIMITIVE_KINDS = ("box", "cylinder", "sphere")
 FIT_FACES = 800  # primitives are sized against a copy simplified to this many faces
 MIN_HULL_VOLUME = 1e-9  # m^3 (a 1 mm cube): MuJoCo refuses meshes this thin ("mesh volume is too small")
@@ -48,6 +48,8 @@ class CollisionProfile:
         primitive_slack: a primitive is accepted this much below the fidelity target.
         hull_inset: a capped hull may lie this far inside the dense one (at most 1% of the
             object's size) [m]: an object rests at most this much lower.
+        max_face_vertices: a cylinder written as a mesh is a prism with this many sides, so that
+            no face has more vertices (None: its capped hull, whose caps are single large faces).
     """
 
     name: str
@@ -56,6 +58,7 @@ class CollisionProfile:
     native_primitives: tuple[str, ...]
     primitive_slack: float = 0.0
     hull_inset: float = 0.001
+    max_face_vertices: int | None = None
 
 
 PROFILES = {
@@ -64,8 +67,10 @@ PROFILES = {
     "physx": CollisionProfile("physx", 32, 255, ("box", "cylinder", "sphere")),
     # MJX: contact cost and compile time grow with pieces and vertices; boxes and spheres are cheap, a
     # cylinder against the support box is not implemented (a mesh then). 32 vertices made a lying
-    # marker of the DexYCB fixture roll away; 64 rest it (jit compile 22 s either way).
-    "mjx": CollisionProfile("mjx", 8, 64, ("box", "sphere"), primitive_slack=0.05),
+    # marker of the DexYCB fixture roll away; 64 rest it (jit compile 22 s either way). MJX's convex
+    # collision misbehaves on faces of more than 20 vertices (it warns): a capped cylinder's 32-gon
+    # caps launched a resting can at 6 m/s, so a cylinder is a 20-sided prism.
+    "mjx": CollisionProfile("mjx", 8, 64, ("box", "sphere"), primitive_slack=0.05, max_face_vertices=20),
 }
 
 
@@ -296,6 +301,21 @@ class _Candidate:
                 "seconds": round(self.seconds, 3)}
 
 
+def _primitive_form(primitive: Primitive, profile: CollisionProfile, fidelity: Fidelity, inset: float):
+    """(hull meshes, the native primitive or None, fidelity) of a fitted primitive under a profile."""
+    fine = primitive.mesh(fine=True)
+    if primitive.kind in profile.native_primitives:  # simulated exactly: its fidelity is the fine mesh's
+        form = primitive.mesh()  # the hull file (USD, preview) within the vertex cap
+        if len(form.vertices) > profile.max_vertices:
+            form = capped_hull(fine.vertices, profile.max_vertices)
+        return [form], primitive, fidelity(fine)
+    if primitive.kind == "cylinder" and profile.max_face_vertices:
+        hulls = [primitive.mesh(sections=profile.max_face_vertices)]
+    else:
+        hulls = [capped_hull(fine.vertices, profile.max_vertices, inset)]
+    return hulls, None, fidelity(hulls)
+
+
 def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, timeout: float, accept):
     """Candidates cheapest first, stopping at the first that `accept`s. Yields _Candidate, and a
     str message when a CoACD pass failed (the search stops there)."""
@@ -305,15 +325,7 @@ def _candidates(mesh: trimesh.Trimesh, profile: CollisionProfile, timeout: float
     proxy = decimate(mesh, FIT_FACES) if len(mesh.faces) > FIT_FACES else None  # fitting is ~100 booleans
     fit = Fidelity(proxy) if proxy is not None else fidelity
     primitive, _ = fit_primitives(mesh, fit if fit.target is not None else fidelity)[0]
-    fine = primitive.mesh(fine=True)
-    if primitive.kind in profile.native_primitives:  # simulated exactly: its fidelity is the fine mesh's
-        form = primitive.mesh()  # the hull file (USD, preview) within the vertex cap
-        if len(form.vertices) > profile.max_vertices:
-            form = capped_hull(fine.vertices, profile.max_vertices)
-        hulls, native, score = [form], primitive, fidelity(fine)
-    else:
-        hulls, native = [capped_hull(fine.vertices, profile.max_vertices, inset)], None
-        score = fidelity(hulls)
+    hulls, native, score = _primitive_form(primitive, profile, fidelity, inset)
     candidate = _Candidate(primitive.kind, hulls, [mesh.convex_hull], score, time.perf_counter() - t, native)
     yield candidate
     if accept(candidate):

@@ -27,15 +27,16 @@ class Primitive:
     size: tuple[float, ...]
     T_body_geom: np.ndarray
 
-    def mesh(self, fine: bool = False) -> trimesh.Trimesh:
+    def mesh(self, fine: bool = False, sections: int | None = None) -> trimesh.Trimesh:
         """The primitive as a closed convex mesh in the body frame, vertices on its surface, its
         lowest and highest points included (resting it on z = 0 rests the primitive). Coarse
-        (≤ 50 vertices: the hull file, for USD and the preview) or fine (to measure fidelity)."""
+        (≤ 50 vertices: the hull file, for USD and the preview) or fine (to measure fidelity);
+        `sections` sets a cylinder's number of sides."""
         if self.kind == "box":
             mesh = trimesh.creation.box(extents=2 * np.asarray(self.size))
         elif self.kind == "cylinder":
-            sections = 96 if fine else CYLINDER_SECTIONS
-            mesh = trimesh.creation.cylinder(radius=self.size[0], height=2 * self.size[1], sections=sections)
+            sides = sections or (96 if fine else CYLINDER_SECTIONS)
+            mesh = trimesh.creation.cylinder(radius=self.size[0], height=2 * self.size[1], sections=sides)
         elif self.kind == "sphere":
             mesh = trimesh.creation.uv_sphere(radius=self.size[0], count=[32, 32] if fine else [6, 6])
         else:

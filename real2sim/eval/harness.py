@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 import trimesh
@@ -35,9 +36,13 @@ from real2sim.capture import (
     load_ground_truth,
     read_scene_camera,
 )
+from real2sim.errors import CaptureError
 from real2sim.eval import metrics
 from real2sim.geometry.pointmap import masked_points
 from real2sim.manifest import Manifest, Report
+
+if TYPE_CHECKING:
+    from real2sim.config import ReconstructorName
 
 MAX_OCCLUSION = 0.7
 
@@ -72,7 +77,7 @@ class Built:
     failures: dict[str, str]
 
 
-def ensure_build(vs: ViewSet, out: Path, reconstructor: str, allow_build: bool, cache_dir: Path | None,
+def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow_build: bool, cache_dir: Path | None,
                  recon=None) -> Built | str:
     """The build (built now if missing and allowed), or an error string."""
     from real2sim.config import BuildConfig, ReconConfig
@@ -220,6 +225,17 @@ def evaluate(config, progress=None) -> dict:
     return results
 
 
+class Predictions(NamedTuple):
+    """What one build predicts, in its first view's camera frame."""
+
+    meshes: dict[str, trimesh.Trimesh]
+    """Object key → predicted mesh [m]."""
+    failures: dict[str, str]
+    """Object key → why it was not built."""
+    error: str | None
+    """Why the whole build failed (None when it did not)."""
+
+
 class _Evaluation:
     """One `real2sim eval` run: which view sets, their builds (made once), their predictions."""
 
@@ -235,7 +251,7 @@ class _Evaluation:
         # the 2-view pose-selection variants choose between the single-view builds of each pair
         self.needed_single = {ViewSet(vs.scene, (i,)) for vs, v in self.plan if v == 2 for i in vs.im_ids}
         self.builds: dict[tuple[str, ViewSet], Built | str] = {}
-        self._loaded: dict[tuple[str, ViewSet, bool], tuple] = {}
+        self._loaded: dict[tuple[str, ViewSet, bool], Predictions] = {}
         self.done = self.total = 0
 
     def report_progress(self, what: str) -> None:
@@ -262,18 +278,16 @@ class _Evaluation:
                 self.done += 1
                 self.report_progress(f"{method} {vs.scene.name}/{vs.tag}")
 
-    def predictions(self, method: str, vs: ViewSet,
-                    written: bool = False) -> tuple[dict[str, trimesh.Trimesh], dict[str, str], str | None]:
-        """(key → predicted mesh, key → why not built, the build's error) of a build (loaded once;
-        single-view ones serve the pose selection too)."""
+    def predictions(self, method: str, vs: ViewSet, written: bool = False) -> Predictions:
+        """The predictions of a build (loaded once; single-view ones serve the pose selection too)."""
         if (method, vs, written) in self._loaded:
             return self._loaded[(method, vs, written)]
         built = self.builds[(method, vs)]
         if isinstance(built, str):
-            result = ({}, {}, built)
+            result = Predictions({}, {}, built)
         else:
-            result = (predicted_meshes(built.manifest, self.build_dir(method, vs), vs.im_ids[0], written),
-                      built.failures, None)
+            result = Predictions(predicted_meshes(built.manifest, self.build_dir(method, vs), vs.im_ids[0], written),
+                                 built.failures, None)
         if vs in self.needed_single and not written:
             self._loaded[(method, vs, written)] = result
         return result
@@ -325,7 +339,8 @@ def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], h
         one diagnosis row per (instance, hypothesis), and per instance its best hypothesis's score
         (the build's own estimate when it kept none, None when it failed).
     """
-    out, best = [], []
+    out: list[dict] = []
+    best: list[tuple[dict, metrics.Score | None]] = []
     for row, gt_mesh, estimate in zip(rows, gt_meshes, estimate_samples):
         kept = hyps.get(row["key"], {})
         scores = {}
@@ -350,20 +365,25 @@ def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trime
     """The paper's 2-view pose selection, between the two single-view reconstructions."""
     a, b = vs.im_ids
     capture = load_capture(vs.scene, im_ids=[a, b])  # extrinsics and the observed points
-    T_world_cam = {v.im_id: v.T_world_cam for v in capture.views}
+    T_world_cam: dict[int, np.ndarray] = {}
+    for v in capture.views:
+        if v.T_world_cam is None:  # load_capture refuses several views without extrinsics
+            raise CaptureError(f"{vs.scene}: view {v.im_id} has no extrinsics (cam_R_w2c, cam_t_w2c)")
+        T_world_cam[v.im_id] = v.T_world_cam
     T_a_from = {i: np.linalg.inv(T_world_cam[a]) @ T_world_cam[i] for i in (a, b)}
     per_view = {}
     for i in (a, b):
         preds, failures, error = predictions(method, ViewSet(vs.scene, (i,)))
-        per_view[i] = ({k: m.copy().apply_transform(T_a_from[i]) for k, m in preds.items()}, failures, error)
+        per_view[i] = Predictions({k: m.copy().apply_transform(T_a_from[i]) for k, m in preds.items()}, failures,
+                                  error)
     out = []
     for row, gt_mesh in zip(rows, gt_meshes):
         d_gt = row["diameter"]
-        candidates = {i: per_view[i][0].get(row["key"]) for i in (a, b)}
+        candidates = {i: per_view[i].meshes.get(row["key"]) for i in (a, b)}
         available = {i: m for i, m in candidates.items() if m is not None}
         label = f"{method} · 2 views · "
         if not available:
-            err = per_view[a][2] or per_view[a][1].get(row["key"], "not built")
+            err = per_view[a].error or per_view[a].failures.get(row["key"], "not built")
             out += [_sample(vs, row, label + v, None, err)
                     for v in ("first", "single-view align", "cross-view align", "oracle select")]
             continue
@@ -374,7 +394,7 @@ def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trime
         first = a if a in available else None
         out.append(_sample(vs, row, label + "first", scores.get(first) if first is not None else None,
                            None if first is not None else "first view not built"))
-        out.append(_sample(vs, row, label + "single-view align", scores[min(single, key=single.get)]))
-        out.append(_sample(vs, row, label + "cross-view align", scores[min(cross, key=cross.get)]))
+        out.append(_sample(vs, row, label + "single-view align", scores[min(single, key=lambda i: single[i])]))
+        out.append(_sample(vs, row, label + "cross-view align", scores[min(cross, key=lambda i: cross[i])]))
         out.append(_sample(vs, row, label + "oracle select", min(scores.values(), key=lambda s: s.add_sb)))
     return out

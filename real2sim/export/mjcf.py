@@ -128,8 +128,10 @@ def scene_xml(scene: Scene, single_file: bool = False) -> str:
     template = string.Template(template_path("mjcf", "scene.xml").read_text())
     return template.substitute(
         model=xml_escape(scene.display_name or scene.name, {'"': "&quot;"}),
-        support_pos=_f(centre),
-        support_size=_f(half),
+        support_type="plane" if scene.support_plane else "box",
+        # a plane (MJX): its top face at z = 0, infinite for contacts, drawn with the box's extent
+        support_pos=_f([centre[0], centre[1], 0.0] if scene.support_plane else centre),
+        support_size=_f([half[0], half[1], 0.05] if scene.support_plane else half),
         support_friction=f"{scene.support_friction:.4g}",
         floor_z=_f([centre[2] - half[2]]),
         cameras=camera_xml(scene),

@@ -107,7 +107,7 @@ def _refine(candidates: list[_Candidate], scorer) -> tuple[list[Hypothesis], lis
     as hypotheses and candidates named *_refined (seeds in the order of their best score)."""
     from real2sim.recon.register import refine
 
-    best_per_seed = {}
+    best_per_seed: dict[int, _Candidate] = {}
     for c in sorted(candidates, key=lambda c: c.score):
         best_per_seed.setdefault(c.seed, c)
     hypotheses, refined = [], []

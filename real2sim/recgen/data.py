@@ -96,8 +96,10 @@ def occupancy_grid(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
     centre, extent = canonical_frame(mesh)
     v = (np.asarray(mesh.vertices) - centre) / extent
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))
-    grid = o3d.core.Tensor(voxel_centres(resolution).reshape(-1, 3))
+    # open3d's stubs make Tensor's dtype and device required (they default to the array's, CPU)
+    vertices = o3d.core.Tensor(v.astype(np.float32))  # type: ignore[call-overload]
+    scene.add_triangles(vertices, o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))  # type: ignore[call-overload]
+    grid = o3d.core.Tensor(voxel_centres(resolution).reshape(-1, 3))  # type: ignore[call-overload]
     signed = scene.compute_signed_distance(grid).numpy()
     occ = np.clip(1.0 - signed * resolution, 0.0, 1.0)
     return occ.reshape(resolution, resolution, resolution).astype(np.float32)
@@ -115,8 +117,11 @@ def colour_grid(mesh: trimesh.Trimesh, resolution: int) -> np.ndarray:
     if colours is None or len(colours) != len(v):
         colours = np.full((len(v), 4), 160, np.uint8)
     scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-    hit = scene.compute_closest_points(o3d.core.Tensor(voxel_centres(resolution).reshape(-1, 3)))
+    # open3d's stubs make Tensor's dtype and device required (they default to the array's, CPU)
+    vertices = o3d.core.Tensor(v.astype(np.float32))  # type: ignore[call-overload]
+    scene.add_triangles(vertices, o3d.core.Tensor(faces.astype(np.uint32)))  # type: ignore[call-overload]
+    grid = o3d.core.Tensor(voxel_centres(resolution).reshape(-1, 3))  # type: ignore[call-overload]
+    hit = scene.compute_closest_points(grid)
     tri = faces[hit["primitive_ids"].numpy().astype(np.int64)]
     uv = hit["primitive_uvs"].numpy()
     bary = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)

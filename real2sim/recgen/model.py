@@ -112,7 +112,7 @@ class ConditionEncoder(nn.Module):
                 nn.Conv2d(64, d, 3, stride=2, padding=1),
             )
 
-        self.dinov2 = None
+        self.dinov2: nn.Module | None = None
         if cfg.dinov2:
             backbone = load_dinov2(cfg.dinov2)
             # a plain attribute: the frozen backbone is not part of the checkpoint's state dict
@@ -131,21 +131,21 @@ class ConditionEncoder(nn.Module):
         """→ (B, V·P, D) tokens; tokens of absent views (view_valid False) become the null token."""
         B, V = rgb.shape[:2]
         feats = self.mask(mask.flatten(0, 1)) + self.pointmap(pointmap.flatten(0, 1))
-        feats = feats + (self._dinov2_features(rgb.flatten(0, 1), feats.shape[-1]) if self.dinov2 is not None
-                         else self.image(rgb.flatten(0, 1)))
+        feats = feats + (self._dinov2_features(self.dinov2, rgb.flatten(0, 1), feats.shape[-1])
+                         if self.dinov2 is not None else self.image(rgb.flatten(0, 1)))
         tokens = feats.flatten(2).transpose(1, 2).reshape(B, V, -1, feats.shape[1]) + self.position[:, None]
         tokens = tokens + self.view[:V][None]
         tokens = torch.where(view_valid[:, :, None, None], tokens, self.null[:, None])
         return tokens.flatten(1, 2)
 
-    def _dinov2_features(self, rgb: torch.Tensor, side: int) -> torch.Tensor:
+    def _dinov2_features(self, dinov2: nn.Module, rgb: torch.Tensor, side: int) -> torch.Tensor:
         """(N, 3, S, S) in [0, 1] → (N, D, S/8, S/8): DINOv2 patch tokens of the crop resized to
         (S/8)·14 px, so that its 14 px patches fall on the same (S/8)² grid as the mask features."""
         mean = torch.tensor([0.485, 0.456, 0.406], device=rgb.device).view(1, 3, 1, 1)
         std = torch.tensor([0.229, 0.224, 0.225], device=rgb.device).view(1, 3, 1, 1)
         x = nn.functional.interpolate(rgb, size=(side * 14, side * 14), mode="bilinear", align_corners=False)
         with torch.no_grad():
-            hidden = self.dinov2(pixel_values=(x - mean) / std).last_hidden_state[:, -side * side:]
+            hidden = dinov2(pixel_values=(x - mean) / std).last_hidden_state[:, -side * side:]
         return self.image(hidden).transpose(1, 2).reshape(rgb.shape[0], -1, side, side)
 
 
@@ -191,9 +191,10 @@ class Block(nn.Module):
         self.cross = nn.MultiheadAttention(d, heads, batch_first=True)
         self.norm3 = nn.LayerNorm(d, elementwise_affine=False)
         self.mlp = nn.Sequential(nn.Linear(d, 4 * d), nn.GELU(approximate="tanh"), nn.Linear(4 * d, d))
-        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(d, 6 * d))
-        nn.init.zeros_(self.modulation[1].weight)  # AdaLN-Zero: every block starts as the identity
-        nn.init.zeros_(self.modulation[1].bias)
+        modulation = nn.Linear(d, 6 * d)
+        self.modulation = nn.Sequential(nn.SiLU(), modulation)
+        nn.init.zeros_(modulation.weight)  # AdaLN-Zero: every block starts as the identity
+        nn.init.zeros_(modulation.bias)
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor, temb: torch.Tensor) -> torch.Tensor:
         shift1, scale1, gate1, shift2, scale2, gate2 = self.modulation(temb)[:, None].chunk(6, dim=-1)
@@ -339,6 +340,9 @@ def euler_cfg_sample(velocity, x: tuple[torch.Tensor, ...], cond: tuple[torch.Te
 class RecGen(nn.Module):
     """RecGen: stage 1 (VAE + flow transformer over shape latent and poses) and stage 2 (pose-
     conditioned per-voxel appearance), with their rectified-flow losses and Euler samplers."""
+
+    latent_scale: torch.Tensor  # buffers, registered in __init__
+    appearance_steps: torch.Tensor
 
     def __init__(self, cfg: RecGenConfig):
         super().__init__()

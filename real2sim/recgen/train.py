@@ -124,14 +124,14 @@ def _train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps:
     t0 = time.perf_counter()
     tensors, normaliser = _load_tensors(out, data, cfg, seed, log)
     n_samples = int(tensors["occupancy"].shape[0])
-    device = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model = RecGen(cfg)
     optimisers = _optimisers(model, lr)
     step, losses = _resume(out, model, optimisers, log)
-    model.to(device)
-    _optimiser_state_to(optimisers, device)
+    model.to(dev)
+    _optimiser_state_to(optimisers, dev)
     generator = torch.Generator().manual_seed(seed + step)  # batch order, on the CPU
-    noise = torch.Generator(device=device).manual_seed(seed + step)  # the losses' draws
+    noise = torch.Generator(device=dev).manual_seed(seed + step)  # the losses' draws
     batches = _batches(tensors, min(batch, n_samples), generator)
     phases = [("vae", vae_steps), ("flow", vae_steps + flow_steps),
               ("appearance", vae_steps + flow_steps + appearance_steps)]
@@ -141,11 +141,11 @@ def _train(config_name: str, data, out: Path, vae_steps: int = 1500, flow_steps:
     model.train()
     while step < total:
         phase = next(name for name, end in phases if step < end)
-        b = {k: v.to(device) for k, v in next(batches).items()}
+        b = {k: v.to(dev) for k, v in next(batches).items()}
         if phase == "flow" and "latent" not in tensors:  # the VAE is frozen from here: encode the data once
-            _cache_latents(model, tensors, device, rescale=step == vae_steps)
+            _cache_latents(model, tensors, dev, rescale=step == vae_steps)
             batches = _batches(tensors, min(batch, n_samples), generator)
-            b = {k: v.to(device) for k, v in next(batches).items()}
+            b = {k: v.to(dev) for k, v in next(batches).items()}
         loss = _optimise(model, optimisers[phase], phase, b, noise)
         step += 1
         if step % 25 == 0 or step == total:

@@ -83,7 +83,8 @@ def render_scene(spec: SynthSpec, scene_id: int, seed: int, source: ModelSource 
     lighting = Lighting.random(rng)
     background = (np.array(colorsys.hsv_to_rgb(rng.uniform(), rng.uniform(0, 0.4), rng.uniform(0.1, 0.6))) * 255)
     K = intrinsics(spec)
-    views, cache = [], {}
+    views: list[dict] = []
+    cache: dict = {}
     for im_id in range(int(rng.integers(spec.views.count[0], spec.views.count[1] + 1))):
         best = None
         for _ in range(max_view_tries):
@@ -95,6 +96,8 @@ def render_scene(spec: SynthSpec, scene_id: int, seed: int, source: ModelSource 
                 best = (fraction, view)
             if fraction >= spec.views.min_main_visible:
                 break
+        if best is None:
+            raise ValueError(f"max_view_tries must be at least 1, got {max_view_tries}")
         view = best[1]
         view["im_id"] = im_id
         views.append(view)
@@ -104,7 +107,7 @@ def render_scene(spec: SynthSpec, scene_id: int, seed: int, source: ModelSource 
 def _capture_json(instances: list[Instance]) -> dict[int, dict]:
     out = {}
     for inst in instances:
-        entry = {"name": inst.name, "family": inst.model.family, "role": inst.role}
+        entry: dict[str, object] = {"name": inst.name, "family": inst.model.family, "role": inst.role}
         if inst.parent is not None:
             entry["parent"] = str(inst.parent)
             entry["joint"] = inst.joint

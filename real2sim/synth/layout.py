@@ -200,7 +200,7 @@ def _instances(items: list[_Item], first_obj_id: int) -> list[Instance]:
     names: dict[str, int] = {}
     obj_id = first_obj_id
     for item in items:
-        ids = []
+        ids: list[int] = []
         for part in item.parts:
             base = item.name if part.parent is None else f"{item.name}_{part.name}"
             names[base] = names.get(base, 0) + 1

@@ -330,7 +330,7 @@ def _mesh_appearance(mesh: trimesh.Trimesh, fallback: Appearance) -> Appearance:
                 return tex[y, x]
 
             return fn
-    if visual.kind == "vertex":
+    if isinstance(visual, trimesh.visual.ColorVisuals) and visual.kind == "vertex":
         vc = np.asarray(visual.vertex_colors)[:, :3] / 255.0
 
         def fn(p, n, f, b):
@@ -340,7 +340,7 @@ def _mesh_appearance(mesh: trimesh.Trimesh, fallback: Appearance) -> Appearance:
     return fallback
 
 
-def load_user_meshes(folder: Path) -> list[tuple[str, trimesh.Trimesh]]:
+def load_user_meshes(folder: Path | str) -> list[tuple[str, trimesh.Trimesh]]:
     """Every mesh file in folder (OBJ/PLY/GLB...), as single meshes with their visuals kept.
 
     Raises:

@@ -114,7 +114,7 @@ def stereo_match(left: np.ndarray, right: np.ndarray, focal: float, baseline: fl
     h, w = left.shape
     num_disp = int(np.ceil(min(256, max(64, w // 5)) / 16) * 16)
     block = 5
-    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num_disp, blockSize=block,
+    sgbm = cv2.StereoSGBM.create(minDisparity=0, numDisparities=num_disp, blockSize=block,
                                  P1=8 * block * block, P2=32 * block * block, disp12MaxDiff=1,
                                  uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
                                  mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)

@@ -111,15 +111,18 @@ class _Scene:
         self.o3d = o3d
         self.scene = o3d.t.geometry.RaycastingScene()
         for m in meshes_world:
-            self.scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
-                                     o3d.core.Tensor(np.asarray(m.faces, np.uint32)))
+            # open3d's stubs make Tensor's dtype and device required (they default to the array's, CPU)
+            vertices = o3d.core.Tensor(np.asarray(m.vertices, np.float32))  # type: ignore[call-overload]
+            faces = o3d.core.Tensor(np.asarray(m.faces, np.uint32))  # type: ignore[call-overload]
+            self.scene.add_triangles(vertices, faces)
 
     def cast(self, rays: np.ndarray) -> dict[str, np.ndarray]:
-        ans = self.scene.cast_rays(self.o3d.core.Tensor(rays))
+        ans = self.scene.cast_rays(self.o3d.core.Tensor(rays))  # type: ignore[call-overload]  # as in __init__
         return {k: v.numpy() for k, v in ans.items()}
 
     def occluded(self, rays: np.ndarray) -> np.ndarray:
-        return self.scene.test_occlusions(self.o3d.core.Tensor(rays), tnear=0.0, tfar=100.0).numpy()
+        rays_t = self.o3d.core.Tensor(rays)  # type: ignore[call-overload]  # as in __init__
+        return self.scene.test_occlusions(rays_t, tnear=0.0, tfar=100.0).numpy()
 
 
 def _albedo_and_normals(hits: dict, rays: np.ndarray, surfaces: list, transforms: list[np.ndarray]):

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import yaml
 from pydantic import BeforeValidator, ConfigDict, Field, Strict
@@ -16,6 +16,9 @@ from real2sim.errors import SpecError
 from real2sim.synth.articulated import ASSEMBLIES
 from real2sim.synth.library import FAMILIES
 from real2sim.synth.noise import MODELS
+
+if TYPE_CHECKING:
+    from pydantic_core import ErrorDetails
 
 # Strict(): a YAML string is not a number ("640" stays an error, as before); ints are floats
 Number = Annotated[float, Strict()]
@@ -88,7 +91,7 @@ class SynthSpec:
     user_mesh_probability: Fraction = 0.5
 
 
-def _field_error(path: Path, error: dict) -> SpecError:
+def _field_error(path: Path, error: ErrorDetails) -> SpecError:
     """One line naming the field of pydantic's first complaint."""
     loc = [str(part) for part in error["loc"]]
     while loc and loc[-1].isdigit():  # a pair's element: name the pair

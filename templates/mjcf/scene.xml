@@ -20,7 +20,7 @@
   <worldbody>
     <light pos="0 0 2.5" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" pos="0 0 $floor_z" material="floor"/>
-    <geom name="support" type="box" pos="$support_pos" size="$support_size" material="support" friction="$support_friction 0.005 0.0001"/>
+    <geom name="support" type="$support_type" pos="$support_pos" size="$support_size" material="support" friction="$support_friction 0.005 0.0001"/>
 $cameras  </worldbody>
 
 $includes</mujoco>
