@@ -583,12 +583,29 @@ def instance_key(obj_id: int, occurrence: int) -> str:
     return str(obj_id) if occurrence == 0 else f"{obj_id}_{occurrence}"
 
 
-def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
+@dataclasses.dataclass(frozen=True)
+class GroundTruthInstance:
+    """One GT instance of an image (scene_gt.json + scene_gt_info.json; evaluation and training only).
+
+    Attributes:
+        obj_id: the model's id; key: the object key `load_capture` gives its mask ("3", "3_1").
+        T_cam_obj: (4, 4) model → camera [m].
+        visib_fract: visible fraction of its amodal mask; px_count_all: its amodal pixels (None
+            when scene_gt_info.json lacks them).
+    """
+
+    obj_id: int
+    key: str
+    T_cam_obj: np.ndarray
+    visib_fract: float | None = None
+    px_count_all: int | None = None
+
+
+def load_ground_truth(scene_dir: Path) -> dict[int, list[GroundTruthInstance]]:
     """BOP ground truth of a scene folder (for evaluation and training, never for building).
 
     Returns:
-        im_id → per gt_idx {obj_id, key (the object key `load_capture` gives its mask), T_cam_obj
-        (4, 4) metres, visib_fract, px_count_all (None when scene_gt_info.json lacks them)}.
+        im_id → its instances in gt_idx order.
 
     Raises:
         CaptureError: scene_gt.json missing or malformed.
@@ -598,9 +615,9 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
     info = _read_json(scene_dir / "scene_gt_info.json") if (scene_dir / "scene_gt_info.json").is_file() else {}
     if not isinstance(gt, dict):
         raise CaptureError(f"{scene_dir / 'scene_gt.json'}: expected {{im_id: [instances]}}")
-    out: dict[int, list[dict]] = {}
+    out: dict[int, list[GroundTruthInstance]] = {}
     for im_id, instances in gt.items():
-        rows, counts = [], {}  # type: list[dict], dict[int, int]
+        rows, counts = [], {}  # type: list[GroundTruthInstance], dict[int, int]
         for gt_idx, inst in enumerate(instances):
             try:
                 T = np.eye(4)
@@ -613,8 +630,8 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[dict]]:
             extra = info.get(im_id, []) if isinstance(info, dict) else []
             extra = extra[gt_idx] if gt_idx < len(extra) else {}
             counts[obj_id] = counts.get(obj_id, 0) + 1
-            rows.append({"obj_id": obj_id, "key": instance_key(obj_id, counts[obj_id] - 1), "T_cam_obj": T,
-                         "visib_fract": extra.get("visib_fract"), "px_count_all": extra.get("px_count_all")})
+            rows.append(GroundTruthInstance(obj_id, instance_key(obj_id, counts[obj_id] - 1), T,
+                                            extra.get("visib_fract"), extra.get("px_count_all")))
         out[int(im_id)] = rows
     return out
 

@@ -104,8 +104,8 @@ def test_ground_truth_is_consistent(clean_dataset):
                     amodal = np.array(Image.open(scene / "mask" / f"{im_id:06d}_{gt_idx:06d}.png")) > 0
                     visib = np.array(Image.open(scene / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png")) > 0
                     assert not (visib & ~amodal).any(), "visible mask outside the amodal mask"
-                    mesh = _model(root, inst["obj_id"])
-                    T = inst["T_cam_obj"]
+                    mesh = _model(root, inst.obj_id)
+                    T = inst.T_cam_obj
                     v_cam = mesh.vertices @ T[:3, :3].T + T[:3, 3]
                     if amodal.sum() < 300 or v_cam[:, 2].min() < 0.05:
                         continue
@@ -151,8 +151,8 @@ def test_read_back_through_capture_reader(clean_dataset):
     by_id = {i.obj_id: i for i in instances}
     for view in views:
         for row in gt[view["im_id"]]:
-            expected = np.linalg.inv(view["T_world_cam"]) @ by_id[row["obj_id"]].T_world_obj
-            np.testing.assert_allclose(row["T_cam_obj"], expected, atol=1e-6)
+            expected = np.linalg.inv(view["T_world_cam"]) @ by_id[row.obj_id].T_world_obj
+            np.testing.assert_allclose(row.T_cam_obj, expected, atol=1e-6)
 
 
 def test_articulated_parts_have_parents_joints_and_masks(clean_dataset):
@@ -166,7 +166,7 @@ def test_articulated_parts_have_parents_joints_and_masks(clean_dataset):
         lo, hi = part["joint"]["range"]
         assert lo <= abs(part["joint"]["value"]) <= hi
     gt = load_ground_truth(scene)
-    ids = {row["obj_id"] for rows in gt.values() for row in rows}
+    ids = {row.obj_id for rows in gt.values() for row in rows}
     assert {int(k) for k in parts} <= ids
 
 

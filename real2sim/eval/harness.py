@@ -140,15 +140,15 @@ def centre_errors(scene: Path, out: Path) -> dict[str, float]:
     by_key = {o.key: o for o in manifest.objects}
     errors = {}
     for inst in load_ground_truth(scene).get(int(im_id), []):
-        gt_centre = inst["T_cam_obj"][:3, :3] @ models.bbox_centre(inst["obj_id"]) + inst["T_cam_obj"][:3, 3]
-        obj = by_key.get(inst["key"])
+        gt_centre = inst.T_cam_obj[:3, :3] @ models.bbox_centre(inst.obj_id) + inst.T_cam_obj[:3, 3]
+        obj = by_key.get(inst.key)
         if obj is None:
-            errors[inst["key"]] = float("inf")
+            errors[inst.key] = float("inf")
             continue
         mesh = trimesh.load(out / obj.visual_mesh, process=False, force="mesh")
         T = T_cam_world @ obj.T_world_body
         centre = T[:3, :3] @ mesh.bounds.mean(axis=0) + T[:3, 3]
-        errors[obj.name] = float(np.linalg.norm(centre - gt_centre) / models.diameter(inst["obj_id"]))
+        errors[obj.name] = float(np.linalg.norm(centre - gt_centre) / models.diameter(inst.obj_id))
     return errors
 
 
@@ -161,11 +161,11 @@ def gt_instances(vs: ViewSet, models: GroundTruthModels) -> list[dict]:
     ref = vs.im_ids[0]
     rows = []
     for inst in gt.get(ref, []):
-        obj_id = inst["obj_id"]
-        px_all = inst["px_count_all"] if inst["px_count_all"] is not None else 1
-        visib = inst["visib_fract"] if inst["visib_fract"] is not None else 1.0
+        obj_id = inst.obj_id
+        px_all = inst.px_count_all if inst.px_count_all is not None else 1
+        visib = inst.visib_fract if inst.visib_fract is not None else 1.0
         label = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
-        rows.append({"key": inst["key"], "obj_id": obj_id, "T_cam_obj": inst["T_cam_obj"], "occlusion": 1.0 - visib,
+        rows.append({"key": inst.key, "obj_id": obj_id, "T_cam_obj": inst.T_cam_obj, "occlusion": 1.0 - visib,
                      "in_image": px_all > 0, "object": label.replace("user:", ""),
                      "diameter": models.diameter(obj_id)})
     return rows

@@ -182,19 +182,19 @@ def _scene_views(scene, models: GroundTruthModels, cfg, rng: np.random.Generator
         # one view at a time: a BOP scene may hold a thousand images
         view = load_capture(scene, im_ids=[im_id], allow_empty=True).views[0]
         for row in gt[im_id]:
-            if row["visib_fract"] is not None and 1 - row["visib_fract"] >= max_occlusion:
+            if row.visib_fract is not None and 1 - row.visib_fract >= max_occlusion:
                 continue
-            mask = view.masks.get(row["key"])
+            mask = view.masks.get(row.key)
             if mask is None or mask.sum() < min_pixels:
                 continue
             inputs = view_inputs(view.rgb, view.depth, view.K, mask, cfg.crop, padding=float(rng.uniform(1.2, 2.0)))
             if inputs is None:
                 continue
-            obj_id = row["obj_id"]
+            obj_id = row.obj_id
             mesh = models.mesh(obj_id)
             if obj_id not in grids:
                 grids[obj_id] = (occupancy_grid(mesh, cfg.resolution), colour_grid(mesh, cfg.resolution))
-            R, t, s = normalised_pose(row["T_cam_obj"], mesh, inputs["centre"], float(inputs["scale"]))
+            R, t, s = normalised_pose(row.T_cam_obj, mesh, inputs["centre"], float(inputs["scale"]))
             pose = encode_pose(torch.tensor(R, dtype=torch.float32), torch.tensor(t, dtype=torch.float32),
                                torch.tensor(s, dtype=torch.float32))
             per_object.setdefault(obj_id, []).append((inputs, pose))
