@@ -33,7 +33,7 @@ def is_build(path: Path) -> bool:
     """A folder real2sim wrote: a manifest.json of ours (current, or a 0.1 one without the generator key)."""
     try:
         manifest = json.loads((Path(path) / "manifest.json").read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # unreadable, not JSON, nested too deeply: not ours
         return False
     if not isinstance(manifest, dict):
         return False

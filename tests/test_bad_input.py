@@ -233,6 +233,7 @@ def user_folder(tmp_path: Path) -> Path:
     ("under a file", False, "not a directory"),
     ("unwritable", False, "cannot write there"),
     ("build with user files", False, "is a real2sim build with files it did not write (notes.txt)"),
+    ("deeply nested manifest", False, "exists and is not a real2sim build"),  # was a RecursionError traceback
 ])
 def test_out_that_would_lose_user_files_is_refused(where, force, fragment, capture, tmp_path, capsys, monkeypatch):
     folder = user_folder(tmp_path)
@@ -241,11 +242,15 @@ def test_out_that_would_lose_user_files_is_refused(where, force, fragment, captu
     built.mkdir()
     (built / "manifest.json").write_text(json.dumps({"generator": "real2sim", "format_version": 1, "objects": []}))
     (built / "notes.txt").write_text("mine")
+    nested = tmp_path / "nested"
+    nested.mkdir()
+    (nested / "manifest.json").write_text("[" * 100_000)
     monkeypatch.chdir(folder)
     out = {"user folder": folder, "user file": tmp_path / "results.csv", "the capture": capture,
            "above the capture": tmp_path,
            "inside the capture": capture / "twin", "cwd": Path("."), "under a file": tmp_path / "results.csv" / "out",
-           "unwritable": Path("/proc/real2sim-test/out"), "build with user files": built}[where]
+           "unwritable": Path("/proc/real2sim-test/out"), "build with user files": built,
+           "deeply nested manifest": nested}[where]
     before = tree_digest(tmp_path)
     args = ["build", str(capture), "--out", str(out), "--cache-dir", str(tmp_path / "cache")]
     assert main(args + (["--force"] if force else [])) == 2
