@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from real2sim.errors import CaptureError
+from real2sim.jsonfile import read_json
 
 SATURATED_DEPTH = 65535
 PNG_LEVEL = 1  # zlib level of written PNGs: fast; level 6 is ~4x slower for ~15% smaller files
@@ -172,12 +173,7 @@ def by_image_id(path: Path, mapping: object) -> dict[int, object]:
 def _read_json(path: Path) -> object:
     if not path.is_file():
         raise CaptureError(f"{path}: file not found")
-    try:
-        return json.loads(path.read_text())
-    except RecursionError:
-        raise CaptureError(f"{path}: not readable JSON (nested too deeply)") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CaptureError(f"{path}: not readable JSON ({exc})") from None
+    return read_json(path, CaptureError)
 
 
 COLOUR_MODES = ("RGB", "RGBA", "RGBX", "L", "LA", "P", "PA", "CMYK", "YCbCr", "1")
@@ -299,8 +295,10 @@ def _binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     return mask > 0
 
 
-def _read_capture_json(root: Path) -> dict:
-    path = root / "capture.json"
+def read_capture_json(root: Path) -> dict:
+    """A capture's capture.json ({} when it has none), its top level checked; the objects' fields are
+    checked by `load_capture`."""
+    path = Path(root) / "capture.json"
     if not os.path.lexists(path):  # a dangling link is reported by _read_json, not taken as absent
         return {}
     data = _read_json(path)
@@ -341,7 +339,7 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
     if not bop and not (root / "labels").is_dir():
         raise CaptureError(f"{root}: no masks (expected mask_visib/ with scene_gt.json, or labels/)")
     scene_gt = by_image_id(root / "scene_gt.json", _read_json(root / "scene_gt.json")) if bop else {}
-    meta = _read_capture_json(root).get("objects", {})
+    meta = read_capture_json(root).get("objects", {})
 
     views: list[View] = []
     seen_keys: dict[str, int] = {}

@@ -8,12 +8,12 @@ one meaning. Units: metres, kilograms, seconds; poses are (4, 4) rigid transform
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
 
 from real2sim.errors import Real2SimError
+from real2sim.jsonfile import read_json
 
 FORMAT_VERSION = 1
 GENERATOR = "real2sim"
@@ -114,10 +114,7 @@ class _Fields:
 def _read(path: Path) -> object:
     if not path.is_file():
         raise ManifestError(f"{path.parent}: not a real2sim build (no {path.name}; run `real2sim build` first)")
-    try:
-        return json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ManifestError(f"{path}: not readable JSON ({exc})") from None
+    return read_json(path, ManifestError)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,6 +16,7 @@ PACKAGE = REPO / "real2sim"
 # reconstructor registry sits above every backend it names.
 LAYERS = [
     ("errors", ["real2sim.errors"]),
+    ("files", ["real2sim.jsonfile"]),
     ("base", ["real2sim.geometry", "real2sim.processes", "real2sim.mujoco_setup",
               "real2sim.records", "real2sim.manifest"]),
     ("data and I/O", ["real2sim.capture", "real2sim.config", "real2sim.outdir", "real2sim.scene"]),
@@ -137,7 +138,7 @@ def test_package_inits_import_nothing():
 def test_the_checker_finds_a_cycle_and_an_upward_import():
     graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
     assert cycles(graph) == [["a", "b", "c"]]
-    assert unit("real2sim.assets.texture") == (3, "real2sim.assets")
+    assert unit("real2sim.assets.texture") == (4, "real2sim.assets")
     assert unit("real2sim.recon.registry")[0] > unit("real2sim.records")[0]
     assert wrong_way_imports({"real2sim.assets.texture": {"real2sim.recon.base"},  # the old stage → stage
                               "real2sim.geometry.sim3": {"real2sim.capture"},  # base → I/O

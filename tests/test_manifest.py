@@ -70,3 +70,12 @@ def test_report_lines_read_nulls_and_refuse_wrong_types():
         ObjectReport.from_json("report.json", "objects.mug", {"key": "3"})
     with pytest.raises(ManifestError, match="stable must be true or false"):
         Report.from_json({"stable": "no", "built": 1, "objects": {}})
+
+
+def test_an_unreadable_manifest_is_one_error_naming_it(tmp_path):
+    (tmp_path / "manifest.json").write_text("[" * 100_000)  # a RecursionError in json, before
+    with pytest.raises(ManifestError, match="manifest.json: not readable JSON \\(nested too deeply\\)"):
+        Manifest.load(tmp_path)
+    (tmp_path / "manifest.json").write_text("{not json")
+    with pytest.raises(ManifestError, match="manifest.json: not readable JSON"):
+        Manifest.load(tmp_path)

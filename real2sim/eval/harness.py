@@ -21,7 +21,6 @@ and the "· best hypothesis" rows show what an oracle choice among them would ha
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -34,6 +33,7 @@ from real2sim.capture import (
     list_scenes,
     load_capture,
     load_ground_truth,
+    read_capture_json,
     read_scene_camera,
 )
 from real2sim.errors import CaptureError
@@ -155,9 +155,7 @@ def centre_errors(scene: Path, out: Path) -> dict[str, float]:
 def gt_instances(vs: ViewSet, models: GroundTruthModels) -> list[dict]:
     """GT instances of the reference view, with key, occlusion and pose."""
     gt = load_ground_truth(vs.scene)
-    meta = {}
-    if (vs.scene / "capture.json").is_file():
-        meta = json.loads((vs.scene / "capture.json").read_text()).get("objects", {})
+    meta = read_capture_json(vs.scene).get("objects", {})
     ref = vs.im_ids[0]
     rows = []
     for inst in gt.get(ref, []):
