@@ -135,6 +135,7 @@ class Twin:
         for name, value in (("mass", mass), ("friction", friction)):
             if not 0.0 <= value < 1.0:
                 raise Real2SimError(f"randomize: {name} must be in [0, 1), got {value}")
+        mujoco = load_mujoco()
         spec = self.spec() if spec is None else spec.copy()
         for obj in self.objects:
             body = spec.body(obj.name)
@@ -154,16 +155,10 @@ class Twin:
             body.pos = np.asarray(body.pos) + np.append(rng.uniform(-xy, xy, 2), 0.0)
             half = rng.uniform(-yaw, yaw) / 2
             turn = np.array([np.cos(half), 0.0, 0.0, np.sin(half)])
-            body.quat = _quat_multiply(turn, np.asarray(body.quat))
+            quat = np.zeros(4)
+            mujoco.mju_mulQuat(quat, turn, np.asarray(body.quat, float))
+            body.quat = quat
         return spec
-
-
-def _quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product of two (w, x, y, z) quaternions."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
 
 
 def load(out_dir: Path | str) -> Twin:

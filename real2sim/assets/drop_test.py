@@ -8,6 +8,7 @@ import trimesh
 
 from real2sim.assets.physics import mass_properties
 from real2sim.assets.primitives import Primitive
+from real2sim.geometry.attribute import numbers_text
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.records import MassProperties
 
@@ -16,18 +17,14 @@ MAX_ROTATION_DEG = 2.0
 DENSITY = 500.0  # kg/m^3: the build's default; both settle with the same body, so it hardly matters
 
 
-def _f(values) -> str:
-    return " ".join(f"{float(v):.9g}" for v in np.ravel(values))
-
-
 def _geoms(hulls: list[trimesh.Trimesh], primitive: Primitive | None, prefix: str) -> tuple[list[str], list[str]]:
     """(asset lines, geom lines) of one collision set in MJCF."""
     if primitive is not None:
         T = primitive.T_body_geom
-        geom = (f'<geom class="collision" type="{primitive.kind}" size="{_f(primitive.size)}" '
-                f'pos="{_f(T[:3, 3])}" quat="{_f(matrix_to_quat_wxyz(T[:3, :3]))}"/>')
+        geom = (f'<geom class="collision" type="{primitive.kind}" size="{numbers_text(primitive.size)}" '
+                f'pos="{numbers_text(T[:3, 3])}" quat="{numbers_text(matrix_to_quat_wxyz(T[:3, :3]))}"/>')
         return [], [geom]
-    assets = [f'<mesh name="{prefix}{i}" vertex="{_f(h.vertices)}"/>' for i, h in enumerate(hulls)]
+    assets = [f'<mesh name="{prefix}{i}" vertex="{numbers_text(h.vertices)}"/>' for i, h in enumerate(hulls)]
     return assets, [f'<geom class="collision" type="mesh" mesh="{prefix}{i}"/>' for i in range(len(hulls))]
 
 
@@ -42,8 +39,8 @@ def _settle(hulls, primitive, mass: MassProperties, R_world_body: np.ndarray, z0
 <default><default class="collision"><geom condim="4" solref="0.004 1" friction="0.8 0.005 0.0001"/></default></default>
 <asset>{''.join(assets)}</asset>
 <worldbody><geom type="plane" size="1 1 0.1" friction="0.8 0.005 0.0001"/>
-<body pos="0 0 {z0:.9g}" quat="{_f(matrix_to_quat_wxyz(R_world_body))}"><freejoint/>
-<inertial pos="{_f(mass.com)}" mass="{mass.mass:.9g}" fullinertia="{_f(full)}"/>
+<body pos="0 0 {z0:.9g}" quat="{numbers_text(matrix_to_quat_wxyz(R_world_body))}"><freejoint/>
+<inertial pos="{numbers_text(mass.com)}" mass="{mass.mass:.9g}" fullinertia="{numbers_text(full)}"/>
 {''.join(geoms)}
 </body></worldbody></mujoco>"""
     model = mujoco.MjModel.from_xml_string(xml)

@@ -9,6 +9,7 @@ object files, a Menagerie robot and the scene compose without a repeated class n
 
 from __future__ import annotations
 
+import functools
 import string
 from pathlib import Path
 from xml.sax.saxutils import escape as xml_escape
@@ -17,6 +18,7 @@ import numpy as np
 from PIL import Image
 
 from real2sim.export.obj import write_obj
+from real2sim.geometry.attribute import numbers_text
 from real2sim.geometry.sim3 import matrix_to_quat_wxyz
 from real2sim.scene import Scene, SceneObject, template_path
 
@@ -26,10 +28,7 @@ COLLISION = 'group="3" condim="4" solref="0.004 1"'
 """A collision geom: group 3 (hidden by default), torsional friction, a stiff but stable contact."""
 ASSETS = "../assets"
 """Asset paths in object files: relative to objects/ (and, through meshdir="assets", to OUT/)."""
-
-
-def _f(values) -> str:
-    return " ".join(f"{float(v):.6g}" for v in np.ravel(values))
+_f = functools.partial(numbers_text, digits=6)
 
 
 def write_object_assets(out: Path, obj: SceneObject) -> None:

@@ -15,36 +15,33 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from real2sim.geometry.attribute import numbers_text
 from real2sim.scene import Scene, SceneObject
 
 ASSETS = "../assets"
 
 
-def _f(values) -> str:
-    return " ".join(f"{float(v):.9g}" for v in np.ravel(values))
-
-
 def _origin(parent: ET.Element, T: np.ndarray) -> None:
     """<origin xyz rpy> of a (4, 4) transform (URDF rpy: fixed-axis roll, pitch, yaw)."""
     rpy = Rotation.from_matrix(T[:3, :3]).as_euler("xyz")
-    ET.SubElement(parent, "origin", xyz=_f(T[:3, 3]), rpy=_f(rpy))
+    ET.SubElement(parent, "origin", xyz=numbers_text(T[:3, 3]), rpy=numbers_text(rpy))
 
 
 def _primitive_geometry(parent: ET.Element, primitive: dict) -> None:
     kind, size = primitive["kind"], np.asarray(primitive["size"], float)  # MuJoCo sizes: half extents
     if kind == "box":
-        ET.SubElement(parent, "box", size=_f(2 * size))
+        ET.SubElement(parent, "box", size=numbers_text(2 * size))
     elif kind == "cylinder":
-        ET.SubElement(parent, "cylinder", radius=_f(size[:1]), length=_f(2 * size[1:2]))
+        ET.SubElement(parent, "cylinder", radius=numbers_text(size[:1]), length=numbers_text(2 * size[1:2]))
     else:
-        ET.SubElement(parent, "sphere", radius=_f(size[:1]))
+        ET.SubElement(parent, "sphere", radius=numbers_text(size[:1]))
 
 
 def _link(robot: ET.Element, obj: SceneObject) -> None:
     n = obj.name
     link = ET.SubElement(robot, "link", name=n)
     inertial = ET.SubElement(link, "inertial")
-    ET.SubElement(inertial, "origin", xyz=_f(obj.mass.com), rpy="0 0 0")
+    ET.SubElement(inertial, "origin", xyz=numbers_text(obj.mass.com), rpy="0 0 0")
     ET.SubElement(inertial, "mass", value=f"{obj.mass.mass:.9g}")
     I = obj.mass.inertia
     ET.SubElement(inertial, "inertia", ixx=f"{I[0, 0]:.9g}", ixy=f"{I[0, 1]:.9g}", ixz=f"{I[0, 2]:.9g}",
@@ -93,8 +90,8 @@ def support_urdf(scene: Scene) -> str:
     ET.SubElement(inertial, "inertia", ixx="0", ixy="0", ixz="0", iyy="0", iyz="0", izz="0")
     for tag in ("visual", "collision"):
         element = ET.SubElement(link, tag, name=f"support_{tag}")
-        ET.SubElement(element, "origin", xyz=_f(centre), rpy="0 0 0")
-        ET.SubElement(ET.SubElement(element, "geometry"), "box", size=_f(2 * half))
+        ET.SubElement(element, "origin", xyz=numbers_text(centre), rpy="0 0 0")
+        ET.SubElement(ET.SubElement(element, "geometry"), "box", size=numbers_text(2 * half))
     contact = ET.SubElement(link, "contact")
     ET.SubElement(contact, "lateral_friction", value=f"{scene.support_friction:.6g}")
     ET.indent(robot)
