@@ -319,11 +319,12 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         with clock.stage("assemble", "writing assets"):
             xml = _assemble_mjcf(tmp, scene, failures, out, scene_cache, config, progress)
         with clock.stage("verify", "simulating 2 s in MuJoCo"):
-            stability = _stability(xml, tmp, scene, scene_cache, config)
+            scene_key = _files_digest(tmp)  # the written scene: keys the simulation and the render
+            stability = _stability(xml, scene_key, scene, scene_cache, config)
         usd_issues = _write_other_formats(tmp, scene, config.formats(), clock)
         if config.preview_image:
             with clock.stage("preview", "rendering preview.png"):
-                _preview_png(tmp, xml, capture, scene_cache, failures)
+                _preview_png(tmp, xml, scene_key, capture, scene_cache, failures)
         if "mjcf" not in config.formats():
             (tmp / "scene.xml").unlink()
             shutil.rmtree(tmp / "objects")
@@ -386,13 +387,13 @@ def _assemble_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path,
     return write_mjcf(tmp, scene, config.mjcf_single_file)
 
 
-def _stability(xml: Path, tmp: Path, scene: Scene, scene_cache: Cache, config: BuildConfig) -> StabilityResult:
+def _stability(xml: Path, scene_key: str, scene: Scene, scene_cache: Cache, config: BuildConfig) -> StabilityResult:
     """The 2 s settle of the written scene, per object: a static one is held (stable by construction),
     a welded part reports its root's numbers."""
     from real2sim.verify import check_stability
 
     # MuJoCo is deterministic: the same written scene gives the same simulation
-    key = digest("stability-v2", _files_digest(tmp), dataclasses.asdict(config.verify))
+    key = digest("stability-v2", scene_key, dataclasses.asdict(config.verify))
     stability = scene_cache.get("verify", key)
     if stability is None:
         stability = check_stability(xml, config.verify)
@@ -420,12 +421,13 @@ def _write_other_formats(tmp: Path, scene: Scene, formats: tuple[str, ...], cloc
     return usd_issues
 
 
-def _preview_png(tmp: Path, xml: Path, capture: Capture, scene_cache: Cache, failures: dict[str, str]) -> None:
+def _preview_png(tmp: Path, xml: Path, scene_key: str, capture: Capture, scene_cache: Cache,
+                 failures: dict[str, str]) -> None:
     """preview.png: the twin rendered from the first view beside its photo (no GL: reported, not fatal)."""
     from real2sim.verify import render_preview
 
     first = capture.views[0]
-    key = digest("preview-v2", _files_digest(tmp), first.im_id, first.rgb)
+    key = digest("preview-v2", scene_key, first.im_id, first.rgb)
     png = scene_cache.get("verify", key)
     if png is not None:
         (tmp / "preview.png").write_bytes(png)
