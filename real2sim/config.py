@@ -8,6 +8,7 @@ from typing import Literal
 
 FORMATS = ("mjcf", "usd", "urdf")
 """Output formats of `real2sim build --format`."""
+JointSource = Literal["capture", "estimate"]
 ReconstructorName = Literal["geometric", "naive", "recgen"]
 """The reconstruction backends (`recon.registry.BACKENDS`)."""
 
@@ -129,6 +130,10 @@ class BuildConfig:
     reconstructor: ReconstructorName = "geometric"
     """Reconstruction backend: geometric (CPU amodal completion), naive (convex hull of the visible points),
     recgen (the learned RecGen model, --recon.checkpoint)."""
+    joints: JointSource = "capture"
+    """Parts' joints: capture (capture.json's joint where it gives a type and axis, else estimated from
+    the parent's and the part's shapes) or estimate (always estimated; capture joints are ignored,
+    "fixed" ones included)."""
     strict: bool = False
     """Exit non-zero when any object is unstable or failed."""
     workers: int = 2

@@ -19,7 +19,9 @@ FORMAT_VERSION = 1
 GENERATOR = "real2sim"
 UNITS = "metres, kilograms, seconds; Sim(3): x_cam = s R x_canonical + t"
 WORLD_FRAME = "z up, support plane at z = 0, origin below the object centroid, x along the first view's image right"
-ATTACHMENTS = ("free", "welded", "static")
+ATTACHMENTS = ("free", "welded", "static", "jointed")
+JOINT_TYPES = ("hinge", "slide")
+JOINT_SOURCES = ("given", "estimated")
 CANONICAL_NOTE = "canonical mesh = visual_mesh vertices / scale (inside [-0.5, 0.5]^3)"
 
 
@@ -138,6 +140,68 @@ class CameraRecord:
 
 
 @dataclasses.dataclass(frozen=True)
+class Joint:
+    """A part's joint to its parent, in the parent's body frame.
+
+    Attributes:
+        type: "hinge" (about `axis` through `pos`) or "slide" (along `axis`).
+        axis: (3,) unit vector; a positive value opens the part (right hand about it for a hinge).
+        pos: (3,) a point on a hinge's axis [m] (a slide's: where its axis is drawn).
+        range: (low, high) [rad | m]; 0 is the closed state.
+        value: the state the part was observed in [rad | m] (the MJCF joint's ref, the initial qpos).
+        source: "given" (capture.json) or "estimated" (from the parent's and the part's shapes).
+        confidence: in [0, 1]: 1 for a given joint; for an estimate, how well the geometry fit it.
+        kind: what the estimator took the part for ("drawer", "door", "lid"; "" when given).
+        damping [N·m·s/rad | N·s/m], armature [kg·m² | kg], frictionloss [N·m | N]: the joint's
+            dynamics; the friction holds the part where it was seen against gravity.
+    """
+
+    type: str
+    axis: np.ndarray
+    pos: np.ndarray
+    range: tuple[float, float]
+    value: float
+    source: str
+    confidence: float = 1.0
+    kind: str = ""
+    damping: float = 0.0
+    armature: float = 0.0
+    frictionloss: float = 0.0
+
+    def motion(self, delta: float) -> np.ndarray:
+        """(4, 4) in the parent's body frame: the part moved by `delta` [rad | m] along its joint."""
+        T = np.eye(4)
+        axis = self.axis / np.linalg.norm(self.axis)
+        if self.type == "slide":
+            T[:3, 3] = axis * delta
+            return T
+        x, y, z = axis
+        K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        T[:3, :3] = np.eye(3) + np.sin(delta) * K + (1 - np.cos(delta)) * K @ K  # Rodrigues
+        T[:3, 3] = self.pos - T[:3, :3] @ self.pos
+        return T
+
+    def to_json(self) -> dict:
+        return {"type": self.type, "axis": self.axis.tolist(), "pos": self.pos.tolist(), "range": list(self.range),
+                "value": self.value, "source": self.source, "confidence": self.confidence, "kind": self.kind,
+                "damping": self.damping, "armature": self.armature, "frictionloss": self.frictionloss}
+
+    @classmethod
+    def from_json(cls, path, where: str, data: object) -> Joint:
+        f = _Fields(path, where, data)
+        axis = f.matrix("axis", (3,))
+        if not np.linalg.norm(axis) > 0:
+            raise ManifestError(f"{path}: {where}.axis must not be zero")
+        low, high = f.matrix("range", (2,))
+        if low > high:
+            raise ManifestError(f"{path}: {where}.range must be [low, high] with low ≤ high")
+        return cls(f.text("type", choices=JOINT_TYPES), axis / np.linalg.norm(axis), f.matrix("pos", (3,)),
+                   (float(low), float(high)), f.number("value"), f.text("source", choices=JOINT_SOURCES),
+                   f.number("confidence", 1.0, low=0.0), f.text("kind", ""), f.number("damping", 0.0, low=0.0),
+                   f.number("armature", 0.0, low=0.0), f.number("frictionloss", 0.0, low=0.0))
+
+
+@dataclasses.dataclass(frozen=True)
 class ObjectRecord:
     """One object or part of the twin. Paths are relative to the build folder.
 
@@ -145,8 +209,10 @@ class ObjectRecord:
         id: the capture's obj_id; key: its instance key ("3", "3_1"); name: MJCF body / USD prim /
             file name; display_name: the capture's name.
         parent: the parent object's key (a part) or None.
-        attachment: "free", "welded" (a part, fixed to its parent) or "static" (held in place).
-        joint_hint: the capture's joint description of a part (not simulated yet), or None.
+        attachment: "free", "welded" (a part fixed to its parent), "jointed" (a part moving on
+            `joint`) or "static" (held in place).
+        joint_hint: the capture's joint description of a part ("auto", "fixed", a dict), or None.
+        joint: the joint a jointed part moves on (parent body frame), or None.
         T_world_body: (4, 4) body → world as written; T_world_body_estimated: the reconstruction's
             estimate before resting and interpenetration resolution.
         scale: Sim(3) scale: canonical mesh = visual mesh vertices / scale.
@@ -183,12 +249,15 @@ class ObjectRecord:
     selected_hypothesis: str | None
     hypotheses: list[dict]
     texture_seen_fraction: float
+    joint: Joint | None = None
 
     def to_json(self) -> dict:
         out = {}
         for field in dataclasses.fields(self):
             value = getattr(self, field.name)
             out[field.name] = value.tolist() if isinstance(value, np.ndarray) else value
+            if isinstance(value, Joint):
+                out[field.name] = value.to_json()
             if field.name == "scale":
                 out["canonical_note"] = CANONICAL_NOTE
         return out
@@ -217,6 +286,7 @@ class ObjectRecord:
             selected_hypothesis=f.kind("selected_hypothesis", (str, type(None)), None),
             hypotheses=list(f.kind("hypotheses", list, [])),
             texture_seen_fraction=f.number("texture_seen_fraction", 0.0),
+            joint=None if f.get("joint", None) is None else Joint.from_json(path, f"{where}.joint", f.get("joint")),
         )
 
 
@@ -302,6 +372,9 @@ class ObjectReport:
     static: bool = False
     welded_to: str | None = None
     collision: dict | None = None
+    joint_sweep: dict | None = None
+    """A jointed part's sweep through its range: worst_penetration [m] into its parent, root_drift
+    [m], root_rotation_deg [deg], collision_free, root_stable."""
 
     def to_json(self) -> dict:
         out = {"key": self.key, "built": self.built, "timings": self.timings}
@@ -324,6 +397,7 @@ class ObjectReport:
             stable=None if stable is None else f.boolean("stable"), static=f.boolean("static", False),
             welded_to=None if welded_to is None else f.text("welded_to"),
             collision=f.kind("collision", (dict, type(None)), None),
+            joint_sweep=f.kind("joint_sweep", (dict, type(None)), None),
         )
 
 
@@ -332,7 +406,9 @@ class Report:
     """report.json: how the build went.
 
     Attributes:
-        stable: every free body settled within the limits and MuJoCo raised no warning.
+        stable: every free body (and jointed part) settled within the limits and MuJoCo raised no
+            warning; joints_ok: every jointed part swept its range free of its parent with its root
+            steady (true when there are none).
         built / failed: object counts; failures: key (or "preview.png") → why.
         warnings: MuJoCo warning name → count; initial_penetration: the deepest [m].
         usd_validation: the USD checker's messages; objects: name → its ObjectReport.
@@ -348,6 +424,7 @@ class Report:
     usd_validation: list[str]
     objects: dict[str, ObjectReport]
     timings: dict[str, float]
+    joints_ok: bool = True
     out: Path | None = None
     """Where the build was written (not part of report.json)."""
 
@@ -365,7 +442,7 @@ class Report:
             warnings=f.kind("warnings", dict, {}), initial_penetration=f.number("initial_penetration", 0.0),
             failures=f.kind("failures", dict, {}), usd_validation=list(f.kind("usd_validation", list, [])),
             objects={k: ObjectReport.from_json(path, f"objects.{k}", v) for k, v in objects.items()},
-            timings=f.kind("timings", dict, {}),
+            timings=f.kind("timings", dict, {}), joints_ok=f.boolean("joints_ok", True),
         )
 
     @classmethod

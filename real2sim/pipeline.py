@@ -83,11 +83,11 @@ def _weights_digest(config: BuildConfig) -> str:
     return _files_content_digest(tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files))
 
 
-def object_cache_key(observations: list[Observation], config: BuildConfig) -> str:
-    """Cache key of an object's reconstruction + texture: its observations, the reconstruction
-    config, the visual mesh's face budget and texture size, and the reconstructor's weights
-    (collision settings have their own cache: changing them redoes collision only)."""
-    return digest(RECON_CACHE_VERSION, _obs_digest(observations), config.reconstructor, _weights_digest(config),
+def object_cache_key(observations: list[Observation], config: BuildConfig, part: bool = False) -> str:
+    """Cache key of an object's reconstruction + texture: its observations, whether it is a part, the
+    reconstruction config, the visual mesh's face budget and texture size, and the reconstructor's
+    weights (collision settings have their own cache: changing them redoes collision only)."""
+    return digest(RECON_CACHE_VERSION, _obs_digest(observations), part, config.reconstructor, _weights_digest(config),
                   dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size)
 
 
@@ -117,8 +117,9 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
     clock = StageClock(None if events is None else (lambda name: events.put((key, name))))
     cache = Cache(Path(cache_root) if cache_root else None)
     try:
-        recon, textured = _reconstruct_and_texture(observations, config, cache,
-                                                   recon_key or object_cache_key(observations, config), clock)
+        recon, textured = _reconstruct_and_texture(observations, config, cache, info.parent is not None,
+                                                   recon_key or object_cache_key(observations, config,
+                                                                                 info.parent is not None), clock)
         obj = _simulation_object(key, info, observations, recon, textured, config, cache, clock)
         if events is not None:
             events.put((key, "done"))
@@ -130,8 +131,8 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
         return ObjectResult(key, False, error=f"{type(exc).__name__}: {exc} ({tb})", timings=clock.timings)
 
 
-def _reconstruct_and_texture(observations: list[Observation], config: BuildConfig, cache: Cache, recon_key: str,
-                             clock: StageClock):
+def _reconstruct_and_texture(observations: list[Observation], config: BuildConfig, cache: Cache, part: bool,
+                             recon_key: str, clock: StageClock):
     """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them."""
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import make_watertight
@@ -141,7 +142,7 @@ def _reconstruct_and_texture(observations: list[Observation], config: BuildConfi
         cached = cache.get("object", recon_key)
         if cached is not None:
             return cached
-        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations)
+        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations, part=part)
     with clock.stage("watertight"):
         world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
     with clock.stage("texture"):
@@ -180,7 +181,8 @@ def _simulation_object(key: str, info: ObjectInfo, observations: list[Observatio
         hypothesis_meshes={name: m.copy().apply_transform(T_body_world) for name, m in recon.hypothesis_meshes.items()},
         collision={**collision.summary(), "profile": profile.name},
         collision_candidates={"cached": collision.cached, "tried": collision.candidates},
-        texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations], joint=info.joint,
+        texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations],
+        joint_hint=info.joint,
         observed_points=int(len(recon.points_world)),
     )
 
@@ -200,12 +202,45 @@ def _move_subtree(scene: Scene, root: SceneObject, offset: np.ndarray) -> None:
         obj.T_world_body[:3, 3] += offset
 
 
+def _articulate(scene: Scene, capture: Capture, config: BuildConfig) -> None:
+    """Resolve every part's joint, then cut each parent's collision hulls where its parts move (a
+    drawer's bay stays free for the drawer), its mass properties from the opened shape."""
+    import trimesh
+
+    from real2sim.articulation import KeepOut, carve, open_hulls, resolve_joints, swept_pieces
+    from real2sim.assets.physics import mass_properties
+
+    resolve_joints(scene, use_capture=config.joints == "capture")
+    margin = 0.5 * config.verify.max_penetration
+    for parent in scene.objects:
+        swept = [(child.joint.axis, p) for child in scene.children(parent) if child.joint is not None
+                 for p in swept_pieces(parent, child)]
+        if not swept:
+            continue
+        pieces = [p for _, p in swept]
+        opened = open_hulls(parent.hulls, [KeepOut.around(p, axis, margin) for axis, p in swept])
+        if not opened:
+            continue  # the parts' sweep swallowed the parent: keep it whole, the sweep check reports it
+        parent.hulls = opened
+        parent.collision = {**parent.collision, "primitive": None, "hulls": len(opened), "opened_for_parts": True,
+                            "max_vertices": max(len(h.vertices) for h in opened)}
+        body_mesh = trimesh.Trimesh(parent.visual.vertices, parent.visual.faces, process=False)
+        try:
+            solid = carve(body_mesh, pieces)
+        except Exception:  # a failed boolean keeps the closed shape's mass
+            continue
+        if solid.volume > 0.05 * body_mesh.volume:
+            weighed = capture.objects[parent.key].mass
+            density = weighed / solid.volume if weighed is not None else parent.mass.density
+            parent.mass = mass_properties(solid, density, parent.mass.friction)
+
+
 def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndarray, cache_root: str | None,
                  progress) -> list[ObjectResult]:
     jobs = {}
     for key, info in capture.objects.items():
         obs = observations_for(capture, key, T_world_capture)
-        jobs[key] = (info, obs, object_cache_key(obs, config))
+        jobs[key] = (info, obs, object_cache_key(obs, config, info.parent is not None))
     results: dict[str, ObjectResult] = {}
     cache = Cache(Path(cache_root) if cache_root else None)
     # Cached objects take milliseconds: build them here, and only the rest in worker processes.
@@ -310,7 +345,9 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         results = _run_objects(capture, config, support.T_world_capture, cache_root, progress)
     built, failures = _built_objects(results, capture, config)
     scene = _scene(capture, support, built, config)
-    _rest_on_support(scene)
+    with clock.stage("joints", "estimating joints"):
+        _articulate(scene, capture, config)
+    _rest_on_support(scene)  # on the collision geometry as written: opening a parent may lift its base
     T_estimated = {o.name: o.T_world_body.copy() for o in built}
     scene_cache = Cache(Path(cache_root) if cache_root else None)
 
@@ -390,13 +427,13 @@ def _assemble_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path,
 def _stability(xml: Path, scene_key: str, scene: Scene, scene_cache: Cache, config: BuildConfig) -> StabilityResult:
     """The 2 s settle of the written scene, per object: a static one is held (stable by construction),
     a welded part reports its root's numbers."""
-    from real2sim.verify import check_stability
+    from real2sim.verify import check_stability, sweep_joints
 
     # MuJoCo is deterministic: the same written scene gives the same simulation
-    key = digest("stability-v2", scene_key, dataclasses.asdict(config.verify))
+    key = digest("stability-v3", scene_key, dataclasses.asdict(config.verify))
     stability = scene_cache.get("verify", key)
     if stability is None:
-        stability = check_stability(xml, config.verify)
+        stability = dataclasses.replace(check_stability(xml, config.verify), joints=sweep_joints(xml, config.verify))
         scene_cache.put("verify", key, stability)
     bodies = dict(stability.bodies)
     for root in scene.roots():
@@ -499,8 +536,8 @@ def _object_record(obj: SceneObject, scene: Scene, T_estimated: np.ndarray) -> O
     folder = f"assets/{obj.name}"
     return ObjectRecord(
         id=obj.id, key=obj.key, name=obj.name, display_name=obj.display_name, parent=obj.parent,
-        attachment="static" if obj.static else ("welded" if scene.parent_of(obj) is not None else "free"),
-        joint_hint=obj.joint, static=obj.static, visual_mesh=f"{folder}/{obj.name}.obj",
+        attachment=_attachment(obj, scene), joint_hint=obj.joint_hint, joint=obj.joint, static=obj.static,
+        visual_mesh=f"{folder}/{obj.name}.obj",
         texture=f"{folder}/{obj.name}.png", T_world_body=obj.T_world_body.copy(), T_world_body_estimated=T_estimated,
         scale=float(obj.scale), sim3_cam=sim3_cam, mass=obj.mass.mass, inertia=obj.mass.inertia, com=obj.mass.com,
         density=obj.mass.density, friction=obj.mass.friction,
@@ -512,6 +549,14 @@ def _object_record(obj: SceneObject, scene: Scene, T_estimated: np.ndarray) -> O
     )
 
 
+def _attachment(obj: SceneObject, scene: Scene) -> str:
+    if obj.static:
+        return "static"
+    if scene.parent_of(obj) is None:
+        return "free"
+    return "welded" if obj.joint is None else "jointed"
+
+
 def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, str], stability: StabilityResult,
             usd_issues: list[str], timings: dict[str, float], scene: Scene) -> Report:
     by_key = {o.key: o for o in scene.objects}
@@ -521,11 +566,13 @@ def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, s
         fields: dict = {}
         if obj is not None:
             root, parent = scene.root_of(obj), scene.parent_of(obj)
-            body = stability.bodies.get(root.name)
+            body = stability.bodies.get(obj.name, stability.bodies.get(root.name))  # welded: its root's
             if body is not None:
                 fields = dataclasses.asdict(body)
             fields["static"] = root.static  # a part of a static object is held with it
-            fields["welded_to"] = parent.name if parent is not None else None
+            fields["welded_to"] = parent.name if parent is not None and obj.joint is None else None
+            if obj.name in stability.joints:
+                fields["joint_sweep"] = dataclasses.asdict(stability.joints[obj.name])
         if r.obj is not None:
             fields["collision"] = {**r.obj.collision, **r.obj.collision_candidates}
         name = obj.name if obj is not None else capture.objects[r.key].safe_name
@@ -536,4 +583,5 @@ def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, s
     return Report(stable=stability.stable, built=len(scene.objects),
                   failed=len([k for k in failures if k in capture.objects or k in capture.skipped]),
                   warnings=stability.warnings, initial_penetration=stability.initial_penetration, failures=failures,
-                  usd_validation=usd_issues, objects=per_object, timings=timings)
+                  usd_validation=usd_issues, objects=per_object, timings=timings,
+                  joints_ok=all(j.collision_free and j.root_stable for j in stability.joints.values()))

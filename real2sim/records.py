@@ -104,6 +104,25 @@ class BodyStability:
 
 
 @dataclasses.dataclass(frozen=True)
+class JointSweep:
+    """One part's joint swept through its range in MuJoCo.
+
+    Attributes:
+        worst_penetration: the deepest overlap of the part's collision geometry with its parent's
+            at any of the swept values [m] (their contacts are excluded in the twin).
+        root_drift [m] / root_rotation_deg [deg]: the largest displacement of the object's free root
+            while the joint was driven through its range and back.
+        collision_free / root_stable: within VerifyConfig.max_penetration / max_drift and max_rotation_deg.
+    """
+
+    worst_penetration: float
+    root_drift: float
+    root_rotation_deg: float
+    collision_free: bool
+    root_stable: bool
+
+
+@dataclasses.dataclass(frozen=True)
 class StabilityResult:
     """The MuJoCo settle of a whole scene: `duration` [s] from its initial state.
 
@@ -111,7 +130,8 @@ class StabilityResult:
         stable: every free body stable and no MuJoCo warning.
         warnings: MuJoCo warning name → count.
         initial_penetration: the deepest initial contact [m].
-        bodies: free body name → its BodyStability.
+        bodies: free body (and jointed part) name → its BodyStability.
+        joints: jointed part name → its JointSweep.
     """
 
     stable: bool
@@ -119,3 +139,4 @@ class StabilityResult:
     warnings: dict[str, int]
     initial_penetration: float
     bodies: dict[str, BodyStability]
+    joints: dict[str, JointSweep] = dataclasses.field(default_factory=dict)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from real2sim.manifest import Joint
 from real2sim.records import MassProperties, TexturedMesh
 
 
@@ -47,7 +48,9 @@ class SceneObject:
         collision: CollisionResult.summary() with its profile; collision_candidates: {"cached",
             "tried"} (report.json only).
         texture_seen_fraction: fraction of texels coloured from a view.
-        views: the image ids it was seen in; joint: the capture's joint description of a part.
+        views: the image ids it was seen in.
+        joint_hint: the capture's joint description of a part ("auto", "fixed", a dict or None);
+            joint: the joint it moves on (parent body frame), None for a root or a welded part.
         observed_points: fused observed points the reconstruction used.
     """
 
@@ -70,7 +73,8 @@ class SceneObject:
     collision_candidates: dict = dataclasses.field(default_factory=dict)
     texture_seen_fraction: float = 0.0
     views: list[int] = dataclasses.field(default_factory=list)
-    joint: dict | str | None = None
+    joint_hint: dict | str | None = None
+    joint: Joint | None = None
     observed_points: int = 0
 
 
@@ -110,7 +114,7 @@ class Scene:
         return {o.key: o for o in self.objects}
 
     def parent_of(self, obj: SceneObject) -> SceneObject | None:
-        """The built parent a part is welded to (None for roots, or when the parent was not built)."""
+        """The built parent of a part (None for roots, or when the parent was not built)."""
         return self.by_key().get(obj.parent) if obj.parent is not None else None
 
     def roots(self) -> list[SceneObject]:

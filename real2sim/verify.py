@@ -8,7 +8,7 @@ import numpy as np
 
 from real2sim.config import VerifyConfig
 from real2sim.mujoco_setup import load_mujoco as _mujoco
-from real2sim.records import BodyStability, StabilityResult
+from real2sim.records import BodyStability, JointSweep, StabilityResult
 
 
 def free_bodies(model) -> dict[str, int]:
@@ -19,6 +19,18 @@ def free_bodies(model) -> dict[str, int]:
         if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE:
             out[mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.jnt_bodyid[j])] = int(model.jnt_qposadr[j])
     return out
+
+
+def part_joints(model) -> dict[str, int]:
+    """part body name → id of the hinge or slide joint it moves on."""
+    mujoco = _mujoco()
+    kinds = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
+    return {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.jnt_bodyid[j]): j
+            for j in range(model.njnt) if int(model.jnt_type[j]) in kinds}
+
+
+def _pose(data, body: int) -> np.ndarray:
+    return np.concatenate([data.xpos[body], data.xquat[body]])
 
 
 def penetrations(model, data) -> list[tuple[str, str, float, np.ndarray]]:
@@ -100,6 +112,8 @@ def check_stability(xml_path: Path, config: VerifyConfig) -> StabilityResult:
             initial_pen[b] = max(initial_pen.get(b, 0.0), depth)
     bodies = free_bodies(model)
     start = {n: data.qpos[a : a + 7].copy() for n, a in bodies.items()}
+    parts = {name: int(model.jnt_bodyid[j]) for name, j in part_joints(model).items()}
+    part_start = {name: _pose(data, b) for name, b in parts.items()}
     steps = int(round(config.duration / model.opt.timestep))
     for _ in range(steps):
         mujoco.mj_step(model, data)
@@ -119,8 +133,84 @@ def check_stability(xml_path: Path, config: VerifyConfig) -> StabilityResult:
         pen = initial_pen.get(name, 0.0)
         stable = drift <= config.max_drift and rot <= config.max_rotation_deg and pen <= config.max_penetration
         objects[name] = BodyStability(drift, rot, pen, stable)
+    for name, body in parts.items():  # a part on a joint: where it went, root motion included
+        pose = _pose(data, body)
+        ok_values = bool(np.all(np.isfinite(pose)))
+        drift = float(np.linalg.norm(pose[:3] - part_start[name][:3])) if ok_values else float("inf")
+        rot = _angle_between(pose[3:], part_start[name][3:]) if ok_values else float("inf")
+        objects[name] = BodyStability(drift, rot, 0.0, drift <= config.max_drift and rot <= config.max_rotation_deg)
     return StabilityResult(all(o.stable for o in objects.values()) and not warnings, config.duration, warnings,
                            max(initial_pen.values(), default=0.0), objects)
+
+
+def _collision_geoms(model, body: int) -> list[int]:
+    return [g for g in range(model.ngeom) if model.geom_bodyid[g] == body
+            and (model.geom_contype[g] or model.geom_conaffinity[g])]
+
+
+def _worst_overlap(model, data, part: int, parent: int) -> float:
+    """The deepest overlap of the part's collision geoms with its parent's at the current qpos [m]."""
+    mujoco = _mujoco()
+    mujoco.mj_kinematics(model, data)
+    worst = 0.0
+    for g1 in _collision_geoms(model, part):
+        for g2 in _collision_geoms(model, parent):
+            worst = max(worst, -mujoco.mj_geomDistance(model, data, g1, g2, 0.01, None))
+    return worst
+
+
+def sweep_joints(xml_path: Path, config: VerifyConfig, samples: int = 25,
+                 sweep_s: float = 2.0) -> dict[str, JointSweep]:
+    """Each part's joint through its range: its overlap with its parent at `samples` values
+    (kinematically), and its object's root while the joint is driven closed → open → back over
+    `sweep_s` seconds of simulation (everything else free)."""
+    mujoco = _mujoco()
+    model = mujoco.MjModel.from_xml_path(str(xml_path))
+    data = mujoco.MjData(model)
+    free = free_bodies(model)
+    out = {}
+    for name, j in part_joints(model).items():
+        part = int(model.jnt_bodyid[j])
+        adr, dof = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])
+        low, high = (float(v) for v in model.jnt_range[j])
+        value = float(model.qpos0[adr])
+        worst = 0.0
+        for q in np.linspace(low, high, samples):
+            mujoco.mj_resetData(model, data)
+            data.qpos[adr] = q
+            worst = max(worst, _worst_overlap(model, data, part, int(model.body_parentid[part])))
+        root = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.body_rootid[part])
+        drift, rotation = _driven_root_motion(model, data, adr, dof, (value, low, high, value), sweep_s,
+                                              free.get(root))
+        out[name] = JointSweep(worst, drift, rotation, worst <= config.max_penetration,
+                               drift <= config.max_drift and rotation <= config.max_rotation_deg)
+    return out
+
+
+def _driven_root_motion(model, data, adr: int, dof: int, waypoints: tuple[float, ...], duration: float,
+                        root_adr: int | None) -> tuple[float, float]:
+    """(largest root displacement [m], rotation [deg]) while the joint follows the waypoints."""
+    mujoco = _mujoco()
+    mujoco.mj_resetData(model, data)
+    mujoco.mj_forward(model, data)
+    if root_adr is None:  # a static object: held in place by construction
+        return 0.0, 0.0
+    start = data.qpos[root_adr : root_adr + 7].copy()
+    steps = max(2, int(round(duration / model.opt.timestep)))
+    times = np.linspace(0.0, 1.0, len(waypoints))
+    drift = rotation = 0.0
+    for i in range(steps):
+        t = (i + 1) / steps
+        q = float(np.interp(t, times, waypoints))
+        data.qvel[dof] = (q - data.qpos[adr]) / model.opt.timestep
+        data.qpos[adr] = q
+        mujoco.mj_step(model, data)
+        now = data.qpos[root_adr : root_adr + 7]
+        if not np.all(np.isfinite(now)):
+            return float("inf"), float("inf")
+        drift = max(drift, float(np.linalg.norm(now[:3] - start[:3])))
+        rotation = max(rotation, _angle_between(now[3:], start[3:]))
+    return drift, rotation
 
 
 def render_preview(xml_path: Path, out_png: Path, camera: str | None, reference_rgb: np.ndarray | None,

@@ -219,14 +219,9 @@ def test_real_capture_acceptance(tmp_path):
     assert sum(e < 0.15 for e in errors.values()) >= 3, errors
 
 
-def test_parts_are_welded_to_their_parent(tmp_path):
-    """An articulated synthetic capture: parts nest in the parent body (MJCF) / get a fixed joint (USD,
-    URDF: a child link of the parent's file)."""
+def _articulated_capture(tmp_path):
     import dataclasses
 
-    import mujoco
-
-    from real2sim.export.usd import validate_usd
     from real2sim.synth.generate import generate
     from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
 
@@ -236,47 +231,132 @@ def test_parts_are_welded_to_their_parent(tmp_path):
                                               distance=(0.8, 1.0), min_main_visible=0.5),
                                distractors=DistractorSpec(count=(1, 1)))
     generate(spec, tmp_path / "ds", scenes=1, seed=3)
+    return tmp_path / "ds" / "test" / "000001"
+
+
+def _pose(model, data, name):
+    T = np.eye(4)
+    T[:3, :3] = data.xmat[model.body(name).id].reshape(3, 3)
+    T[:3, 3] = data.xpos[model.body(name).id]
+    return T
+
+
+def test_parts_move_on_their_joints_in_every_format(tmp_path):
+    """An articulated synthetic capture with its joints in capture.json: each part is a child body on a
+    hinge or slide at its observed value (MJCF), a revolute / prismatic joint (USD, URDF); driven to the
+    end of its range it moves exactly as the manifest's joint says, and the sweep finds no overlap."""
+    import mujoco
+
+    from real2sim.export.usd import validate_usd
+    from real2sim.manifest import Joint
+
+    capture = _articulated_capture(tmp_path)
     out = tmp_path / "out"
-    assert main(["build", str(tmp_path / "ds" / "test" / "000001"), "--out", str(out), "--format", "mjcf,usd,urdf",
-                 "--reconstructor", "naive", "--no-cache", "--no-preview-image"]) == 0
+    assert main(["build", str(capture), "--out", str(out), "--format", "mjcf,usd,urdf", "--no-cache",
+                 "--no-preview-image"]) == 0
     manifest = json.loads((out / "manifest.json").read_text())
     by_key = {o["key"]: o for o in manifest["objects"]}
     parts = [o for o in manifest["objects"] if o["parent"]]
-    assert parts and all(o["attachment"] == "welded" and o["joint_hint"]["type"] in ("slide", "hinge") for o in parts)
+    assert parts and all(o["attachment"] == "jointed" and o["joint"]["source"] == "given" for o in parts)
     model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
     data = mujoco.MjData(model)
-    for part in parts:
-        body = model.body(part["name"])
-        assert model.body(int(body.parentid[0])).name == by_key[part["parent"]]["name"]
-        assert body.jntnum[0] == 0  # no joint: welded
-    mujoco.mj_forward(model, data)
-
-    def relative(name, parent):
-        T = np.eye(4), np.eye(4)
-        for M, n in zip(T, (parent, name)):
-            M[:3, :3] = data.xmat[model.body(n).id].reshape(3, 3)
-            M[:3, 3] = data.xpos[model.body(n).id]
-        return np.linalg.inv(T[0]) @ T[1]
-
-    before = {p["name"]: relative(p["name"], by_key[p["parent"]]["name"]) for p in parts}
-    for _ in range(500):
-        mujoco.mj_step(model, data)
-    for p in parts:
-        np.testing.assert_allclose(relative(p["name"], by_key[p["parent"]]["name"]), before[p["name"]], atol=1e-6)
     report = json.loads((out / "report.json").read_text())
-    assert all(report["objects"][p["name"]]["welded_to"] == by_key[p["parent"]]["name"] for p in parts)
+    assert report["joints_ok"] and report["stable"]
+    for part in parts:
+        joint = Joint.from_json("manifest.json", part["name"], part["joint"])
+        parent = by_key[part["parent"]]["name"]
+        body = model.body(part["name"])
+        assert model.body(int(body.parentid[0])).name == parent
+        mj_joint = model.joint(f"{part['name']}_joint")
+        kinds = {"hinge": mujoco.mjtJoint.mjJNT_HINGE, "slide": mujoco.mjtJoint.mjJNT_SLIDE}
+        assert int(mj_joint.type[0]) == int(kinds[joint.type])
+        np.testing.assert_allclose(mj_joint.range, joint.range, rtol=1e-5)
+        assert model.qpos0[mj_joint.qposadr[0]] == pytest.approx(joint.value, rel=1e-5)  # where it was seen
+        mujoco.mj_resetData(model, data)
+        mujoco.mj_forward(model, data)
+        T_parent_part = np.linalg.inv(_pose(model, data, parent)) @ _pose(model, data, part["name"])
+        data.qpos[mj_joint.qposadr[0]] = joint.range[1]
+        mujoco.mj_forward(model, data)
+        opened = np.linalg.inv(_pose(model, data, parent)) @ _pose(model, data, part["name"])
+        np.testing.assert_allclose(opened, joint.motion(joint.range[1] - joint.value) @ T_parent_part, atol=1e-6)
+        sweep = report["objects"][part["name"]]["joint_sweep"]
+        assert sweep["collision_free"] and sweep["worst_penetration"] <= 1e-3 and sweep["root_stable"]
+        assert report["objects"][part["name"]]["stable"]
     usda = (out / "scene.usda").read_text()
-    assert usda.count("PhysicsFixedJoint") == len(parts)
+    assert usda.count("PhysicsRevoluteJoint") + usda.count("PhysicsPrismaticJoint") == len(parts)
+    assert "PhysicsArticulationRootAPI" in usda and "PhysicsFixedJoint" not in usda
     assert validate_usd(out / "scene.usda") == []
+    _check_usd_joint_frames(out / "scene.usda", manifest)
     import yourdfpy
 
     for part in parts:
         root = by_key[part["parent"]]
-        while root["parent"]:
-            root = by_key[root["parent"]]
-        assert not (out / "urdf" / f"{part['name']}.urdf").exists()  # inside its root's file
         urdf = yourdfpy.URDF.load(str(out / "urdf" / f"{root['name']}.urdf"))
-        joint = urdf.joint_map[f"{part['name']}_weld"]
-        assert joint.type == "fixed" and joint.child == part["name"]
-        T_parent = np.array(next(o for o in manifest["objects"] if o["name"] == joint.parent)["T_world_body"])
-        np.testing.assert_allclose(T_parent @ joint.origin, np.array(part["T_world_body"]), atol=1e-6)
+        joint = urdf.joint_map[f"{part['name']}_joint"]
+        assert joint.type == ("revolute" if part["joint"]["type"] == "hinge" else "prismatic")
+        np.testing.assert_allclose([joint.limit.lower, joint.limit.upper], part["joint"]["range"])
+        urdf.update_cfg({f"{p['name']}_joint": p["joint"]["value"] for p in parts})
+        T_link = np.array(root["T_world_body"]) @ urdf.get_transform(part["name"], root["name"])
+        np.testing.assert_allclose(T_link @ urdf.link_map[part["name"]].visuals[0].origin,
+                                   np.array(part["T_world_body"]), atol=1e-6)
+
+
+def _check_usd_joint_frames(path, manifest):
+    """Each USD joint's two frames, placed through its bodies, differ by the joint's value along X."""
+    from pxr import Gf, Usd, UsdPhysics
+
+    stage = Usd.Stage.Open(str(path))
+    poses = {o["name"]: np.array(o["T_world_body"]) for o in manifest["objects"]}
+    for o in manifest["objects"]:
+        if not o["joint"]:
+            continue
+        joint = UsdPhysics.Joint(stage.GetPrimAtPath(f"/World/Joints/{o['name']}_joint"))
+        frames = []
+        for body, pos, rot in ((joint.GetBody0Rel(), joint.GetLocalPos0Attr(), joint.GetLocalRot0Attr()),
+                               (joint.GetBody1Rel(), joint.GetLocalPos1Attr(), joint.GetLocalRot1Attr())):
+            T = np.eye(4)
+            T[:3, :3] = np.array(Gf.Matrix3d(Gf.Rotation(Gf.Quatd(rot.Get()))).GetTranspose())
+            T[:3, 3] = np.array(pos.Get())
+            frames.append(poses[body.GetTargets()[0].name] @ T)
+        relative = np.linalg.inv(frames[0]) @ frames[1]
+        value = o["joint"]["value"]
+        expected = np.eye(4)
+        if o["joint"]["type"] == "hinge":
+            expected[1:3, 1:3] = [[np.cos(value), -np.sin(value)], [np.sin(value), np.cos(value)]]
+        else:
+            expected[0, 3] = value
+        np.testing.assert_allclose(relative, expected, atol=1e-5)
+
+
+def test_parts_with_fixed_joints_are_welded(tmp_path):
+    """"joint": "fixed" in capture.json: the part nests in its parent's body with no joint and stays put."""
+    import mujoco
+
+    capture = _articulated_capture(tmp_path)
+    meta = json.loads((capture / "capture.json").read_text())
+    for entry in meta["objects"].values():
+        if "parent" in entry:
+            entry["joint"] = "fixed"
+    (capture / "capture.json").write_text(json.dumps(meta))
+    out = tmp_path / "out"
+    assert main(["build", str(capture), "--out", str(out), "--reconstructor", "naive", "--no-cache",
+                 "--no-preview-image"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    by_key = {o["key"]: o for o in manifest["objects"]}
+    parts = [o for o in manifest["objects"] if o["parent"]]
+    assert parts and all(o["attachment"] == "welded" and o["joint"] is None for o in parts)
+    model = mujoco.MjModel.from_xml_path(str(out / "scene.xml"))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+
+    def relative(p):
+        return np.linalg.inv(_pose(model, data, by_key[p["parent"]]["name"])) @ _pose(model, data, p["name"])
+
+    before = {p["name"]: relative(p) for p in parts}
+    assert all(model.body(p["name"]).jntnum[0] == 0 for p in parts)
+    for _ in range(500):
+        mujoco.mj_step(model, data)
+    for p in parts:
+        np.testing.assert_allclose(relative(p), before[p["name"]], atol=1e-6)
+    report = json.loads((out / "report.json").read_text())
+    assert all(report["objects"][p["name"]]["welded_to"] == by_key[p["parent"]]["name"] for p in parts)

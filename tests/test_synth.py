@@ -164,7 +164,7 @@ def test_articulated_parts_have_parents_joints_and_masks(clean_dataset):
     for part in parts.values():
         assert part["parent"] in meta and part["joint"]["type"] in ("slide", "hinge")
         lo, hi = part["joint"]["range"]
-        assert lo <= abs(part["joint"]["value"]) <= hi
+        assert lo <= part["joint"]["value"] <= hi
     gt = load_ground_truth(scene)
     ids = {row.obj_id for rows in gt.values() for row in rows}
     assert {int(k) for k in parts} <= ids

@@ -130,3 +130,30 @@ def summarise(rows: list[dict]) -> dict:
         "add_sb@0.05": float((add < 0.05).mean()),
         "dre@0.05": float((np.array([r["dre"] for r in rows]) < 0.05).mean()),
     }
+
+
+def joint_errors(estimated: dict, T_world_parent: np.ndarray, truth: dict, T_world_capture: np.ndarray) -> dict:
+    """An estimated joint (manifest form: axis and pos in the parent's body frame) against the
+    capture's ground truth (axis and pos in the capture frame).
+
+    Returns:
+        {"type_correct", "axis_deg" (angle between the opening axes), "pivot_cm" (hinges: the ground
+        truth pivot's distance from the estimated axis line), "range_error" (largest end error, deg or
+        cm), "value_error" (deg or cm)}; only type_correct when the types differ.
+    """
+    out: dict = {"type_correct": estimated["type"] == truth["type"]}
+    if not out["type_correct"]:
+        return out
+    axis_e = T_world_parent[:3, :3] @ np.asarray(estimated["axis"], float)
+    axis_t = T_world_capture[:3, :3] @ np.asarray(truth["axis"], float)
+    axis_e, axis_t = axis_e / np.linalg.norm(axis_e), axis_t / np.linalg.norm(axis_t)
+    out["axis_deg"] = float(np.degrees(np.arccos(np.clip(axis_e @ axis_t, -1.0, 1.0))))
+    unit = np.degrees(1.0) if truth["type"] == "hinge" else 100.0  # deg or cm
+    if truth["type"] == "hinge":
+        pos_e = T_world_parent[:3, :3] @ np.asarray(estimated["pos"], float) + T_world_parent[:3, 3]
+        pos_t = T_world_capture[:3, :3] @ np.asarray(truth["pos"], float) + T_world_capture[:3, 3]
+        offset = pos_t - pos_e
+        out["pivot_cm"] = float(np.linalg.norm(offset - (offset @ axis_e) * axis_e) * 100)
+    out["range_error"] = float(np.abs(np.subtract(estimated["range"], truth["range"])).max() * unit)
+    out["value_error"] = float(abs(estimated["value"] - truth["value"]) * unit)
+    return out

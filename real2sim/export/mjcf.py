@@ -26,6 +26,9 @@ VISUAL = 'contype="0" conaffinity="0" group="2"'
 """A visual geom: drawn in group 2, never in contact."""
 COLLISION = 'group="3" condim="4" solref="0.004 1"'
 """A collision geom: group 3 (hidden by default), torsional friction, a stiff but stable contact."""
+HOLDING_FRICTION = 'solreffriction="0.004 1" solimpfriction="0.99 0.999 0.001"'
+"""A joint's dry friction as a stiff constraint (MuJoCo's default lets a lid held by it creep shut at
+about 4°/s; this one, under 0.1°/s)."""
 ASSETS = "../assets"
 """Asset paths in object files: relative to objects/ (and, through meshdir="assets", to OUT/)."""
 _f = functools.partial(numbers_text, digits=6)
@@ -60,9 +63,23 @@ def camera_xml(scene: Scene) -> str:
     return "".join(line + "\n" for line in lines)
 
 
+def joint_xml(obj: SceneObject, T_parent_body: np.ndarray, indent: str) -> list[str]:
+    """A jointed part's hinge or slide in its own body frame, at its observed value (ref: the body is
+    placed where the part was seen, qpos0 = value) and with its range in the joint's own units."""
+    joint = obj.joint
+    if joint is None:
+        return []
+    T_body_parent = np.linalg.inv(T_parent_body)
+    axis = T_body_parent[:3, :3] @ joint.axis
+    pos = T_body_parent[:3, :3] @ joint.pos + T_body_parent[:3, 3]
+    return [f'{indent}  <joint name="{obj.name}_joint" type="{joint.type}" axis="{_f(axis)}" pos="{_f(pos)}" '
+            f'range="{_f(joint.range)}" ref="{joint.value:.6g}" damping="{joint.damping:.6g}" '
+            f'armature="{joint.armature:.6g}" frictionloss="{joint.frictionloss:.6g}" {HOLDING_FRICTION}/>']
+
+
 def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None,
               indent: str) -> tuple[list[str], list[str]]:
-    """(asset lines, body lines) of obj and, nested in it, its welded parts (no joint)."""
+    """(asset lines, body lines) of obj and, nested in it, its parts (on their joints, or welded)."""
     n = obj.name
     T = obj.T_world_body if T_parent is None else np.linalg.inv(T_parent) @ obj.T_world_body
     I = obj.mass.inertia
@@ -89,7 +106,10 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
             f'{indent}  <geom name="{n}_collision_{i}" type="mesh" {COLLISION} mesh="{n}_collision_{i}" '
             f'friction="{fr:.4g} 0.005 0.0001"/>'
         )
-    joint = [] if obj.static or T_parent is not None else [f'{indent}  <freejoint name="{n}_free"/>']
+    if T_parent is not None:
+        joint = joint_xml(obj, T, indent)
+    else:
+        joint = [] if obj.static else [f'{indent}  <freejoint name="{n}_free"/>']
     body = [
         f'{indent}<body name="{n}" pos="{_f(T[:3, 3])}" quat="{_f(matrix_to_quat_wxyz(T[:3, :3]))}">',
         *joint,
@@ -105,9 +125,15 @@ def _body_xml(obj: SceneObject, scene: Scene | None, T_parent: np.ndarray | None
 
 
 def _object_sections(obj: SceneObject, scene: Scene | None) -> list[str]:
-    """The object's <asset> and <worldbody> sections, its welded parts nested in its body."""
+    """The object's <asset>, <worldbody> and (with parts) <contact> sections, its parts nested in its
+    body. The bodies of one articulated object never touch each other: they meet through joints."""
     assets, body = _body_xml(obj, scene, None, "    ")
-    return ["  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>"]
+    sections = ["  <asset>", *assets, "  </asset>", "  <worldbody>", *body, "  </worldbody>"]
+    members = scene.subtree(obj) if scene is not None else [obj]
+    pairs = [(a.name, b.name) for i, a in enumerate(members) for b in members[i + 1:]]
+    if len(members) > 1 and any(m.joint is not None for m in members):
+        sections += ["  <contact>", *[f'    <exclude body1="{a}" body2="{b}"/>' for a, b in pairs], "  </contact>"]
+    return sections
 
 
 def object_xml(obj: SceneObject, scene: Scene | None = None) -> str:

@@ -173,6 +173,76 @@ def _weld(stage, obj: SceneObject, parent: SceneObject) -> None:
     joint.CreateLocalRot1Attr(Gf.Quatf(1.0, 0.0, 0.0, 0.0))
 
 
+def _quat(R: np.ndarray):
+    from pxr import Gf
+
+    q = matrix_to_quat_wxyz(R)
+    return Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def _frame_on_axis(x_axis: np.ndarray) -> np.ndarray:
+    """(3, 3) a rotation taking +X onto x_axis (a USD joint's axis token is X)."""
+    x = x_axis / np.linalg.norm(x_axis)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, x)
+    y /= np.linalg.norm(y)
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
+def _moving_joint(stage, obj: SceneObject, parent: SceneObject) -> None:
+    """/World/Joints/<name>: a PhysicsRevoluteJoint or PhysicsPrismaticJoint along X of a frame on the
+    joint axis. Body 1's frame is the one it has in the closed state, so the joint's position where the
+    part was seen is its value and the limits are the range [deg | m]; a damping-only drive."""
+    from pxr import Gf, Sdf, UsdGeom, UsdPhysics
+
+    joint = obj.joint
+    assert joint is not None
+    UsdGeom.Scope.Define(stage, "/World/Joints")
+    T_frame = np.eye(4)  # the joint frame in the parent's body frame
+    T_frame[:3, :3] = _frame_on_axis(joint.axis)
+    T_frame[:3, 3] = joint.pos
+    T_parent_part = np.linalg.inv(parent.T_world_body) @ obj.T_world_body
+    T_part_frame = np.linalg.inv(joint.motion(-joint.value) @ T_parent_part) @ T_frame
+    path = f"/World/Joints/{obj.name}_joint"
+    if joint.type == "hinge":
+        prim = UsdPhysics.RevoluteJoint.Define(stage, path)
+        low, high = (float(np.degrees(v)) for v in joint.range)
+        drive, damping = "angular", joint.damping * np.pi / 180  # USD angular drives: per degree
+    else:
+        prim = UsdPhysics.PrismaticJoint.Define(stage, path)
+        low, high = (float(v) for v in joint.range)
+        drive, damping = "linear", joint.damping
+    prim.CreateAxisAttr(UsdPhysics.Tokens.x)
+    prim.CreateLowerLimitAttr(low)
+    prim.CreateUpperLimitAttr(high)
+    prim.CreateBody0Rel().SetTargets([Sdf.Path(f"/World/Objects/{parent.name}")])
+    prim.CreateBody1Rel().SetTargets([Sdf.Path(f"/World/Objects/{obj.name}")])
+    prim.CreateLocalPos0Attr(Gf.Vec3f(*map(float, T_frame[:3, 3])))
+    prim.CreateLocalRot0Attr(_quat(T_frame[:3, :3]))
+    prim.CreateLocalPos1Attr(Gf.Vec3f(*map(float, T_part_frame[:3, 3])))
+    prim.CreateLocalRot1Attr(_quat(T_part_frame[:3, :3]))
+    driven = UsdPhysics.DriveAPI.Apply(prim.GetPrim(), drive)
+    driven.CreateStiffnessAttr(0.0)
+    driven.CreateDampingAttr(float(damping))
+
+
+def _articulation(stage, scene: Scene) -> None:
+    """PhysicsArticulationRootAPI on every object with jointed parts; the parts of one object do not
+    collide with each other (joints already keep a part and its parent apart)."""
+    from pxr import Sdf, UsdPhysics
+
+    for root in scene.roots():
+        members = scene.subtree(root)
+        if not any(m.joint is not None for m in members):
+            continue
+        UsdPhysics.ArticulationRootAPI.Apply(stage.GetPrimAtPath(f"/World/Objects/{root.name}"))
+        for i, a in enumerate(members):
+            others = [Sdf.Path(f"/World/Objects/{b.name}") for b in members[i + 1:]]
+            if others:
+                pairs = UsdPhysics.FilteredPairsAPI.Apply(stage.GetPrimAtPath(f"/World/Objects/{a.name}"))
+                pairs.CreateFilteredPairsRel().SetTargets(others)
+
+
 def write_usd(out: Path, scene: Scene) -> Path:
     """Write scene.usda (assets must already be in out/assets). Returns its path."""
     from pxr import UsdGeom
@@ -185,7 +255,11 @@ def write_usd(out: Path, scene: Scene) -> Path:
         parent = scene.parent_of(obj)
         if parent is None:
             continue
-        _weld(stage, obj, parent)
+        if obj.joint is None:
+            _weld(stage, obj, parent)
+        else:
+            _moving_joint(stage, obj, parent)
+    _articulation(stage, scene)
     stage.GetRootLayer().Save()
     return path
 

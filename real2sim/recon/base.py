@@ -86,5 +86,7 @@ class Reconstructor:
 
     name = "base"
 
-    def reconstruct(self, observations: list[Observation]) -> Reconstruction:  # pragma: no cover
+    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:  # pragma: no cover
+        """The object seen in `observations`; `part`: it is a part of another object (a door, a
+        drawer), held by its parent rather than resting on the support."""
         raise NotImplementedError

@@ -163,7 +163,7 @@ class GeometricReconstructor(Reconstructor):
     def __init__(self, config: ReconConfig):
         self.config = config
 
-    def reconstruct(self, observations: list[Observation]) -> Reconstruction:
+    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:
         cfg = self.config
         points, guessed, view_dir = fuse_points(observations, cfg.erosion, cfg.silhouette_rim)
         support = np.concatenate([points, guessed])
@@ -171,6 +171,9 @@ class GeometricReconstructor(Reconstructor):
         size = max(size, 0.01)
         free_space = FreeSpace(observations, cfg.free_space_tolerance)
         candidates = self._candidates(support, view_dir, free_space)
+        if part:  # a door or a drawer hangs on its parent: no completion grows down to the support
+            floating = {name: c for name, c in candidates.items() if name.endswith("_free")}
+            candidates = floating or candidates
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
         for name, (sdf, bounds) in candidates.items():
             scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
@@ -211,7 +214,7 @@ class NaiveHullReconstructor(GeometricReconstructor):
 
     name = "naive"
 
-    def reconstruct(self, observations: list[Observation]) -> Reconstruction:
+    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:
         points, _, _ = fuse_points(observations, self.config.erosion)
         try:
             mesh = trimesh.convex.convex_hull(points)

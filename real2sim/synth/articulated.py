@@ -1,9 +1,11 @@
 """Articulated objects for the part track (like the paper's ArtVIP scenes): each part is its own
 instance with a `parent` and a joint, posed at a random joint value.
 
-Joint convention (written to capture.json): {"type": "slide" | "hinge", "axis": [3] unit vector and
-"pos": [3] m, both in the parent's model frame, "range": [lo, hi] (m or rad), "value": the pose's
-joint value}. A part's pose is its closed pose moved by `value` along/about the axis.
+Joint convention: {"type": "slide" | "hinge", "axis": [3] unit vector and "pos": [3] m, both in the
+parent's model frame here (synth.generate writes them in the capture frame), "range": [lo, hi] (m or
+rad, 0 = closed), "value": the pose's joint value, inside the range}. A part's pose is its closed pose
+moved by `value` along the axis (slide) or rotated by `value` about the axis through pos (hinge, right
+hand): a positive value opens it.
 """
 
 from __future__ import annotations
@@ -75,7 +77,7 @@ def cabinet(rng: np.random.Generator, size: float) -> list[Part]:
         carcass = carcass - closed_manifold(cavity)
     parts = [_centred_part("cabinet", from_manifold(carcass), solid(wood, seed=int(rng.integers(1 << 30))))]
     for i, (lo, hi) in enumerate(bays):
-        w, d, h = W - 2 * t - 2 * gap, D - t - gap, hi - lo - 2 * gap
+        w, d, h = W - 2 * t - 2 * gap, D - 2 * t - 2 * gap, hi - lo - 2 * gap  # the bay, less the back wall
         front = _box((W - 2 * t - gap, t, hi - lo - gap), (0, -D / 2 + t / 2, (lo + hi) / 2))
         tray = closed_manifold(_box((w, d, h), (0, -D / 2 + t + d / 2 - 1e-4 + gap, (lo + hi) / 2)))
         inner = _box((w - 2 * t * 0.6, d - 2 * t * 0.6, h), (0, -D / 2 + t + d / 2 + gap, (lo + hi) / 2 + t * 0.6))
@@ -90,10 +92,11 @@ def cabinet(rng: np.random.Generator, size: float) -> list[Part]:
     door = _box((W - 2 * t - gap, t, hi - lo + t - gap), (0, -D / 2 - t / 2 - gap, (lo + hi) / 2))
     hinge = [-W / 2 + t, -D / 2 - gap, 0.0]
     angle = float(rng.uniform(0, np.radians(110)))
-    joint = {"type": "hinge", "axis": [0.0, 0.0, 1.0], "pos": hinge, "range": [0.0, float(np.radians(110))],
-             "value": -angle}
+    # the left edge, seen from the front (−y): it opens outwards, clockwise seen from above
+    joint = {"type": "hinge", "axis": [0.0, 0.0, -1.0], "pos": hinge, "range": [0.0, float(np.radians(110))],
+             "value": angle}
     parts.append(_centred_part("door", door, solid(random_colour(rng), seed=int(rng.integers(1 << 30))),
-                               _hinge_motion([0, 0, 1], hinge, -angle), 0, joint))
+                               _hinge_motion([0, 0, -1], hinge, angle), 0, joint))
     return _to_parent_frames(parts)
 
 
@@ -107,11 +110,12 @@ def lidded_box(rng: np.random.Generator, size: float) -> list[Part]:
     lid = _box((W, D, t), (0, 0, H / 2 + t / 2 + 0.001))
     hinge = [0.0, D / 2, H / 2 + 0.001]
     angle = float(rng.uniform(0, np.radians(120)))
-    joint = {"type": "hinge", "axis": [1.0, 0.0, 0.0], "pos": hinge, "range": [0.0, float(np.radians(120))],
+    # −x: a positive angle lifts the front edge (about +x it would swing down into the box)
+    joint = {"type": "hinge", "axis": [-1.0, 0.0, 0.0], "pos": hinge, "range": [0.0, float(np.radians(120))],
              "value": angle}
     parts = [_centred_part("box", from_manifold(base), random_appearance(rng, np.array([W, D, H]))),
              _centred_part("lid", lid, solid(random_colour(rng), seed=int(rng.integers(1 << 30))),
-                           _hinge_motion([1, 0, 0], hinge, angle), 0, joint)]
+                           _hinge_motion([-1, 0, 0], hinge, angle), 0, joint)]
     return _to_parent_frames(parts)
 
 

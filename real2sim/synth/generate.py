@@ -106,13 +106,24 @@ def render_scene(spec: SynthSpec, scene_id: int, seed: int, source: ModelSource 
 
 def _capture_json(instances: list[Instance]) -> dict[int, dict]:
     out = {}
+    by_id = {inst.obj_id: inst for inst in instances}
     for inst in instances:
         entry: dict[str, object] = {"name": inst.name, "family": inst.model.family, "role": inst.role}
         if inst.parent is not None:
             entry["parent"] = str(inst.parent)
-            entry["joint"] = inst.joint
+            entry["joint"] = _joint_in_capture_frame(inst.joint, by_id[inst.parent].T_world_obj)
         out[inst.obj_id] = entry
     return out
+
+
+def _joint_in_capture_frame(joint: dict | None, T_world_parent: np.ndarray) -> dict | None:
+    """A joint's axis and pos moved from the parent's model frame into the capture frame (the frame of
+    the cameras' cam_R_w2c / cam_t_w2c: the synthetic world), as capture.json takes them."""
+    if joint is None:
+        return None
+    R, t = T_world_parent[:3, :3], T_world_parent[:3, 3]
+    return {**joint, "axis": (R @ np.asarray(joint["axis"], float)).round(9).tolist(),
+            "pos": (R @ np.asarray(joint["pos"], float) + t).round(9).tolist()}
 
 
 def write_models(models_dir: Path, instances: list[Instance]) -> dict[str, dict]:

@@ -1,0 +1,374 @@
+"""Joints of parts: taken from capture.json or estimated from the parent's and the part's shapes, and
+the parent's collision volume opened where its parts move.
+
+Estimation (world frame, z up) looks at where the part sits on its parent's box (the parent's
+footprint rectangle, vertical sides):
+- on the top face: a lid, hinged about the edge of the lid that stays on the top face;
+- on a side face, a thin standing slab turned away from the face (or flush with it and not reaching
+  into the parent): a door, hinged about its vertical edge nearer the face;
+- otherwise a drawer, sliding along the face's outward normal.
+A hinge's value is the angle between the part and the face, a slide's how far the part stands out
+of the face; ranges are [0, 120°] for hinges and [0, ¾ of the parent's depth] for slides (standard
+3/4-extension runners), widened to the observed value when it lies beyond.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import trimesh
+
+from real2sim.manifest import Joint
+from real2sim.scene import Scene, SceneObject
+
+HINGE_LIMIT = float(np.radians(120.0))
+"""Upper limit of an estimated hinge [rad]: doors and lids open at most about this far."""
+SLIDE_EXTENSION = 0.75
+"""An estimated slide's travel as a fraction of the parent's depth along it."""
+SLAB_RATIO = 0.35
+"""A part whose thinnest extent is below this fraction of its middle one is a slab (door, lid)."""
+TURNED_DEG = 12.0
+"""A slab turned further than this from its face [deg] is an opened door."""
+
+
+@dataclasses.dataclass(frozen=True)
+class ParentBox:
+    """The parent's box in the world: centre (3,), axes (3, 3) (columns: two horizontal, z), half (3,) [m]."""
+
+    centre: np.ndarray
+    axes: np.ndarray
+    half: np.ndarray
+
+    @classmethod
+    def of(cls, points: np.ndarray) -> ParentBox:
+        T2, extent = trimesh.bounds.oriented_bounds_2D(points[:, :2])
+        R2 = np.linalg.inv(T2)[:2, :2]
+        centre_xy = np.linalg.inv(T2)[:2, 2]
+        axes = np.eye(3)
+        axes[:2, :2] = R2
+        z_lo, z_hi = float(points[:, 2].min()), float(points[:, 2].max())
+        centre = np.array([centre_xy[0], centre_xy[1], (z_lo + z_hi) / 2])
+        return cls(centre, axes, np.array([extent[0] / 2, extent[1] / 2, (z_hi - z_lo) / 2]))
+
+    def local(self, points: np.ndarray) -> np.ndarray:
+        return (points - self.centre) @ self.axes
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(N,) how deep each point lies inside the box [m] (0 outside)."""
+        return np.clip((self.half - np.abs(self.local(points))).min(axis=1), 0.0, None)
+
+    def outside(self, points: np.ndarray) -> np.ndarray:
+        """(N,) how far each point lies outside the box [m] (0 inside)."""
+        excess = np.abs(self.local(points)) - self.half
+        return np.linalg.norm(np.clip(excess, 0.0, None), axis=1)
+
+
+def world_vertices(obj: SceneObject) -> np.ndarray:
+    T = obj.T_world_body
+    return obj.visual.vertices @ T[:3, :3].T + T[:3, 3]
+
+
+def _to_body(T_world_body: np.ndarray, axis_world: np.ndarray, pos_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    R, t = T_world_body[:3, :3], T_world_body[:3, 3]
+    return R.T @ axis_world, R.T @ (pos_world - t)
+
+
+def _face(box: ParentBox, point: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """(axis index, outward normal, a point of the face) of the box face the point lies furthest beyond
+    (the four sides and the top: nothing hangs under a parent standing on the support)."""
+    u = box.local(point[None])[0]
+    faces = [(i, s) for i in (0, 1) for s in (1.0, -1.0)] + [(2, 1.0)]
+    i, s = max(faces, key=lambda f: f[1] * u[f[0]] - box.half[f[0]])
+    normal = s * box.axes[:, i]
+    return i, normal, box.centre + normal * box.half[i]
+
+
+def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | None = None) -> Joint:
+    """The joint of `part` on `parent` from their reconstructed shapes and poses (parent body frame);
+    of `joint_type` ("hinge", "slide") when given, else of the type the geometry suggests."""
+    P, Q = world_vertices(parent), world_vertices(part)
+    box = ParentBox.of(P)
+    centroid = part.visual.vertices.mean(axis=0) @ part.T_world_body[:3, :3].T + part.T_world_body[:3, 3]
+    face_axis, normal, face_point = _face(box, centroid)
+    T_obb, extents = trimesh.bounds.oriented_bounds(Q)
+    order = np.argsort(extents)
+    axes = np.linalg.inv(T_obb)[:3, :3][:, order]  # columns: thinnest, middle, longest
+    extents = extents[order]
+    slab = extents[0] < SLAB_RATIO * extents[1]
+    turned = np.degrees(np.arccos(min(1.0, abs(float(axes[:, 0] @ normal)))))
+    behind = max(0.0, -float(((Q - face_point) @ normal).min()))  # how deep it reaches into the parent
+    upright = abs(float(axes[2, 0])) < 0.5  # a door is a standing slab; a drawer's tray is a lying one
+    door = slab and upright and (turned > TURNED_DEG or behind < max(2 * extents[0], 0.15 * box.half[face_axis]))
+    if joint_type == "slide" or (joint_type is None and face_axis != 2 and not door):
+        return _slide(parent, box, face_axis, normal, face_point, Q, axes)
+    return _hinge(parent, box, normal, face_point, Q, axes, extents, "lid" if face_axis == 2 else "door")
+
+
+def _slide(parent: SceneObject, box: ParentBox, face_axis: int, normal: np.ndarray, face_point: np.ndarray,
+           Q: np.ndarray, axes: np.ndarray) -> Joint:
+    value = max(0.0, float(((Q - face_point) @ normal).max()))  # a closed drawer's front is flush
+    travel = max(value, SLIDE_EXTENSION * 2 * box.half[face_axis])
+    aligned = float(np.abs(axes.T @ normal).max())  # 1: the part's box is square to the face
+    axis, pos = _to_body(parent.T_world_body, normal, Q.mean(axis=0))
+    return Joint("slide", axis, pos, (0.0, travel), value, "estimated", round(aligned, 3), "drawer")
+
+
+def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: np.ndarray, Q: np.ndarray,
+           axes: np.ndarray, extents: np.ndarray, kind: str) -> Joint:
+    """A door's or lid's hinge: the part's edge parallel to the face that stays nearest it, on the
+    part's inner side (the side that faces the parent when closed)."""
+    if kind == "door":
+        line = np.array([0.0, 0.0, 1.0])
+    else:  # a lid turns about one of its in-plane axes, which stays horizontal; closed, the longer one
+        line = min((axes[:, 1], axes[:, 2]), key=lambda a: abs(a[2]) - (0.05 if a is axes[:, 2] else 0.0))
+    line = line - (line @ normal) * normal
+    line /= np.linalg.norm(line)
+    width_dir = np.cross(axes[:, 0], line)
+    width_dir /= np.linalg.norm(width_dir) + 1e-12
+    centre = Q.mean(axis=0)
+    s = (Q - centre) @ width_dir
+    ends = [Q[s <= s.min() + 0.1 * np.ptp(s)], Q[s >= s.max() - 0.1 * np.ptp(s)]]
+    if ((ends[1] - face_point) @ normal).mean() < ((ends[0] - face_point) @ normal).mean():
+        width_dir, s = -width_dir, -s  # measure from the end nearer the face: the hinged one
+    hinge_end = centre + width_dir * s.min()  # on the part's mid-plane, at its hinged edge
+    tangent = np.cross(line, normal)
+    face_centre = box.centre + normal * (normal @ (face_point - box.centre))
+    if tangent @ (face_centre - hinge_end) < 0:
+        tangent = -tangent
+    angle = float(np.clip(np.arctan2(width_dir @ normal, width_dir @ tangent), 0.0, np.pi))
+    inner = -np.cos(angle) * normal + np.sin(angle) * tangent  # closed, the part's face toward the parent
+    pivot = hinge_end + inner * extents[0] / 2
+    pivot -= normal * min(0.0, float((pivot - face_point) @ normal))  # never inside the parent
+    off_face = abs(float((pivot - face_point) @ normal)) / max(float(np.ptp(s)), 1e-6)
+    confidence = float(np.clip((1.0 - extents[0] / max(extents[1], 1e-9)) * (1.0 - off_face), 0.0, 1.0))
+    axis, pos = _to_body(parent.T_world_body, np.cross(tangent, normal), pivot)
+    return Joint("hinge", axis, pos, (0.0, max(HINGE_LIMIT, angle)), angle, "estimated", round(confidence, 3), kind)
+
+
+def given_joint(hint: dict, parent: SceneObject, part: SceneObject, T_world_capture: np.ndarray,
+                estimate: Joint | None) -> Joint:
+    """capture.json's joint (axis and pos in the capture frame, the frame of the camera poses) in the
+    parent's body frame; a missing pos, range or value comes from the estimate or the geometry."""
+    axis_world = T_world_capture[:3, :3] @ np.asarray(hint["axis"], float)
+    axis_world /= np.linalg.norm(axis_world)
+    if "pos" in hint:
+        pos_world = T_world_capture[:3, :3] @ np.asarray(hint["pos"], float) + T_world_capture[:3, 3]
+    elif estimate is not None and estimate.type == hint["type"]:
+        pos_world = parent.T_world_body[:3, :3] @ estimate.pos + parent.T_world_body[:3, 3]
+    else:
+        pos_world = world_vertices(part).mean(axis=0)
+    axis, pos = _to_body(parent.T_world_body, axis_world, pos_world)
+    if "range" in hint:
+        low, high = (float(v) for v in hint["range"])
+    elif estimate is not None and estimate.type == hint["type"]:
+        low, high = estimate.range
+    else:
+        low, high = (0.0, HINGE_LIMIT) if hint["type"] == "hinge" else (0.0, 0.5 * _size(parent))
+    joint = Joint(hint["type"], axis, pos, (low, high), 0.0, "given")
+    if "value" in hint:
+        value = float(hint["value"])
+    elif estimate is not None and estimate.type == joint.type and float(estimate.axis @ axis) > np.cos(np.radians(20)):
+        value = float(np.clip(estimate.value, low, high))  # the estimate measured it about nearly this axis
+    else:
+        value = closed_state_value(joint, parent, part)
+    return dataclasses.replace(joint, value=value)
+
+
+def _size(obj: SceneObject) -> float:
+    return float(np.linalg.norm(np.ptp(obj.visual.vertices, axis=0)))
+
+
+def closed_state_value(joint: Joint, parent: SceneObject, part: SceneObject, samples: int = 121) -> float:
+    """The value in the joint's range whose undoing tucks the part best into its parent's box: a
+    drawer closed sticks out least; a door or lid closed lies against the box, neither out nor in."""
+    box = ParentBox.of(world_vertices(parent))
+    T_body_world = np.linalg.inv(parent.T_world_body)
+    Q = world_vertices(part)
+    Q_parent = Q @ T_body_world[:3, :3].T + T_body_world[:3, 3]
+    best, best_cost = joint.range[0], np.inf
+    for q in np.linspace(joint.range[0], joint.range[1], samples):
+        moved = Q_parent @ joint.motion(-q)[:3, :3].T + joint.motion(-q)[:3, 3]
+        world = moved @ parent.T_world_body[:3, :3].T + parent.T_world_body[:3, 3]
+        cost = float(box.outside(world).mean())
+        if joint.type == "hinge":
+            cost += float(box.inside(world).mean())
+        if cost < best_cost - 1e-6:
+            best, best_cost = float(q), cost
+    return best
+
+
+def resolve_joints(scene: Scene, use_capture: bool = True) -> None:
+    """Set `joint` of every part: None where the capture says "fixed", the capture's joint where it
+    gives one (type and axis), else the estimate (of the type the capture names, with any range or
+    value it gives); each with its dynamics. Without use_capture every joint is estimated."""
+    for part in scene.objects:
+        parent = scene.parent_of(part)
+        if parent is None:
+            joint = None
+        elif use_capture:
+            joint = _resolve(part, parent, scene.T_world_capture)
+        else:
+            joint = estimate_joint(parent, part)
+        part.joint = None if joint is None or parent is None else with_dynamics(joint, parent, part)
+
+
+def _resolve(part: SceneObject, parent: SceneObject, T_world_capture: np.ndarray) -> Joint | None:
+    hint = part.joint_hint
+    if hint == "fixed" or (isinstance(hint, dict) and hint.get("type") == "fixed"):
+        return None
+    if not isinstance(hint, dict):  # "auto" or nothing
+        return estimate_joint(parent, part)
+    estimate = estimate_joint(parent, part, hint.get("type"))
+    if "axis" in hint and "type" in hint:
+        return given_joint(hint, parent, part, T_world_capture, estimate)
+    if "range" in hint:
+        low, high = (float(v) for v in hint["range"])
+        estimate = dataclasses.replace(estimate, range=(low, high))
+    if "value" in hint:
+        estimate = dataclasses.replace(estimate, value=float(hint["value"]))
+    return estimate
+
+
+def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples: int = 25) -> Joint:
+    """The joint with damping (a 0.5 s time constant), armature (a tenth of the moving inertia) and
+    frictionloss: 1.5 × the largest gravity load over its range, so the part stays where it was seen
+    (a lid holds open like a friction hinge), at least 2 % of the part's weight (× 1 m for a hinge)."""
+    g = 9.81
+    T_parent_part = np.linalg.inv(parent.T_world_body) @ part.T_world_body
+    com = T_parent_part[:3, :3] @ part.mass.com + T_parent_part[:3, 3]  # parent body frame
+    R_world_parent = parent.T_world_body[:3, :3]
+    weight = R_world_parent.T @ np.array([0.0, 0.0, -part.mass.mass * g])  # the force in the parent frame
+    axis = joint.axis / np.linalg.norm(joint.axis)
+    if joint.type == "slide":
+        inertia = part.mass.mass
+        load = abs(float(weight @ axis))
+    else:
+        r = com - joint.pos
+        r_perp = r - (r @ axis) * axis
+        inertia = float(axis @ T_parent_part[:3, :3] @ part.mass.inertia @ T_parent_part[:3, :3].T @ axis
+                        + part.mass.mass * r_perp @ r_perp)
+        load = 0.0
+        for q in np.linspace(joint.range[0], joint.range[1], samples):
+            moved = joint.motion(q - joint.value)
+            lever = moved[:3, :3] @ com + moved[:3, 3] - joint.pos
+            load = max(load, abs(float(np.cross(lever, weight) @ axis)))
+    floor = 0.02 * part.mass.mass * g
+    return dataclasses.replace(joint, damping=round(2.0 * inertia, 6), armature=round(0.1 * inertia, 6),
+                               frictionloss=round(max(1.5 * load, floor), 6))
+
+
+def swept_pieces(parent: SceneObject, part: SceneObject, samples: int = 9) -> list[np.ndarray]:
+    """Point sets whose convex hulls cover the space the part's collision hulls pass through over its
+    joint's range, in the parent's body frame ([] for a part without a joint)."""
+    joint = part.joint
+    if joint is None:
+        return []
+    T_parent_part = np.linalg.inv(parent.T_world_body) @ part.T_world_body
+    poses = [joint.motion(q - joint.value) @ T_parent_part for q in np.linspace(*joint.range, samples)]
+    at = [np.concatenate([h.vertices for h in part.hulls]) @ T[:3, :3].T + T[:3, 3] for T in poses]
+    if joint.type == "slide":  # a straight sweep: one piece from one end to the other
+        return [np.concatenate(at)]
+    return [np.concatenate([a, b]) for a, b in zip(at[:-1], at[1:])]  # covers the turn between
+
+
+@dataclasses.dataclass(frozen=True)
+class KeepOut:
+    """A box the parent's collision geometry must leave free: centre (3,), axes (3, 3) columns, half (3,) [m]."""
+
+    centre: np.ndarray
+    axes: np.ndarray
+    half: np.ndarray
+
+    @classmethod
+    def around(cls, points: np.ndarray, axis: np.ndarray, margin: float) -> KeepOut:
+        """The box around points with one side along `axis` (the joint's: a part moves along or about
+        it) and the others the smallest rectangle of the points seen along it, grown by margin [m]."""
+        a = axis / np.linalg.norm(axis)
+        helper = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+        u = np.cross(a, helper)
+        u /= np.linalg.norm(u)
+        v = np.cross(a, u)
+        T2, extent = trimesh.bounds.oriented_bounds_2D(np.column_stack([points @ u, points @ v]))
+        R2, c2 = np.linalg.inv(T2)[:2, :2], np.linalg.inv(T2)[:2, 2]
+        axes = np.column_stack([a, np.column_stack([u, v]) @ R2[:, 0], np.column_stack([u, v]) @ R2[:, 1]])
+        along = points @ a
+        centre = a * (along.max() + along.min()) / 2 + np.column_stack([u, v]) @ c2
+        half = np.array([np.ptp(along) / 2, extent[0] / 2, extent[1] / 2]) + margin
+        return cls(centre, axes, half)
+
+
+def open_hulls(hulls: list[trimesh.Trimesh], boxes: list[KeepOut], min_volume: float = 1e-7) -> list[trimesh.Trimesh]:
+    """The convex hulls cut so that none reaches into any box: each hull minus a box is split into at
+    most six convex pieces (outside one face, inside the faces before it); slivers are dropped."""
+    import manifold3d
+
+    pieces = [manifold3d.Manifold.hull_points(np.asarray(h.vertices, np.float64)) for h in hulls]
+    for box in boxes:
+        solid_box = manifold3d.Manifold.cube((2 * box.half).tolist(), True).transform(
+            np.hstack([box.axes, box.centre[:, None]]).tolist())
+        next_pieces = []
+        for piece in pieces:
+            if (piece ^ solid_box).volume() <= min_volume:  # the box does not reach it: keep it whole
+                next_pieces.append(piece)
+                continue
+            remaining = piece
+            for k in range(3):
+                for sign in (1.0, -1.0):
+                    normal = sign * box.axes[:, k]
+                    offset = float(normal @ box.centre + box.half[k])
+                    outside = remaining.trim_by_plane(normal.tolist(), offset)
+                    if outside.volume() > min_volume:
+                        next_pieces.append(outside)
+                    remaining = remaining.trim_by_plane((-normal).tolist(), -offset)
+                    if remaining.volume() <= 0:
+                        break
+                else:
+                    continue
+                break
+        pieces = next_pieces
+    boxes_solid = [manifold3d.Manifold.cube((2 * b.half).tolist(), True).transform(
+        np.hstack([b.axes, b.centre[:, None]]).tolist()) for b in boxes]
+    pieces = _merge(pieces, boxes_solid, min_volume)
+    out = []
+    for piece in pieces:
+        vertices = np.asarray(piece.to_mesh().vert_properties)[:, :3]
+        out.append(trimesh.convex.convex_hull(vertices))
+    return out
+
+
+def _merge(pieces: list, boxes: list, min_volume: float, slack: float = 0.05) -> list:
+    """Greedily replace two pieces by the hull of both where that hull stays out of every box and adds
+    at most `slack` of their volume (the cuts split hulls more than the opening needs)."""
+    import manifold3d
+
+    pieces = list(pieces)
+    merged = True
+    while merged and len(pieces) > 1:
+        merged = False
+        for i in range(len(pieces)):
+            for j in range(i + 1, len(pieces)):
+                both = manifold3d.Manifold.batch_hull([pieces[i], pieces[j]])
+                if both.volume() > (1 + slack) * (pieces[i].volume() + pieces[j].volume()):
+                    continue
+                if any((both ^ box).volume() > min_volume for box in boxes):
+                    continue
+                pieces[i] = both
+                del pieces[j]
+                merged = True
+                break
+            if merged:
+                break
+    return pieces
+
+
+def carve(mesh: trimesh.Trimesh, pieces: list[np.ndarray]) -> trimesh.Trimesh:
+    """mesh minus the union of the convex hulls of `pieces` (manifold3d booleans)."""
+    import manifold3d
+
+    solid = manifold3d.Manifold(manifold3d.Mesh(np.asarray(mesh.vertices, np.float32),
+                                                np.asarray(mesh.faces, np.uint32)))
+    cutter = manifold3d.Manifold.batch_boolean([manifold3d.Manifold.hull_points(np.asarray(p, np.float64))
+                                                for p in pieces], manifold3d.OpType.Add)
+    out = (solid - cutter).to_mesh()
+    return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=True)

@@ -1,0 +1,168 @@
+"""Joints of parts: the record, the synthetic ground truth, estimation from shapes, opening the parent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from real2sim.articulation import KeepOut, estimate_joint, open_hulls, resolve_joints, swept_pieces, with_dynamics
+from real2sim.assets.physics import mass_properties
+from real2sim.manifest import Joint, ManifestError
+from real2sim.records import TexturedMesh
+from real2sim.scene import Scene, SceneObject
+from real2sim.synth.articulated import ASSEMBLIES
+
+
+def _joint(**kw) -> Joint:
+    base = dict(type="hinge", axis=np.array([0.0, 0.0, 1.0]), pos=np.array([0.1, 0.0, 0.0]), range=(0.0, 2.0),
+                value=0.5, source="given")
+    return Joint(**{**base, **kw})
+
+
+def test_joint_motion_turns_about_its_axis_through_pos_and_slides_along_it():
+    hinge = _joint()
+    T = hinge.motion(np.pi / 2)
+    np.testing.assert_allclose(T[:3, :3] @ [0.1, 0, 0.3] + T[:3, 3], [0.1, 0, 0.3], atol=1e-12)  # on the axis
+    np.testing.assert_allclose(T[:3, :3] @ [0.2, 0, 0] + T[:3, 3], [0.1, 0.1, 0.0], atol=1e-12)
+    slide = _joint(type="slide", axis=np.array([0.0, -2.0, 0.0]))
+    np.testing.assert_allclose(slide.motion(0.3)[:3, 3], [0, -0.3, 0])
+
+
+def test_joint_round_trips_and_bad_records_name_the_key(tmp_path):
+    joint = _joint(confidence=0.7, kind="door", damping=0.1, armature=0.01, frictionloss=0.2)
+    again = Joint.from_json("m.json", "objects[1].joint", joint.to_json())
+    assert again.to_json() == joint.to_json()
+    with pytest.raises(ManifestError, match=r"m.json: objects\[1\].joint.type"):
+        Joint.from_json("m.json", "objects[1].joint", {**joint.to_json(), "type": "ball"})
+    with pytest.raises(ManifestError, match="range must be"):
+        Joint.from_json("m.json", "objects[1].joint", {**joint.to_json(), "range": [1, 0]})
+
+
+def _intersection_volume(a: trimesh.Trimesh, b: trimesh.Trimesh) -> float:
+    import manifold3d
+
+    def m(mesh):
+        return manifold3d.Manifold(manifold3d.Mesh(np.asarray(mesh.vertices, np.float32),
+                                                   np.asarray(mesh.faces, np.uint32)))
+
+    return float((m(a) ^ m(b)).volume())
+
+
+@pytest.mark.parametrize("assembly", sorted(ASSEMBLIES))
+def test_synthetic_parts_open_away_from_their_parent_over_the_whole_range(assembly):
+    """The ground truth: a part moved anywhere in its range never enters its parent (a lid hinged the
+    wrong way round swings down into its box), and `value` lies in the range."""
+    rng = np.random.default_rng(4)
+    parts = ASSEMBLIES[assembly](rng, 0.3)
+    parent_mesh = parts[0].model.mesh.copy().apply_transform(parts[0].T_assembly_part)
+    for part in parts[1:]:
+        joint = part.joint
+        lo, hi = joint["range"]
+        assert lo <= joint["value"] <= hi
+        spec = Joint(joint["type"], np.array(joint["axis"]), np.array(joint["pos"]), (lo, hi), joint["value"], "given")
+        T_parent_part = np.linalg.inv(parts[0].T_assembly_part) @ part.T_assembly_part
+        for q in np.linspace(lo, hi, 7):
+            T = parts[0].T_assembly_part @ spec.motion(q - joint["value"]) @ T_parent_part
+            moved = part.model.mesh.copy().apply_transform(T)
+            assert _intersection_volume(moved, parent_mesh) < 0.02 * moved.volume, (part.name, q)
+
+
+def _scene_object(name: str, mesh: trimesh.Trimesh, T_world_body: np.ndarray, parent: str | None) -> SceneObject:
+    visual = TexturedMesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), np.zeros((1, 2)),
+                          np.zeros(mesh.faces.shape, int), np.zeros((2, 2, 3), np.uint8), 1.0)
+    hulls = [mesh.convex_hull]
+    return SceneObject(key=name, id=0, name=name, display_name=name, parent=parent, static=False,
+                       T_world_body=T_world_body, visual=visual, hulls=hulls,
+                       mass=mass_properties(mesh, 500.0, 0.8), joint_hint="auto")
+
+
+def _assembly_scene(assembly: str, seed: int, yaw: float) -> tuple[Scene, list]:
+    """The GT meshes of an assembly standing on z = 0, turned by yaw: shapes as a perfect reconstruction."""
+    rng = np.random.default_rng(seed)
+    parts = ASSEMBLIES[assembly](rng, float(rng.uniform(0.25, 0.4)))
+    T_world = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
+    lowest = min(p.model.mesh.copy().apply_transform(p.T_assembly_part).bounds[0, 2] for p in parts)
+    T_world[2, 3] = -lowest
+    objects = []
+    for part in parts:
+        objects.append(_scene_object(part.name, part.model.mesh, T_world @ part.T_assembly_part,
+                                     None if part.parent is None else parts[part.parent].name))
+    scene = Scene("s", objects, np.array([-1.0, -1.0]), np.array([1.0, 1.0]), 0.02, 0.8, [], np.eye(4))
+    return scene, [(objects[i], p, T_world) for i, p in enumerate(parts) if p.parent is not None]
+
+
+@pytest.mark.parametrize("assembly,seed", [("cabinet", 1), ("cabinet", 2), ("lidded_box", 3), ("lidded_box", 5)])
+def test_joints_estimated_from_exact_shapes_match_the_ground_truth(assembly, seed):
+    """Given the true shapes and poses, the estimate finds the type, the axis within 5°, a hinge's pivot
+    within 1 cm and the value within 5° / 1 cm."""
+    scene, parts = _assembly_scene(assembly, seed, yaw=0.6)
+    parent = scene.objects[0]
+    for obj, part, _ in parts:
+        joint = estimate_joint(parent, obj)
+        truth = part.joint
+        assert joint.type == truth["type"], part.name
+        T_world_parent = parent.T_world_body  # the ground truth's frame: the parent's model frame
+        axis_truth = T_world_parent[:3, :3] @ np.array(truth["axis"])
+        axis = T_world_parent[:3, :3] @ joint.axis
+        assert np.degrees(np.arccos(np.clip(axis @ axis_truth, -1, 1))) < 5.0, part.name
+        if joint.type == "hinge":
+            pivot = T_world_parent[:3, :3] @ joint.pos + T_world_parent[:3, 3]
+            pivot_truth = T_world_parent[:3, :3] @ np.array(truth["pos"]) + T_world_parent[:3, 3]
+            offset = pivot_truth - pivot
+            assert np.linalg.norm(offset - (offset @ axis) * axis) < 0.01, part.name
+            assert abs(joint.value - truth["value"]) < np.radians(5), part.name
+        else:
+            assert abs(joint.value - truth["value"]) < 0.01, part.name
+
+
+def test_resolve_takes_the_capture_joint_in_the_capture_frame_and_fixed_welds():
+    scene, parts = _assembly_scene("lidded_box", 3, yaw=0.0)
+    lid, part, _ = parts[0]
+    T_world_capture = trimesh.transformations.rotation_matrix(0.3, [0, 0, 1])
+    scene.T_world_capture = T_world_capture
+    truth = part.joint  # parent model frame: into the capture frame through the parent's world pose
+    T_capture_parent = np.linalg.inv(T_world_capture) @ scene.objects[0].T_world_body
+    lid.joint_hint = {"type": "hinge", "axis": (T_capture_parent[:3, :3] @ truth["axis"]).tolist(),
+                      "pos": (T_capture_parent[:3, :3] @ truth["pos"] + T_capture_parent[:3, 3]).tolist(),
+                      "range": truth["range"]}
+    resolve_joints(scene)
+    assert lid.joint.source == "given" and lid.joint.frictionloss > 0
+    np.testing.assert_allclose(lid.joint.axis, truth["axis"], atol=1e-9)
+    np.testing.assert_allclose(lid.joint.pos, truth["pos"], atol=1e-9)
+    assert abs(lid.joint.value - truth["value"]) < np.radians(3)  # no value given: the closed state found
+    lid.joint_hint = "fixed"
+    resolve_joints(scene)
+    assert lid.joint is None
+
+
+def test_friction_holds_an_open_lid_against_gravity_but_not_a_door():
+    scene, parts = _assembly_scene("lidded_box", 3, yaw=0.0)
+    lid, _, _ = parts[0]
+    joint = with_dynamics(estimate_joint(scene.objects[0], lid), scene.objects[0], lid)
+    r = 0.5 * np.ptp(lid.visual.vertices, axis=0).max()
+    assert joint.frictionloss > lid.mass.mass * 9.81 * 0.5 * r  # ≥ the torque of the lid held level
+    scene, parts = _assembly_scene("cabinet", 1, yaw=0.0)
+    door = next(o for o, p, _ in parts if p.joint["type"] == "hinge")
+    joint = with_dynamics(estimate_joint(scene.objects[0], door), scene.objects[0], door)
+    assert joint.frictionloss == pytest.approx(0.02 * door.mass.mass * 9.81, rel=1e-3)  # vertical axis: no load
+
+
+def test_opened_hulls_leave_the_swept_space_free():
+    scene, parts = _assembly_scene("cabinet", 2, yaw=0.3)
+    parent = scene.objects[0]
+    assert len(parent.hulls) == 1  # the closed carcass: its bays filled
+    resolve_joints(scene)
+    boxes = [KeepOut.around(p, o.joint.axis, 0.0) for o, _, _ in parts for p in swept_pieces(parent, o)]
+    opened = open_hulls(parent.hulls, boxes)
+    assert opened and len(opened) <= 32
+    import manifold3d
+
+    for box in boxes:
+        solid = manifold3d.Manifold.cube((2 * box.half).tolist(), True).transform(
+            np.hstack([box.axes, box.centre[:, None]]).tolist())
+        for hull in opened:
+            piece = manifold3d.Manifold.hull_points(np.asarray(hull.vertices, np.float64))
+            assert (piece ^ solid).volume() < 1e-6
+    kept = sum(h.volume for h in opened) / parent.hulls[0].volume
+    assert 0.3 < kept < 1.0  # the bays are cut out, the carcass stays
