@@ -241,6 +241,9 @@ class EvalConfig:
     """Split folder (default: the first test* folder)."""
     cache_dir: Path | None = None
     """Build cache (default: $REAL2SIM_CACHE or ~/.cache/real2sim)."""
+    joints: JointSource = "estimate"
+    """Parts' joints in the builds: estimate (from the shapes; scored against capture.json's joints) or
+    capture (taken from capture.json)."""
 
 
 @dataclasses.dataclass(frozen=True)

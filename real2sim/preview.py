@@ -100,6 +100,7 @@ def object_details(obj: ObjectRecord, report: Report | None, visual: trimesh.Tri
         f"| stable | {'?' if stab is None or stab.stable is None else stab.stable} |",
         f"| drift (mm) | {1000 * _number(stab and stab.drift):.2f} |",
         f"| rotation (°) | {_number(stab and stab.rotation_deg):.2f} |",
+        *_joint_rows(obj, stab),
         "",
         "| hypothesis | score | alignment (mm) | free-space |", "|---|---|---|---|",
     ]
@@ -108,6 +109,24 @@ def object_details(obj: ObjectRecord, report: Report | None, visual: trimesh.Tri
         lines.append(f"| {h['name']}{mark} | {_number(h.get('score')):.4f} | "
                      f"{1000 * _number(h.get('alignment')):.2f} | {_number(h.get('free_space_violation')):.3f} |")
     return "\n".join(lines)
+
+
+def _joint_rows(obj: ObjectRecord, stab) -> list[str]:
+    """Table rows of a jointed part: its joint, how it was obtained, its sweep check."""
+    joint = obj.joint
+    if joint is None:
+        return []
+    unit, scale = ("°", float(np.degrees(1.0))) if joint.type == "hinge" else (" cm", 100.0)
+    how = "from capture.json" if joint.source == "given" else f"estimated ({joint.kind}, confidence {joint.confidence:.2f})"
+    rows = [f"| joint | {joint.type}, {how} |",
+            f"| joint value | {joint.value * scale:.1f}{unit} in [{joint.range[0] * scale:.1f}, "
+            f"{joint.range[1] * scale:.1f}]{unit} |"]
+    sweep = stab.joint_sweep if stab is not None else None
+    if sweep:
+        rows.append(f"| joint sweep | {'free of' if sweep['collision_free'] else 'overlaps'} its parent (worst "
+                    f"{1000 * _number(sweep['worst_penetration']):.1f} mm), root "
+                    f"{'steady' if sweep['root_stable'] else 'moved'} |")
+    return rows
 
 
 class ScenePreview:
@@ -264,6 +283,12 @@ class ScenePreview:
             self.details = gui.add_markdown("")
             self.selector.on_update(lambda e: self._select(e.target.value))
             self.hypothesis.on_update(lambda e: self._show_hypothesis(e.target.value))
+        self.joint_sliders = {}
+        jointed = [o for o in self.build.objects if o.joint is not None and self.sim.joint_limits(o.name)]
+        if jointed:
+            with gui.add_folder("Joints"):
+                for obj in jointed:
+                    self.joint_sliders[obj.name] = self._joint_slider(obj)
         with gui.add_folder("Simulate"):
             play, pause, reset = gui.add_button("Play"), gui.add_button("Pause"), gui.add_button("Reset")
             play.on_click(lambda e: self.play())
@@ -273,6 +298,22 @@ class ScenePreview:
             self.status = gui.add_markdown("paused · t = 0.00 s")
         if names:
             self._select(names[0])
+
+    def _joint_slider(self, obj: ObjectRecord):
+        """A slider (degrees for a hinge, centimetres for a slide) that moves the part on its joint."""
+        joint = obj.joint
+        assert joint is not None
+        scale, unit = (float(np.degrees(1.0)), "°") if joint.type == "hinge" else (100.0, "cm")
+        low, high = self.sim.joint_limits(obj.name) or joint.range
+        slider = self.server.gui.add_slider(f"{obj.name} ({unit})", min=round(low * scale, 2),
+                                            max=round(high * scale, 2), step=0.1 if unit == "cm" else 1.0,
+                                            initial_value=round(joint.value * scale, 2))
+        slider.on_update(lambda e, n=obj.name, k=scale: self.set_joint(n, e.target.value / k))
+        return slider
+
+    def set_joint(self, name: str, value: float) -> None:
+        """Move jointed part `name` to `value` [rad | m] (what its slider does)."""
+        self.sim.set_joint(name, value)
 
     def _set_visible(self, node: str, visible: bool) -> None:
         if node == "/support":
@@ -343,6 +384,10 @@ class ScenePreview:
 
     def reset(self) -> None:
         self.sim.reset()
+        for name, slider in self.joint_sliders.items():  # the parts are back where they were seen
+            joint = next(o.joint for o in self.build.objects if o.name == name)
+            if joint is not None:
+                slider.value = round(joint.value * (float(np.degrees(1.0)) if joint.type == "hinge" else 100.0), 2)
 
     @property
     def pose_updates(self) -> int:

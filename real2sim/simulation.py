@@ -69,6 +69,25 @@ class SceneSimulation:
         self.running = False
         self._report()
 
+    def joint_limits(self, name: str) -> tuple[float, float] | None:
+        """(low, high) [rad | m] of the hinge or slide part `name` moves on (None: it has none)."""
+        joint = self._mujoco.mj_name2id(self.model, self._mujoco.mjtObj.mjOBJ_JOINT, f"{name}_joint")
+        return None if joint < 0 else (float(self.model.jnt_range[joint, 0]), float(self.model.jnt_range[joint, 1]))
+
+    def set_joint(self, name: str, value: float) -> None:
+        """Move part `name` to `value` [rad | m] on its joint (clipped to the range), at rest there; the
+        joint's friction holds it while the simulation plays."""
+        mujoco = self._mujoco
+        joint = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, f"{name}_joint")
+        if joint < 0:
+            raise Real2SimError(f"{name}: no hinge or slide joint named {name}_joint in this scene")
+        low, high = self.model.jnt_range[joint]
+        with self._lock:
+            self.data.qpos[self.model.jnt_qposadr[joint]] = float(np.clip(value, low, high))
+            self.data.qvel[self.model.jnt_dofadr[joint]] = 0.0
+            mujoco.mj_forward(self.model, self.data)
+        self._report()
+
     def push(self, name: str, target: np.ndarray | None) -> None:
         """Pull body `name` towards a world point [m] with a damped spring (None releases it)."""
         if target is None:

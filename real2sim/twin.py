@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from real2sim.errors import Real2SimError
-from real2sim.manifest import Manifest, ManifestError, ObjectRecord, Report
+from real2sim.manifest import Joint, Manifest, ManifestError, ObjectRecord, Report
 from real2sim.mujoco_setup import load_mujoco
 
 
@@ -27,7 +27,8 @@ class TwinObject:
     Attributes:
         name: MJCF body / USD prim name; id: the capture's obj_id; key: its instance key.
         mass [kg]; T_world_body: (4, 4) pose as written; static: held in place; parent: the parent
-        object's key for a part welded to it, else None.
+        object's key for a part, else None; joint: the hinge or slide a part moves on (parent body
+        frame), None for a root or a welded part; joint_name: its MJCF joint's name ("<name>_joint").
         hulls: absolute paths of its collision meshes (body frame); collision: how they were made.
         stable: whether it settled in the build's 2 s check (None when the build has no report).
         record: the full manifest entry (scale, inertia, sim3_cam, hypotheses, …).
@@ -44,6 +45,11 @@ class TwinObject:
     collision: dict
     stable: bool | None
     record: ObjectRecord
+    joint: Joint | None = None
+
+    @property
+    def joint_name(self) -> str | None:
+        return f"{self.name}_joint" if self.joint is not None else None
 
 
 class Twin:
@@ -67,7 +73,7 @@ class Twin:
         stable = {name: o.stable for name, o in self.report.objects.items()} if self.report else {}
         self.objects = [
             TwinObject(o.name, o.id, o.key, o.mass, o.T_world_body, o.static, o.parent,
-                       tuple(self.root / h for h in o.hulls), o.collision, stable.get(o.name), o)
+                       tuple(self.root / h for h in o.hulls), o.collision, stable.get(o.name), o, o.joint)
             for o in self.manifest.objects
         ]
 

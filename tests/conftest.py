@@ -68,3 +68,33 @@ def example_build(tmp_path_factory):
     proc = run_cli("build", EXAMPLE, "--format", "mjcf,usd,urdf", "--out", out, cache=cache)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return out, cache
+
+
+def articulated_capture(root: Path) -> Path:
+    """One small synthetic articulated scene (a cabinet or a lidded box and a distractor), exact depth,
+    its GT joints in capture.json."""
+    import dataclasses
+
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
+
+    spec = load_spec(REPO / "scenes" / "articulated.yaml")
+    spec = dataclasses.replace(spec, image=ImageSpec(240, 180, 225.0, 225.0), depth_noise="none",
+                               views=ViewSpec(count=(1, 1), azimuth_deg=(-120, -60), elevation_deg=(20, 35),
+                                              distance=(0.8, 1.0), min_main_visible=0.5),
+                               distractors=DistractorSpec(count=(1, 1)))
+    generate(spec, root / "ds", scenes=1, seed=3)
+    return root / "ds" / "test" / "000001"
+
+
+@pytest.fixture(scope="session")
+def articulated_build(tmp_path_factory):
+    """articulated_capture built once per session with the default reconstructor (mjcf, usd, urdf), its
+    joints from capture.json. Read-only."""
+    from real2sim.cli import main
+
+    root = tmp_path_factory.mktemp("articulated")
+    out = root / "out"
+    assert main(["build", str(articulated_capture(root)), "--out", str(out), "--format", "mjcf,usd,urdf",
+                 "--no-cache", "--no-preview-image"]) == 0
+    return out

@@ -8,7 +8,7 @@ import sys
 import numpy as np
 import pytest
 import trimesh
-from conftest import EXAMPLE, FIXTURE, REPO, make_capture, run_cli
+from conftest import EXAMPLE, FIXTURE, REPO, articulated_capture, make_capture, run_cli
 
 from real2sim.cli import main
 
@@ -219,21 +219,6 @@ def test_real_capture_acceptance(tmp_path):
     assert sum(e < 0.15 for e in errors.values()) >= 3, errors
 
 
-def _articulated_capture(tmp_path):
-    import dataclasses
-
-    from real2sim.synth.generate import generate
-    from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
-
-    spec = load_spec(REPO / "scenes" / "articulated.yaml")
-    spec = dataclasses.replace(spec, image=ImageSpec(240, 180, 225.0, 225.0), depth_noise="none",
-                               views=ViewSpec(count=(1, 1), azimuth_deg=(-120, -60), elevation_deg=(20, 35),
-                                              distance=(0.8, 1.0), min_main_visible=0.5),
-                               distractors=DistractorSpec(count=(1, 1)))
-    generate(spec, tmp_path / "ds", scenes=1, seed=3)
-    return tmp_path / "ds" / "test" / "000001"
-
-
 def _pose(model, data, name):
     T = np.eye(4)
     T[:3, :3] = data.xmat[model.body(name).id].reshape(3, 3)
@@ -241,7 +226,7 @@ def _pose(model, data, name):
     return T
 
 
-def test_parts_move_on_their_joints_in_every_format(tmp_path):
+def test_parts_move_on_their_joints_in_every_format(articulated_build):
     """An articulated synthetic capture with its joints in capture.json: each part is a child body on a
     hinge or slide at its observed value (MJCF), a revolute / prismatic joint (USD, URDF); driven to the
     end of its range it moves exactly as the manifest's joint says, and the sweep finds no overlap."""
@@ -250,10 +235,7 @@ def test_parts_move_on_their_joints_in_every_format(tmp_path):
     from real2sim.export.usd import validate_usd
     from real2sim.manifest import Joint
 
-    capture = _articulated_capture(tmp_path)
-    out = tmp_path / "out"
-    assert main(["build", str(capture), "--out", str(out), "--format", "mjcf,usd,urdf", "--no-cache",
-                 "--no-preview-image"]) == 0
+    out = articulated_build
     manifest = json.loads((out / "manifest.json").read_text())
     by_key = {o["key"]: o for o in manifest["objects"]}
     parts = [o for o in manifest["objects"] if o["parent"]]
@@ -332,7 +314,7 @@ def test_parts_with_fixed_joints_are_welded(tmp_path):
     """"joint": "fixed" in capture.json: the part nests in its parent's body with no joint and stays put."""
     import mujoco
 
-    capture = _articulated_capture(tmp_path)
+    capture = articulated_capture(tmp_path)
     meta = json.loads((capture / "capture.json").read_text())
     for entry in meta["objects"].values():
         if "parent" in entry:

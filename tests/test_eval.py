@@ -159,3 +159,31 @@ def test_predicted_meshes_pose_at_the_estimate_or_as_written(tmp_path):
     as_written = predicted_meshes(manifest, tmp_path, 0, written=True)["7"]
     assert np.allclose(at_estimate.centroid, 0.0, atol=1e-9)
     assert np.allclose(as_written.centroid, [0.04, 0.0, 0.0], atol=1e-9)
+
+
+def test_joint_errors_measure_type_axis_pivot_range_and_value():
+    from real2sim.eval.metrics import joint_errors
+    from real2sim.eval.report import joint_summary, joint_table
+
+    T_world_capture = np.eye(4)
+    T_world_capture[:3, 3] = [0.5, 0.0, 0.0]
+    T_world_parent = np.eye(4)
+    T_world_parent[:3, 3] = [0.5, 0.1, 0.2]  # the parent body sits at capture (0, 0.1, 0.2)
+    truth = {"type": "hinge", "axis": [0, 0, 1], "pos": [0.1, 0.1, 0.2], "range": [0, 2.0], "value": 1.0}
+    tilt = np.radians(10)
+    estimate = {"type": "hinge", "axis": [np.sin(tilt), 0, np.cos(tilt)], "pos": [0.1, 0.02, 0.5],
+                "range": [0, 2.1], "value": 0.9}
+    e = joint_errors(estimate, T_world_parent, truth, T_world_capture)
+    assert e["type_correct"] and e["axis_deg"] == pytest.approx(10.0)
+    # the GT pivot (world 0.6, 0.1, 0.2) against the estimated axis through (0.6, 0.12, 0.7)
+    offset = np.array([0.0, -0.02, -0.5])
+    axis = np.array([np.sin(tilt), 0, np.cos(tilt)])
+    assert e["pivot_cm"] == pytest.approx(100 * np.linalg.norm(offset - offset @ axis * axis))
+    assert e["range_error"] == pytest.approx(np.degrees(0.1)) and e["value_error"] == pytest.approx(np.degrees(0.1))
+    assert joint_errors({**estimate, "type": "slide"}, T_world_parent, truth, T_world_capture) == {"type_correct": False}
+    rows = [{"type_truth": "hinge", "type_correct": True, **e, "collision_free": True, "root_stable": True},
+            {"type_truth": "slide", "type_correct": False, "collision_free": False, "root_stable": True}]
+    summary = joint_summary(rows)
+    assert summary["n"] == 2 and summary["type_accuracy"] == 0.5 and summary["collision_free"] == 0.5
+    assert summary["axis_deg"] == pytest.approx(10.0) and summary["slide_range_cm"] is None
+    assert "50.0%" in joint_table({"joints": summary})

@@ -99,3 +99,35 @@ def test_not_a_build_is_one_line_exit_2(tmp_path, capsys):
     assert cli_main(["preview", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "not a real2sim build" in err and "\n" not in err
+
+
+def test_a_joint_slider_moves_its_part_as_the_joint_says(articulated_build):
+    """Each jointed part gets a slider (° or cm); moving it puts the part where the manifest's joint
+    puts it, the parent stays, and Reset brings the part back to where it was seen."""
+    from real2sim.preview import ScenePreview
+
+    preview = ScenePreview(articulated_build, port=_free_port())
+    try:
+        parts = [o for o in preview.build.objects if o.joint is not None]
+        assert parts and set(preview.joint_sliders) == {o.name for o in parts}
+        by_key = {o.key: o for o in preview.build.objects}
+        for part in parts:
+            joint, parent = part.joint, by_key[part.parent]
+            slider = preview.joint_sliders[part.name]
+            scale = np.degrees(1.0) if joint.type == "hinge" else 100.0
+            assert slider.max == pytest.approx(joint.range[1] * scale, abs=0.01)
+            slider.value = round(joint.range[1] * scale, 2)  # what dragging it to the end does
+            expected = parent.T_world_body @ joint.motion(round(joint.range[1] * scale, 2) / scale - joint.value) \
+                @ np.linalg.inv(parent.T_world_body) @ part.T_world_body
+            for _ in range(50):  # the slider's callback runs on viser's thread
+                if np.allclose(preview.frames[part.name].position, expected[:3, 3], atol=1e-4):
+                    break
+                time.sleep(0.05)
+            np.testing.assert_allclose(preview.frames[part.name].position, expected[:3, 3], atol=1e-4)
+            np.testing.assert_allclose(preview.frames[parent.name].position, parent.T_world_body[:3, 3], atol=1e-4)
+        preview._select(parts[0].name)
+        assert "joint value" in preview.details.content and "joint sweep" in preview.details.content
+        preview.reset()
+        np.testing.assert_allclose(preview.frames[parts[0].name].position, parts[0].T_world_body[:3, 3], atol=1e-4)
+    finally:
+        preview.close()

@@ -227,3 +227,14 @@ def test_mjx_steps_a_twin_built_with_the_mjx_profile(tiny_capture, tmp_path):
     for obj in twin.objects:
         adr = model.jnt_qposadr[model.body(obj.name).jntadr[0]]
         assert np.linalg.norm(qpos[adr:adr + 3] - obj.T_world_body[:3, 3]) < 0.005, obj.name
+
+
+def test_a_part_carries_its_joint_into_the_twin(articulated_build):
+    twin = real2sim.load(articulated_build)
+    parts = [o for o in twin.objects if o.parent is not None]
+    assert parts and all(o.joint is not None for o in parts)
+    model = twin.model()
+    for part in parts:
+        joint = model.joint(part.joint_name)
+        assert model.qpos0[joint.qposadr[0]] == pytest.approx(part.joint.value, rel=1e-5)
+        np.testing.assert_allclose(joint.range, part.joint.range, rtol=1e-5)

@@ -13,6 +13,10 @@ first view, single-view alignment (each against its own view's points), cross-vi
 (against both views' points), oracle selection (the lower ADD-SB).
 Predicted poses are the reconstruction's estimates (manifest `T_world_body_estimated`); the
 "· as written" rows score the twin users get (`T_world_body`, after interpenetration resolution).
+Joints: each part with a ground-truth joint in capture.json (the articulated synthetic set) is also
+scored as a joint (joints.csv): type, axis angle, hinge pivot, range and value errors, and the build's
+own sweep check (overlap with the parent, root steadiness); the builds estimate the joints unless
+`--joints capture`.
 Diagnosis: every completion hypothesis a build kept (manifest `hypotheses`) is scored against the GT
 too, at the estimated pose: hypotheses.csv has each one's selection score beside its true error,
 and the "· best hypothesis" rows show what an oracle choice among them would have scored.
@@ -42,7 +46,7 @@ from real2sim.geometry.pointmap import masked_points
 from real2sim.manifest import Manifest, Report
 
 if TYPE_CHECKING:
-    from real2sim.config import ReconstructorName
+    from real2sim.config import JointSource, ReconstructorName
 
 MAX_OCCLUSION = 0.7
 
@@ -78,7 +82,7 @@ class Built:
 
 
 def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow_build: bool, cache_dir: Path | None,
-                 recon=None) -> Built | str:
+                 recon=None, joints: JointSource = "estimate") -> Built | str:
     """The build (built now if missing and allowed), or an error string."""
     from real2sim.config import BuildConfig, ReconConfig
     from real2sim.errors import Real2SimError
@@ -91,7 +95,7 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow
         try:
             capture = load_capture(vs.scene, im_ids=list(vs.im_ids))
             config = BuildConfig(capture=vs.scene, out=out, reconstructor=reconstructor, format="mjcf",
-                                 preview_image=False, cache_dir=cache_dir, recon=recon or ReconConfig())
+                                 preview_image=False, cache_dir=cache_dir, recon=recon or ReconConfig(), joints=joints)
             build(config, None, capture)
         except Real2SimError as exc:
             return str(exc)
@@ -165,7 +169,7 @@ def gt_instances(vs: ViewSet, models: GroundTruthModels) -> list[dict]:
         label = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
         rows.append({"key": inst.key, "obj_id": obj_id, "T_cam_obj": inst.T_cam_obj, "occlusion": 1.0 - visib,
                      "in_image": px_all > 0, "object": label.replace("user:", ""),
-                     "diameter": models.diameter(obj_id)})
+                     "diameter": models.diameter(obj_id), "part": "parent" in meta.get(inst.key, {})})
     return rows
 
 
@@ -179,6 +183,7 @@ def _sample(vs: ViewSet, row: dict, method: str, score: metrics.Score | None, er
     return {"scene": vs.scene.name, "views": len(vs.im_ids), "im_ids": list(vs.im_ids), "key": row["key"],
             "obj_id": row["obj_id"], "object": row["object"], "method": method,
             "occlusion": round(row["occlusion"], 4), "bin": metrics.occlusion_bin(row["occlusion"]),
+            "part": row.get("part", False),
             "failed": score is None, "error": error, **{k: v for k, v in s.as_dict().items()}}
 
 
@@ -207,8 +212,12 @@ def evaluate(config, progress=None) -> dict:
     run.build_all()
     samples: list[dict] = []
     diagnosis: list[dict] = []
+    joints: list[dict] = []
     excluded = {"occluded_70_or_more": 0, "out_of_image": 0}
     for vs, n_views in run.plan:
+        built = run.builds[(config.reconstructor, vs)]
+        if not isinstance(built, str):
+            joints += joint_rows(vs, built, run.build_dir(config.reconstructor, vs))
         rows = gt_instances(vs, run.models)
         excluded["out_of_image"] += sum(1 for r in rows if not r["in_image"])
         excluded["occluded_70_or_more"] += sum(1 for r in rows if r["in_image"] and r["occlusion"] >= MAX_OCCLUSION)
@@ -219,8 +228,36 @@ def evaluate(config, progress=None) -> dict:
         run.report_progress(f"scored {vs.scene.name}/{vs.tag}")
     results = report.assemble(config, samples, excluded)
     results["diagnosis"] = report.diagnosis_summary(diagnosis)
-    report.write_all(results, Path(config.out), diagnosis)
+    results["joints"] = report.joint_summary(joints)
+    report.write_all(results, Path(config.out), diagnosis, joints)
     return results
+
+
+def joint_rows(vs: ViewSet, built: Built, build_dir: Path) -> list[dict]:
+    """One row per built part whose capture.json joint is a ground truth (a type and an axis): its
+    estimated joint's errors and the build's sweep check."""
+    meta = read_capture_json(vs.scene).get("objects", {})
+    by_key = {o.key: o for o in built.manifest.objects}
+    sweeps = Report.load(build_dir).objects if (build_dir / "report.json").is_file() else {}
+    rows = []
+    for obj in built.manifest.objects:
+        truth = meta.get(obj.key, {}).get("joint")
+        if obj.parent is None or not isinstance(truth, dict) or "axis" not in truth or obj.parent not in by_key:
+            continue
+        row = {"scene": vs.scene.name, "views": len(vs.im_ids), "im_ids": list(vs.im_ids), "key": obj.key,
+               "object": obj.name, "type_truth": truth["type"], "type": obj.joint.type if obj.joint else "fixed",
+               "kind": obj.joint.kind if obj.joint else "", "confidence": obj.joint.confidence if obj.joint else 0.0}
+        if obj.joint is not None:
+            row.update(metrics.joint_errors(obj.joint.to_json(), by_key[obj.parent].T_world_body, truth,
+                                            built.manifest.T_world_capture))
+        else:
+            row["type_correct"] = False
+        sweep = sweeps[obj.name].joint_sweep if obj.name in sweeps else None
+        if sweep:
+            row.update(worst_penetration=sweep["worst_penetration"], collision_free=sweep["collision_free"],
+                       root_stable=sweep["root_stable"])
+        rows.append(row)
+    return rows
 
 
 class Predictions(NamedTuple):
@@ -272,7 +309,8 @@ class _Evaluation:
             for method in self.methods:
                 recon = self.config.recon if method == self.config.reconstructor else None
                 self.builds[(method, vs)] = ensure_build(vs, self.build_dir(method, vs), method,
-                                                         self.config.builds is None, self.config.cache_dir, recon)
+                                                         self.config.builds is None, self.config.cache_dir, recon,
+                                                         self.config.joints)
                 self.done += 1
                 self.report_progress(f"{method} {vs.scene.name}/{vs.tag}")
 

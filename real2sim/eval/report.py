@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+import numpy as np
+
 from real2sim.eval.metrics import OCCLUSION_BINS, bin_name, summarise
 from real2sim.outdir import write_json
 
@@ -25,6 +27,7 @@ def assemble(config, samples: list[dict], excluded: dict) -> dict:
     objects = sorted({s["object"] for s in samples})
     per_object = {m: {o: summarise([s for s in samples if s["method"] == m and s["object"] == o]) for o in objects}
                   for m in methods}
+    parts = {m: summarise([s for s in samples if s["method"] == m and s.get("part")]) for m in methods}
     return {
         "reconstructor": config.reconstructor,
         "dataset": str(config.dataset),
@@ -34,6 +37,7 @@ def assemble(config, samples: list[dict], excluded: dict) -> dict:
         "summary": summary,
         "bins": bins,
         "per_object": per_object,
+        "parts": {m: row for m, row in parts.items() if row["n"]},
         "samples": samples,
     }
 
@@ -179,7 +183,53 @@ def diagnosis_table(summary: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None) -> None:
+def joint_summary(rows: list[dict]) -> dict:
+    """Over the scored joints: type accuracy, medians of the errors among the correctly typed (axis
+    [deg], hinge pivot [cm], range and value: hinges [deg], slides [cm]) and the sweep checks' pass rates."""
+    if not rows:
+        return {"n": 0}
+    typed = [r for r in rows if r["type_correct"]]
+
+    def median(key, kind=None):
+        values = [r[key] for r in typed if key in r and (kind is None or r["type_truth"] == kind)]
+        return float(np.median(values)) if values else None
+
+    swept = [r for r in rows if "collision_free" in r]
+    return {"n": len(rows), "type_accuracy": len(typed) / len(rows), "axis_deg": median("axis_deg"),
+            "pivot_cm": median("pivot_cm"), "hinge_range_deg": median("range_error", "hinge"),
+            "slide_range_cm": median("range_error", "slide"), "hinge_value_deg": median("value_error", "hinge"),
+            "slide_value_cm": median("value_error", "slide"),
+            "collision_free": float(np.mean([r["collision_free"] for r in swept])) if swept else None,
+            "root_stable": float(np.mean([r["root_stable"] for r in swept])) if swept else None}
+
+
+def joint_table(results: dict) -> str:
+    lines = []
+    if results.get("parts"):
+        lines += ["", "Parts only (the articulated objects' moving parts, scored as objects):", "",
+                  "| method | n (failed) | CD_norm ↓ | ADD-SB ↓ | ADD-SB@0.1 ↑ | ADD-SB@0.05 ↑ | DRE@0.05 ↑ |",
+                  "|" + "---|" * 7]
+        for method, row in results["parts"].items():
+            lines.append(f"| {method} | {row['n']} ({row['failed']}) | "
+                         + " | ".join(_fmt(row[c], c) for c in COLUMNS) + " |")
+    j = results.get("joints", {})
+    if j.get("n"):
+        def num(v, unit=""):
+            return "–" if v is None else f"{v:.2f}{unit}"
+
+        lines += ["", "Joints (joints.csv; medians over the correctly typed):", "",
+                  "| n | type accuracy | axis error | hinge pivot | hinge range / value | slide range / value "
+                  "| sweep free of parent | root steady |", "|" + "---|" * 8,
+                  f"| {j['n']} | {100 * j['type_accuracy']:.1f}% | {num(j['axis_deg'], '°')} | "
+                  f"{num(j['pivot_cm'], ' cm')} | "
+                  f"{num(j['hinge_range_deg'], '°')} / {num(j['hinge_value_deg'], '°')} | "
+                  f"{num(j['slide_range_cm'], ' cm')} / {num(j['slide_value_cm'], ' cm')} | "
+                  f"{_fmt(j['collision_free'], '@')} | {_fmt(j['root_stable'], '@')} |"]
+    return "\n".join(lines) + ("\n" if lines else "")
+
+
+def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None,
+              joints: list[dict] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "results.json", results)  # strict JSON: an empty bin's NaN is null
     fields = ["scene", "views", "im_ids", "key", "obj_id", "object", "method", "occlusion", "bin", "failed",
@@ -198,7 +248,17 @@ def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None) -> 
             writer.writeheader()
             for row in diagnosis:
                 writer.writerow({**row, "im_ids": " ".join(map(str, row["im_ids"]))})
+    (out / "joints.csv").unlink(missing_ok=True)
+    if joints:
+        joint_fields = ["scene", "views", "im_ids", "key", "object", "type_truth", "type", "kind", "confidence",
+                        "type_correct", "axis_deg", "pivot_cm", "range_error", "value_error", "worst_penetration",
+                        "collision_free", "root_stable"]
+        with open(out / "joints.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=joint_fields, extrasaction="ignore")
+            writer.writeheader()
+            for row in joints:
+                writer.writerow({**row, "im_ids": " ".join(map(str, row["im_ids"]))})
     table = markdown_table(results, f"{Path(results['dataset']).name}: {results['reconstructor']}")
-    (out / "table.md").write_text(table + diagnosis_table(results.get("diagnosis", {})))
+    (out / "table.md").write_text(table + joint_table(results) + diagnosis_table(results.get("diagnosis", {})))
     plot_bins(results, out / "occlusion_bins.png")
     plot_objects(results, out / "per_object.png")
