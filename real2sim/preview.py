@@ -117,7 +117,8 @@ def _joint_rows(obj: ObjectRecord, stab) -> list[str]:
     if joint is None:
         return []
     unit, scale = ("°", float(np.degrees(1.0))) if joint.type == "hinge" else (" cm", 100.0)
-    how = "from capture.json" if joint.source == "given" else f"estimated ({joint.kind}, confidence {joint.confidence:.2f})"
+    how = ("from capture.json" if joint.source == "given"
+           else f"estimated ({joint.kind}, confidence {joint.confidence:.2f})")
     rows = [f"| joint | {joint.type}, {how} |",
             f"| joint value | {joint.value * scale:.1f}{unit} in [{joint.range[0] * scale:.1f}, "
             f"{joint.range[1] * scale:.1f}]{unit} |"]

@@ -180,7 +180,8 @@ def test_joint_errors_measure_type_axis_pivot_range_and_value():
     axis = np.array([np.sin(tilt), 0, np.cos(tilt)])
     assert e["pivot_cm"] == pytest.approx(100 * np.linalg.norm(offset - offset @ axis * axis))
     assert e["range_error"] == pytest.approx(np.degrees(0.1)) and e["value_error"] == pytest.approx(np.degrees(0.1))
-    assert joint_errors({**estimate, "type": "slide"}, T_world_parent, truth, T_world_capture) == {"type_correct": False}
+    wrong_type = joint_errors({**estimate, "type": "slide"}, T_world_parent, truth, T_world_capture)
+    assert wrong_type == {"type_correct": False}
     rows = [{"type_truth": "hinge", "type_correct": True, **e, "collision_free": True, "root_stable": True},
             {"type_truth": "slide", "type_correct": False, "collision_free": False, "root_stable": True}]
     summary = joint_summary(rows)
