@@ -4,8 +4,9 @@ the parent's collision volume opened where its parts move.
 Estimation (world frame, z up) looks at where the part sits on its parent's box (the parent's
 footprint rectangle, vertical sides):
 - on the top face: a lid, hinged about the edge of the lid that stays on the top face;
-- on a side face, a thin standing slab turned away from the face (or flush with it and not reaching
-  into the parent): a door, hinged about its vertical edge nearer the face;
+- on a side face, a standing slab (a plate, not a strip) that is very thin, turned away from the
+  face, or flush with it and not reaching into the parent: a door, hinged about its vertical edge
+  nearer the face;
 - otherwise a drawer, sliding along the face's outward normal.
 A hinge's value is the angle between the part and the face, a slide's how far the part stands out
 of the face; ranges are [0, 120°] for hinges and [0, ¾ of the parent's depth] for slides (standard
@@ -74,12 +75,13 @@ def _to_body(T_world_body: np.ndarray, axis_world: np.ndarray, pos_world: np.nda
     return R.T @ axis_world, R.T @ (pos_world - t)
 
 
-def _face(box: ParentBox, point: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
-    """(axis index, outward normal, a point of the face) of the box face the point lies furthest beyond
-    (the four sides and the top: nothing hangs under a parent standing on the support)."""
-    u = box.local(point[None])[0]
+def _face(box: ParentBox, points: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """(axis index, outward normal, a point of the face) of the box face the part's points reach
+    furthest beyond (the four sides and the top: nothing hangs under a parent standing on the
+    support). A closed drawer is flush with its face and short of the others."""
+    u = box.local(points)
     faces = [(i, s) for i in (0, 1) for s in (1.0, -1.0)] + [(2, 1.0)]
-    i, s = max(faces, key=lambda f: f[1] * u[f[0]] - box.half[f[0]])
+    i, s = max(faces, key=lambda f: float((f[1] * u[:, f[0]]).max()) - box.half[f[0]])
     normal = s * box.axes[:, i]
     return i, normal, box.centre + normal * box.half[i]
 
@@ -89,8 +91,7 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     of `joint_type` ("hinge", "slide") when given, else of the type the geometry suggests."""
     P, Q = world_vertices(parent), world_vertices(part)
     box = ParentBox.of(P)
-    centroid = part.visual.vertices.mean(axis=0) @ part.T_world_body[:3, :3].T + part.T_world_body[:3, 3]
-    face_axis, normal, face_point = _face(box, centroid)
+    face_axis, normal, face_point = _face(box, Q)
     T_obb, extents = trimesh.bounds.oriented_bounds(Q)
     order = np.argsort(extents)
     axes = np.linalg.inv(T_obb)[:3, :3][:, order]  # columns: thinnest, middle, longest
@@ -99,7 +100,10 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     turned = np.degrees(np.arccos(min(1.0, abs(float(axes[:, 0] @ normal)))))
     behind = max(0.0, -float(((Q - face_point) @ normal).min()))  # how deep it reaches into the parent
     upright = abs(float(axes[2, 0])) < 0.5  # a door is a standing slab; a drawer's tray is a lying one
-    door = slab and upright and (turned > TURNED_DEG or behind < max(2 * extents[0], 0.15 * box.half[face_axis]))
+    plate = extents[1] > 0.25 * extents[2]  # not a strip (a drawer's front edge seen through its gap)
+    thin = extents[0] < 0.2 * extents[1]  # a plate no drawer's box could be
+    door = slab and plate and upright and (
+        thin or turned > TURNED_DEG or behind < max(2 * extents[0], 0.15 * box.half[face_axis]))
     if joint_type == "slide" or (joint_type is None and face_axis != 2 and not door):
         return _slide(parent, box, face_axis, normal, face_point, Q, axes)
     return _hinge(parent, box, normal, face_point, Q, axes, extents, "lid" if face_axis == 2 else "door")
@@ -152,27 +156,30 @@ def given_joint(hint: dict, parent: SceneObject, part: SceneObject, T_world_capt
     parent's body frame; a missing pos, range or value comes from the estimate or the geometry."""
     axis_world = T_world_capture[:3, :3] @ np.asarray(hint["axis"], float)
     axis_world /= np.linalg.norm(axis_world)
+    axis = parent.T_world_body[:3, :3].T @ axis_world
+    agrees = (estimate is not None and estimate.type == hint["type"]
+              and float(estimate.axis @ axis) > np.cos(np.radians(20)))  # measured about nearly this axis
     if "pos" in hint:
         pos_world = T_world_capture[:3, :3] @ np.asarray(hint["pos"], float) + T_world_capture[:3, 3]
-    elif estimate is not None and estimate.type == hint["type"]:
+    elif agrees and estimate is not None:
         pos_world = parent.T_world_body[:3, :3] @ estimate.pos + parent.T_world_body[:3, 3]
     else:
         pos_world = world_vertices(part).mean(axis=0)
     axis, pos = _to_body(parent.T_world_body, axis_world, pos_world)
     if "range" in hint:
         low, high = (float(v) for v in hint["range"])
-    elif estimate is not None and estimate.type == hint["type"]:
+    elif agrees and estimate is not None:
         low, high = estimate.range
     else:
         low, high = (0.0, HINGE_LIMIT) if hint["type"] == "hinge" else (0.0, 0.5 * _size(parent))
     joint = Joint(hint["type"], axis, pos, (low, high), 0.0, "given")
     if "value" in hint:
         value = float(hint["value"])
-    elif estimate is not None and estimate.type == joint.type and float(estimate.axis @ axis) > np.cos(np.radians(20)):
-        value = float(np.clip(estimate.value, low, high))  # the estimate measured it about nearly this axis
+    elif agrees and estimate is not None:
+        value = estimate.value
     else:
         value = closed_state_value(joint, parent, part)
-    return dataclasses.replace(joint, value=value)
+    return dataclasses.replace(joint, value=float(np.clip(value, low, high)))
 
 
 def _size(obj: SceneObject) -> float:
@@ -198,30 +205,42 @@ def closed_state_value(joint: Joint, parent: SceneObject, part: SceneObject, sam
     return best
 
 
-def resolve_joints(scene: Scene, use_capture: bool = True) -> None:
-    """Set `joint` of every part: None where the capture says "fixed", the capture's joint where it
-    gives one (type and axis), else the estimate (of the type the capture names, with any range or
-    value it gives); each with its dynamics. Without use_capture every joint is estimated."""
+def resolve_joints(scene: Scene, use_capture: bool = True) -> dict[str, str]:
+    """Set `joint` of every part: None where the capture says "fixed" or the part is static, the
+    capture's joint where it gives one (type and axis), else the estimate (of the type the capture
+    names, with any range or value it gives); each with its dynamics and its value in its range.
+    Without use_capture every joint is estimated.
+
+    Returns:
+        part key → why it was welded instead (its joint could not be made); the rest are unaffected.
+    """
+    welded = {}
     for part in scene.objects:
         parent = scene.parent_of(part)
-        if parent is None:
-            joint = None
-        elif use_capture:
-            joint = _resolve(part, parent, scene.T_world_capture)
-        else:
-            joint = estimate_joint(parent, part)
-        part.joint = None if joint is None or parent is None else with_dynamics(joint, parent, part)
+        part.joint = None
+        if parent is None or part.static:
+            continue
+        try:
+            joint = _resolve(part, parent, scene.T_world_capture, use_capture)
+            if joint is not None:
+                joint = dataclasses.replace(joint, value=float(np.clip(joint.value, *joint.range)))
+                part.joint = with_dynamics(joint, parent, part)
+        except Exception as exc:  # one part's geometry (a degenerate mesh) never sinks the scene
+            welded[part.key] = f"joint estimation failed ({type(exc).__name__}: {exc}); welded to its parent"
+    return welded
 
 
-def _resolve(part: SceneObject, parent: SceneObject, T_world_capture: np.ndarray) -> Joint | None:
-    hint = part.joint_hint
+def _resolve(part: SceneObject, parent: SceneObject, T_world_capture: np.ndarray, use_capture: bool) -> Joint | None:
+    hint = part.joint_hint if use_capture else "auto"
     if hint == "fixed" or (isinstance(hint, dict) and hint.get("type") == "fixed"):
         return None
     if not isinstance(hint, dict):  # "auto" or nothing
         return estimate_joint(parent, part)
-    estimate = estimate_joint(parent, part, hint.get("type"))
+    complete = {"type", "axis", "pos", "range", "value"} <= set(hint)
+    estimate = None if complete else estimate_joint(parent, part, hint.get("type"))
     if "axis" in hint and "type" in hint:
         return given_joint(hint, parent, part, T_world_capture, estimate)
+    assert estimate is not None
     if "range" in hint:
         low, high = (float(v) for v in hint["range"])
         estimate = dataclasses.replace(estimate, range=(low, high))
@@ -258,15 +277,25 @@ def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples:
                                frictionloss=round(max(1.5 * load, floor), 6))
 
 
+def _box_corners(points: np.ndarray) -> np.ndarray:
+    """(8, 3) corners of the points' oriented bounding box."""
+    T, extents = trimesh.bounds.oriented_bounds(points)
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    T_box = np.linalg.inv(T)
+    return (signs * np.asarray(extents) / 2) @ T_box[:3, :3].T + T_box[:3, 3]
+
+
 def swept_pieces(parent: SceneObject, part: SceneObject, samples: int = 9) -> list[np.ndarray]:
-    """Point sets whose convex hulls cover the space the part's collision hulls pass through over its
-    joint's range, in the parent's body frame ([] for a part without a joint)."""
+    """Point sets whose convex hulls cover the space the part (its collision hulls' bounding box)
+    passes through over its joint's range, in the parent's body frame ([] without a joint): one for
+    a slide, one per step between consecutive samples for a hinge."""
     joint = part.joint
-    if joint is None:
+    if joint is None or not part.hulls:
         return []
     T_parent_part = np.linalg.inv(parent.T_world_body) @ part.T_world_body
+    corners = _box_corners(np.concatenate([h.vertices for h in part.hulls]))
     poses = [joint.motion(q - joint.value) @ T_parent_part for q in np.linspace(*joint.range, samples)]
-    at = [np.concatenate([h.vertices for h in part.hulls]) @ T[:3, :3].T + T[:3, 3] for T in poses]
+    at = [corners @ T[:3, :3].T + T[:3, 3] for T in poses]
     if joint.type == "slide":  # a straight sweep: one piece from one end to the other
         return [np.concatenate(at)]
     return [np.concatenate([a, b]) for a, b in zip(at[:-1], at[1:])]  # covers the turn between
@@ -274,16 +303,17 @@ def swept_pieces(parent: SceneObject, part: SceneObject, samples: int = 9) -> li
 
 @dataclasses.dataclass(frozen=True)
 class KeepOut:
-    """A box the parent's collision geometry must leave free: centre (3,), axes (3, 3) columns, half (3,) [m]."""
+    """A convex region the parent's collision geometry must leave free: the points x with
+    normals @ x <= offsets (normals (K, 3) outward, offsets (K,) [m]); `corners` span it."""
 
-    centre: np.ndarray
-    axes: np.ndarray
-    half: np.ndarray
+    normals: np.ndarray
+    offsets: np.ndarray
+    corners: np.ndarray
 
     @classmethod
-    def around(cls, points: np.ndarray, axis: np.ndarray, margin: float) -> KeepOut:
-        """The box around points with one side along `axis` (the joint's: a part moves along or about
-        it) and the others the smallest rectangle of the points seen along it, grown by margin [m]."""
+    def box_along(cls, points: np.ndarray, axis: np.ndarray, margin: float) -> KeepOut:
+        """The box around points with one side along `axis` (a slide's: the part moves along it) and
+        the others the smallest rectangle of the points seen along it, grown by margin [m]."""
         a = axis / np.linalg.norm(axis)
         helper = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
         u = np.cross(a, helper)
@@ -295,45 +325,70 @@ class KeepOut:
         along = points @ a
         centre = a * (along.max() + along.min()) / 2 + np.column_stack([u, v]) @ c2
         half = np.array([np.ptp(along) / 2, extent[0] / 2, extent[1] / 2]) + margin
-        return cls(centre, axes, half)
+        normals = np.concatenate([axes.T, -axes.T])
+        offsets = normals @ centre + np.concatenate([half, half])
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+        return cls(normals, offsets, centre + (signs * half) @ axes.T)
+
+    @classmethod
+    def hull_of(cls, points: np.ndarray, margin: float) -> KeepOut:
+        """The convex hull of points (a hinge's step: the part at two angles), grown by margin [m]."""
+        hull = trimesh.convex.convex_hull(points)
+        planes = np.column_stack([hull.face_normals, np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0])])
+        planes = np.unique(np.round(planes, 6), axis=0)  # coplanar faces cut once
+        return cls(planes[:, :3], planes[:, 3] + margin, np.asarray(hull.vertices))
+
+    def solid(self):
+        import manifold3d
+
+        return manifold3d.Manifold.hull_points(np.asarray(self.corners, np.float64))
 
 
-def open_hulls(hulls: list[trimesh.Trimesh], boxes: list[KeepOut], min_volume: float = 1e-7) -> list[trimesh.Trimesh]:
-    """The convex hulls cut so that none reaches into any box: each hull minus a box is split into at
-    most six convex pieces (outside one face, inside the faces before it); slivers are dropped."""
+def keep_outs(parent: SceneObject, part: SceneObject, margin: float) -> list[KeepOut]:
+    """The regions part's joint sweeps through, which the parent's hulls must leave free."""
+    if part.joint is None:
+        return []
+    pieces = swept_pieces(parent, part)
+    if part.joint.type == "slide":
+        return [KeepOut.box_along(p, part.joint.axis, margin) for p in pieces]
+    return [KeepOut.hull_of(p, margin) for p in pieces]
+
+
+def open_hulls(hulls: list[trimesh.Trimesh], regions: list[KeepOut], max_pieces: int | None = None,
+               min_volume: float = 1e-7) -> list[trimesh.Trimesh]:
+    """The convex hulls cut so that none reaches into any region: a hull minus a convex region is the
+    pieces outside each of its planes in turn (inside the planes before it); slivers are dropped,
+    then pieces are merged back where their joint hull stays out of every region, at most 5 % more
+    volume, or more where needed to stay within max_pieces."""
     import manifold3d
 
     pieces = [manifold3d.Manifold.hull_points(np.asarray(h.vertices, np.float64)) for h in hulls]
-    for box in boxes:
-        solid_box = manifold3d.Manifold.cube((2 * box.half).tolist(), True).transform(
-            np.hstack([box.axes, box.centre[:, None]]).tolist())
+    solids = [region.solid() for region in regions]
+    for region, solid in zip(regions, solids):
         next_pieces = []
         for piece in pieces:
-            if (piece ^ solid_box).volume() <= min_volume:  # the box does not reach it: keep it whole
+            if (piece ^ solid).volume() <= min_volume:  # the region does not reach it: keep it whole
                 next_pieces.append(piece)
                 continue
             remaining = piece
-            for k in range(3):
-                for sign in (1.0, -1.0):
-                    normal = sign * box.axes[:, k]
-                    offset = float(normal @ box.centre + box.half[k])
-                    outside = remaining.trim_by_plane(normal.tolist(), offset)
-                    if outside.volume() > min_volume:
-                        next_pieces.append(outside)
-                    remaining = remaining.trim_by_plane((-normal).tolist(), -offset)
-                    if remaining.volume() <= 0:
-                        break
-                else:
-                    continue
-                break
+            for normal, offset in zip(region.normals, region.offsets):
+                outside = remaining.trim_by_plane(normal.tolist(), float(offset))
+                if outside.volume() > min_volume:
+                    next_pieces.append(outside)
+                remaining = remaining.trim_by_plane((-normal).tolist(), -float(offset))
+                if remaining.volume() <= 0:
+                    break
         pieces = next_pieces
-    boxes_solid = [manifold3d.Manifold.cube((2 * b.half).tolist(), True).transform(
-        np.hstack([b.axes, b.centre[:, None]]).tolist()) for b in boxes]
-    pieces = _merge(pieces, boxes_solid, min_volume)
+    pieces = _merge(pieces, solids, min_volume)
+    for slack in (0.1, 0.25, 0.5, 1.0, 3.0):
+        if max_pieces is None or len(pieces) <= max_pieces:
+            break
+        pieces = _merge(pieces, solids, min_volume, slack)
     out = []
     for piece in pieces:
         vertices = np.asarray(piece.to_mesh().vert_properties)[:, :3]
-        out.append(trimesh.convex.convex_hull(vertices))
+        if len(vertices) >= 4:
+            out.append(trimesh.convex.convex_hull(vertices))
     return out
 
 

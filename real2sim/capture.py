@@ -533,10 +533,13 @@ def _joint(path: Path, where: str, joint: object) -> dict | str | None:
             _numbers(path, f"{where}.{field}", joint[field], count)
     if "axis" in joint and not np.linalg.norm(joint["axis"]) > 0:
         raise CaptureError(f"{path}: {where}.axis must not be zero")
-    if "range" in joint and joint["range"][0] > joint["range"][1]:
-        raise CaptureError(f"{path}: {where}.range must be [low, high] with low ≤ high, got {joint['range']}")
+    if "range" in joint and not joint["range"][0] < joint["range"][1]:
+        raise CaptureError(f"{path}: {where}.range must be [low, high] with low < high (a part that cannot move "
+                           f"is \"fixed\"), got {joint['range']}")
     if "value" in joint:
         _number(path, f"{where}.value", joint["value"])
+        if "range" in joint and not joint["range"][0] <= joint["value"] <= joint["range"][1]:
+            raise CaptureError(f"{path}: {where}.value must lie in its range {joint['range']}, got {joint['value']}")
     return joint
 
 

@@ -202,23 +202,31 @@ def _move_subtree(scene: Scene, root: SceneObject, offset: np.ndarray) -> None:
         obj.T_world_body[:3, 3] += offset
 
 
-def _articulate(scene: Scene, capture: Capture, config: BuildConfig) -> None:
+def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: dict[str, str]) -> None:
     """Resolve every part's joint, then cut each parent's collision hulls where its parts move (a
-    drawer's bay stays free for the drawer), its mass properties from the opened shape."""
+    drawer's bay stays free for the drawer), its mass properties from the opened shape. A part whose
+    joint cannot be made is welded, a parent that cannot be opened keeps its hulls (both noted in
+    failures under "<key> joint")."""
     import trimesh
 
-    from real2sim.articulation import KeepOut, carve, open_hulls, resolve_joints, swept_pieces
+    from real2sim.articulation import carve, keep_outs, open_hulls, resolve_joints, swept_pieces
+    from real2sim.assets.collision import profile_for
     from real2sim.assets.physics import mass_properties
 
-    resolve_joints(scene, use_capture=config.joints == "capture")
+    for key, why in resolve_joints(scene, use_capture=config.joints == "capture").items():
+        failures[f"{key} joint"] = why
+    assets = config.assets
+    max_hulls = profile_for(assets.collision_profile, assets.max_hulls, assets.max_hull_vertices).max_hulls
     margin = 0.5 * config.verify.max_penetration
     for parent in scene.objects:
-        swept = [(child.joint.axis, p) for child in scene.children(parent) if child.joint is not None
-                 for p in swept_pieces(parent, child)]
-        if not swept:
+        children = [c for c in scene.children(parent) if c.joint is not None]
+        if not children:
             continue
-        pieces = [p for _, p in swept]
-        opened = open_hulls(parent.hulls, [KeepOut.around(p, axis, margin) for axis, p in swept])
+        try:
+            opened = open_hulls(parent.hulls, [r for c in children for r in keep_outs(parent, c, margin)], max_hulls)
+        except Exception as exc:  # a failed boolean keeps the closed hulls; the sweep check reports overlaps
+            failures[f"{parent.key} joint"] = f"opening the collision hulls for its parts failed: {exc}"
+            continue
         if not opened:
             continue  # the parts' sweep swallowed the parent: keep it whole, the sweep check reports it
         parent.hulls = opened
@@ -226,7 +234,7 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig) -> None:
                             "max_vertices": max(len(h.vertices) for h in opened)}
         body_mesh = trimesh.Trimesh(parent.visual.vertices, parent.visual.faces, process=False)
         try:
-            solid = carve(body_mesh, pieces)
+            solid = carve(body_mesh, [p for c in children for p in swept_pieces(parent, c)])
         except Exception:  # a failed boolean keeps the closed shape's mass
             continue
         if solid.volume > 0.05 * body_mesh.volume:
@@ -346,7 +354,7 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
     built, failures = _built_objects(results, capture, config)
     scene = _scene(capture, support, built, config)
     with clock.stage("joints", "estimating joints"):
-        _articulate(scene, capture, config)
+        _articulate(scene, capture, config, failures)
     _rest_on_support(scene)  # on the collision geometry as written: opening a parent may lift its base
     T_estimated = {o.name: o.T_world_body.copy() for o in built}
     scene_cache = Cache(Path(cache_root) if cache_root else None)
@@ -491,7 +499,7 @@ def _loadable_mjcf(tmp: Path, scene: Scene, failures: dict[str, str], out: Path,
             message = str(exc).splitlines()[0]
             element = re.search(r"Element name '([^']*)'", str(exc))  # a body (e.g. its inertia)
             culprits = [o for o in scene.objects
-                        if re.search(rf"(?<![A-Za-z0-9_]){re.escape(o.name)}_(collision_\d+|visual)\b", str(exc))
+                        if re.search(rf"(?<![A-Za-z0-9_]){re.escape(o.name)}_(collision_\d+|visual|joint)\b", str(exc))
                         or (element is not None and element[1] == o.name)]
             if not culprits:
                 raise BuildError(f"{out / 'scene.xml'}: MuJoCo cannot load the scene ({message})") from None

@@ -162,8 +162,8 @@ def _worst_overlap(model, data, part: int, parent: int) -> float:
 def sweep_joints(xml_path: Path, config: VerifyConfig, samples: int = 25,
                  sweep_s: float = 2.0) -> dict[str, JointSweep]:
     """Each part's joint through its range: its overlap with its parent at `samples` values
-    (kinematically), and its object's root while the joint is driven closed → open → back over
-    `sweep_s` seconds of simulation (everything else free)."""
+    (kinematically), and its object's root while a servo drives the joint from where it was seen to
+    closed → open → back over `sweep_s` seconds of simulation (everything else free)."""
     mujoco = _mujoco()
     model = mujoco.MjModel.from_xml_path(str(xml_path))
     data = mujoco.MjData(model)
@@ -189,7 +189,9 @@ def sweep_joints(xml_path: Path, config: VerifyConfig, samples: int = 25,
 
 def _driven_root_motion(model, data, adr: int, dof: int, waypoints: tuple[float, ...], duration: float,
                         root_adr: int | None) -> tuple[float, float]:
-    """(largest root displacement [m], rotation [deg]) while the joint follows the waypoints."""
+    """(largest root displacement [m], rotation [deg]) while a stiff joint servo (5 Hz, critically
+    damped) pulls the joint along the waypoints; contacts with anything else push back as they would
+    on a hand opening it."""
     mujoco = _mujoco()
     mujoco.mj_resetData(model, data)
     mujoco.mj_forward(model, data)
@@ -198,18 +200,19 @@ def _driven_root_motion(model, data, adr: int, dof: int, waypoints: tuple[float,
     start = data.qpos[root_adr : root_adr + 7].copy()
     steps = max(2, int(round(duration / model.opt.timestep)))
     times = np.linspace(0.0, 1.0, len(waypoints))
+    inertia = 1.0 / max(float(model.dof_invweight0[dof]), 1e-12)  # the joint's effective inertia
+    omega = 2 * np.pi * 5.0
     drift = rotation = 0.0
     for i in range(steps):
-        t = (i + 1) / steps
-        q = float(np.interp(t, times, waypoints))
-        data.qvel[dof] = (q - data.qpos[adr]) / model.opt.timestep
-        data.qpos[adr] = q
+        target = float(np.interp((i + 1) / steps, times, waypoints))
+        data.qfrc_applied[dof] = inertia * (omega**2 * (target - data.qpos[adr]) - 2 * omega * data.qvel[dof])
         mujoco.mj_step(model, data)
         now = data.qpos[root_adr : root_adr + 7]
         if not np.all(np.isfinite(now)):
             return float("inf"), float("inf")
         drift = max(drift, float(np.linalg.norm(now[:3] - start[:3])))
         rotation = max(rotation, _angle_between(now[3:], start[3:]))
+    data.qfrc_applied[dof] = 0.0
     return drift, rotation
 
 

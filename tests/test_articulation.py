@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from real2sim.articulation import KeepOut, estimate_joint, open_hulls, resolve_joints, swept_pieces, with_dynamics
+from real2sim.articulation import estimate_joint, keep_outs, open_hulls, resolve_joints, with_dynamics
 from real2sim.assets.physics import mass_properties
 from real2sim.manifest import Joint, ManifestError
 from real2sim.records import TexturedMesh
@@ -148,21 +148,29 @@ def test_friction_holds_an_open_lid_against_gravity_but_not_a_door():
     assert joint.frictionloss == pytest.approx(0.02 * door.mass.mass * 9.81, rel=1e-3)  # vertical axis: no load
 
 
-def test_opened_hulls_leave_the_swept_space_free():
-    scene, parts = _assembly_scene("cabinet", 2, yaw=0.3)
-    parent = scene.objects[0]
-    assert len(parent.hulls) == 1  # the closed carcass: its bays filled
-    resolve_joints(scene)
-    boxes = [KeepOut.around(p, o.joint.axis, 0.0) for o, _, _ in parts for p in swept_pieces(parent, o)]
-    opened = open_hulls(parent.hulls, boxes)
-    assert opened and len(opened) <= 32
+@pytest.mark.parametrize("assembly,seed", [("cabinet", 2), ("lidded_box", 3)])
+def test_opened_hulls_leave_the_swept_space_free_and_keep_the_rest(assembly, seed):
+    """The parent's hulls minus what its parts sweep through, no more: no piece reaches into a swept
+    region, and what is left is the closed hull less its overlap with the regions (merging back
+    adds at most a few percent)."""
     import manifold3d
 
-    for box in boxes:
-        solid = manifold3d.Manifold.cube((2 * box.half).tolist(), True).transform(
-            np.hstack([box.axes, box.centre[:, None]]).tolist())
-        for hull in opened:
-            piece = manifold3d.Manifold.hull_points(np.asarray(hull.vertices, np.float64))
-            assert (piece ^ solid).volume() < 1e-6
-    kept = sum(h.volume for h in opened) / parent.hulls[0].volume
-    assert 0.3 < kept < 1.0  # the bays are cut out, the carcass stays
+    scene, parts = _assembly_scene(assembly, seed, yaw=0.3)
+    parent = scene.objects[0]
+    assert len(parent.hulls) == 1  # the closed carcass / box: its bays and inside filled
+    resolve_joints(scene)
+    regions = [r for o, _, _ in parts for r in keep_outs(parent, o, 0.0)]
+    opened = open_hulls(parent.hulls, regions)
+    assert opened and len(opened) <= 32
+    closed = manifold3d.Manifold.hull_points(np.asarray(parent.hulls[0].vertices, np.float64))
+    swept = manifold3d.Manifold.batch_boolean([r.solid() for r in regions], manifold3d.OpType.Add)
+    for hull in opened:
+        piece = manifold3d.Manifold.hull_points(np.asarray(hull.vertices, np.float64))
+        assert (piece ^ swept).volume() < 1e-6
+    left = closed.volume() - (closed ^ swept).volume()
+    kept = sum(h.volume for h in opened)
+    assert left - 0.01 * closed.volume() < kept < left + 0.06 * closed.volume()
+    if assembly == "lidded_box":  # the lid swings above the box: the box keeps nearly all of itself
+        assert kept > 0.97 * closed.volume()
+    else:
+        assert kept < 0.95 * closed.volume()  # the drawers' bays are open

@@ -89,6 +89,8 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow
     from real2sim.pipeline import build
 
     manifest_path = out / "manifest.json"
+    if manifest_path.is_file() and allow_build and not _joints_match(Manifest.load(out), joints):
+        manifest_path.unlink()  # built with the other --joints mode: build it again (the cache keeps it quick)
     if not manifest_path.is_file():
         if not allow_build:
             return f"{out}: no build"
@@ -101,6 +103,18 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow
             return str(exc)
     failures = Report.load(out).failures if (out / "report.json").is_file() else {}
     return Built(Manifest.load(out), failures)
+
+
+def _joints_match(manifest: Manifest, joints: JointSource) -> bool:
+    """Whether a build's jointed parts were made in this --joints mode (given only where the capture
+    gives type and axis and the mode takes capture joints)."""
+    for obj in manifest.objects:
+        if obj.parent is None or obj.joint is None:
+            continue
+        given = joints == "capture" and isinstance(obj.joint_hint, dict) and {"type", "axis"} <= obj.joint_hint.keys()
+        if (obj.joint.source == "given") != given:
+            return False
+    return True
 
 
 def predicted_meshes(manifest: Manifest, build_dir: Path, im_id: int,
@@ -169,7 +183,7 @@ def gt_instances(vs: ViewSet, models: GroundTruthModels) -> list[dict]:
         label = meta.get(str(obj_id), {}).get("family") or f"obj_{obj_id:06d}"
         rows.append({"key": inst.key, "obj_id": obj_id, "T_cam_obj": inst.T_cam_obj, "occlusion": 1.0 - visib,
                      "in_image": px_all > 0, "object": label.replace("user:", ""),
-                     "diameter": models.diameter(obj_id), "part": "parent" in meta.get(inst.key, {})})
+                     "diameter": models.diameter(obj_id), "part": "parent" in meta.get(str(obj_id), {})})
     return rows
 
 
@@ -242,13 +256,17 @@ def joint_rows(vs: ViewSet, built: Built, build_dir: Path) -> list[dict]:
     rows = []
     for obj in built.manifest.objects:
         truth = meta.get(obj.key, {}).get("joint")
-        if obj.parent is None or not isinstance(truth, dict) or "axis" not in truth or obj.parent not in by_key:
+        hinge = isinstance(truth, dict) and truth.get("type") == "hinge"
+        needed = {"type", "axis", "range", "value"} | ({"pos"} if hinge else set())
+        if obj.parent is None or not isinstance(truth, dict) or not needed <= truth.keys() or obj.parent not in by_key:
             continue
         row = {"scene": vs.scene.name, "views": len(vs.im_ids), "im_ids": list(vs.im_ids), "key": obj.key,
                "object": obj.name, "type_truth": truth["type"], "type": obj.joint.type if obj.joint else "fixed",
                "kind": obj.joint.kind if obj.joint else "", "confidence": obj.joint.confidence if obj.joint else 0.0}
         if obj.joint is not None:
-            row.update(metrics.joint_errors(obj.joint.to_json(), by_key[obj.parent].T_world_body, truth,
+            # the parent as estimated: the pose the joint was estimated with (interpenetration moves the
+            # written one, and the part with it, away from the ground truth)
+            row.update(metrics.joint_errors(obj.joint.to_json(), by_key[obj.parent].T_world_body_estimated, truth,
                                             built.manifest.T_world_capture))
         else:
             row["type_correct"] = False

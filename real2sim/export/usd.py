@@ -227,7 +227,7 @@ def _moving_joint(stage, obj: SceneObject, parent: SceneObject) -> None:
 
 
 def _articulation(stage, scene: Scene) -> None:
-    """PhysicsArticulationRootAPI on every object with jointed parts; the parts of one object do not
+    """PhysicsArticulationRootAPI on every free object with jointed parts; the parts of one object do not
     collide with each other (joints already keep a part and its parent apart)."""
     from pxr import Sdf, UsdPhysics
 
@@ -235,7 +235,8 @@ def _articulation(stage, scene: Scene) -> None:
         members = scene.subtree(root)
         if not any(m.joint is not None for m in members):
             continue
-        UsdPhysics.ArticulationRootAPI.Apply(stage.GetPrimAtPath(f"/World/Objects/{root.name}"))
+        if not root.static:  # a static root's parts move on plain joints to a static body
+            UsdPhysics.ArticulationRootAPI.Apply(stage.GetPrimAtPath(f"/World/Objects/{root.name}"))
         for i, a in enumerate(members):
             others = [Sdf.Path(f"/World/Objects/{b.name}") for b in members[i + 1:]]
             if others:
