@@ -88,13 +88,20 @@ def articulated_capture(root: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def articulated_build(tmp_path_factory):
+def articulated_root(tmp_path_factory):
+    """articulated_capture with its cache folder: (capture, cache)."""
+    root = tmp_path_factory.mktemp("articulated")
+    return articulated_capture(root), root / "cache"
+
+
+@pytest.fixture(scope="session")
+def articulated_build(articulated_root):
     """articulated_capture built once per session with the default reconstructor (mjcf, usd, urdf), its
     joints from capture.json. Read-only."""
     from real2sim.cli import main
 
-    root = tmp_path_factory.mktemp("articulated")
-    out = root / "out"
-    assert main(["build", str(articulated_capture(root)), "--out", str(out), "--format", "mjcf,usd,urdf",
-                 "--no-cache", "--no-preview-image"]) == 0
+    capture, cache = articulated_root
+    out = capture.parent.parent.parent / "out"
+    assert main(["build", str(capture), "--out", str(out), "--format", "mjcf,usd,urdf", "--cache-dir", str(cache),
+                 "--no-preview-image"]) == 0
     return out

@@ -342,3 +342,28 @@ def test_parts_with_fixed_joints_are_welded(tmp_path):
         np.testing.assert_allclose(relative(p), before[p["name"]], atol=1e-6)
     report = json.loads((out / "report.json").read_text())
     assert all(report["objects"][p["name"]]["welded_to"] == by_key[p["parent"]]["name"] for p in parts)
+
+
+def test_estimated_joints_on_a_synthetic_cabinet(articulated_root, articulated_build, tmp_path):
+    """--joints estimate: every part's joint comes from the shapes (none from capture.json), of the
+    right type, its axis near the ground truth's, and every sweep free of the parent."""
+    from real2sim.eval.metrics import joint_errors
+
+    capture, cache = articulated_root
+    out = tmp_path / "estimated"
+    assert main(["build", str(capture), "--out", str(out), "--joints", "estimate", "--cache-dir", str(cache),
+                 "--no-preview-image"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    report = json.loads((out / "report.json").read_text())
+    truth = json.loads((capture / "capture.json").read_text())["objects"]
+    by_key = {o["key"]: o for o in manifest["objects"]}
+    parts = [o for o in manifest["objects"] if o["parent"]]
+    assert parts and all(o["joint"]["source"] == "estimated" and 0 < o["joint"]["confidence"] <= 1 for o in parts)
+    for part in parts:
+        errors = joint_errors(part["joint"], np.array(by_key[part["parent"]]["T_world_body_estimated"]),
+                              truth[part["key"]]["joint"], np.array(manifest["T_world_capture"]))
+        # types must be right; a door's axis is vertical, a drawer's follows the parent's walls, whose
+        # reconstructed yaw errs by tens of degrees on some views (benchmarks/bench_joints.py measures it)
+        assert errors["type_correct"], (part["name"], errors)
+        assert errors["axis_deg"] < (5 if part["joint"]["type"] == "hinge" else 45), (part["name"], errors)
+        assert report["objects"][part["name"]]["joint_sweep"]["collision_free"]
