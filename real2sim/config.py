@@ -244,6 +244,9 @@ class EvalConfig:
     joints: JointSource = "estimate"
     """Parts' joints in the builds: estimate (from the shapes; scored against capture.json's joints) or
     capture (taken from capture.json)."""
+    diagnosis: bool = True
+    """Score every completion hypothesis a build kept too (hypotheses.csv, the best-hypothesis rows):
+    about two thirds of the scoring time."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -362,7 +362,7 @@ class _Evaluation:
                 if not written:
                     estimates = method_samples
             built = self.builds[(method, vs)]
-            if method == self.config.reconstructor and not isinstance(built, str):
+            if method == self.config.reconstructor and not isinstance(built, str) and self.config.diagnosis:
                 hyps = hypothesis_meshes(built.manifest, self.build_dir(method, vs), vs.im_ids[0])
                 rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, estimates)
                 diagnosis += rows_h

@@ -17,6 +17,8 @@ PAPER_REFERENCE = {  # the paper's figures on HB, 1 view (README "Scoring recons
                            "dre@0.05": 0.346},
 }
 COLUMNS = ("cd_norm", "add_sb", "add_sb@0.1", "add_sb@0.05", "dre@0.05")
+PAPER_PARTS = {"RecGen (paper, ArtVIP parts, 1 view)": {"cd_norm": 0.026, "add_sb": 0.034, "add_sb@0.1": 0.964,
+                                                        "add_sb@0.05": 0.840, "dre@0.05": 0.244}}
 
 
 def assemble(config, samples: list[dict], excluded: dict) -> dict:
@@ -212,6 +214,8 @@ def joint_table(results: dict) -> str:
         for method, row in results["parts"].items():
             lines.append(f"| {method} | {row['n']} ({row['failed']}) | "
                          + " | ".join(_fmt(row[c], c) for c in COLUMNS) + " |")
+        for method, row in PAPER_PARTS.items():
+            lines.append(f"| *{method}* | – | " + " | ".join(_fmt(row[c], c) for c in COLUMNS) + " |")
     j = results.get("joints", {})
     if j.get("n"):
         def num(v, unit=""):
