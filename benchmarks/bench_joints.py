@@ -1,7 +1,7 @@
 """Joint benchmark: estimated joints of the articulated synthetic set against its ground truth.
 
     python benchmarks/bench_joints.py [--scenes 20] [--seed 1000] [--out bench_out/joints]
-        [--reconstructor geometric]
+        [--reconstructor geometric] [--cache-dir DIR]
 
 Generates `real2sim synth scenes/articulated.yaml --scenes N --seed S` (reused when present), builds
 every image with `--joints estimate` (the reconstructions cached in DIR/cache, so a rerun after a
@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -33,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--out", type=Path, default=REPO / "bench_out" / "joints")
     parser.add_argument("--reconstructor", default="geometric")
+    parser.add_argument("--cache-dir", type=Path, default=None, help="reconstruction cache (default: OUT/cache)")
     args = parser.parse_args(argv)
 
     from real2sim.capture import find_split, list_scenes
@@ -50,8 +52,9 @@ def main(argv: list[str] | None = None) -> int:
     for scene in list_scenes(find_split(data, None), (), args.scenes):
         for vs in view_sets(scene, 1, None):
             t = time.perf_counter()
-            (builds / scene.name / vs.tag / "manifest.json").unlink(missing_ok=True)  # joints made afresh
-            built = ensure_build(vs, builds / scene.name / vs.tag, args.reconstructor, True, args.out / "cache")
+            shutil.rmtree(builds / scene.name / vs.tag, ignore_errors=True)  # joints made afresh
+            built = ensure_build(vs, builds / scene.name / vs.tag, args.reconstructor, True,
+                                 args.cache_dir or args.out / "cache")
             seconds.append(time.perf_counter() - t)
             if isinstance(built, str):
                 print(f"{scene.name}/{vs.tag}: {built}", file=sys.stderr)

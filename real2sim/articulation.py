@@ -124,6 +124,13 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     axes = np.linalg.inv(T_obb)[:3, :3][:, order]  # columns: thinnest, middle, longest
     extents = extents[order]
     slab = extents[0] < SLAB_RATIO * extents[1]
+    seen = part.observed if part.observed is not None and len(part.observed) >= 50 else None
+    if seen is not None:  # what was seen decides between plate and box: a completion can fatten a door
+        spread = np.sqrt(np.linalg.eigvalsh(np.cov((seen - seen.mean(axis=0)).T)))  # ascending
+        if spread[0] < 0.1 * spread[1]:  # one flat face seen: a plate
+            slab, extents = True, np.array([min(extents[0], 4 * spread[0] + 0.004), extents[1], extents[2]])
+            normal_seen = np.linalg.eigh(np.cov((seen - seen.mean(axis=0)).T))[1][:, 0]
+            axes = _with_thin_axis(axes, normal_seen)
     turned = np.degrees(np.arccos(min(1.0, abs(float(axes[:, 0] @ normal)))))
     behind = max(0.0, -float(((Q - face_point) @ normal).min()))  # how deep it reaches into the parent
     upright = abs(float(axes[2, 0])) < 0.5  # a door is a standing slab; a drawer's tray is a lying one
@@ -134,6 +141,16 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     if joint_type == "slide" or (joint_type is None and face_axis != 2 and not door):
         return _slide(parent, box, face_axis, normal, face_point, Q, axes)
     return _hinge(parent, box, normal, face_point, Q, axes, extents, "lid" if face_axis == 2 else "door")
+
+
+def _with_thin_axis(axes: np.ndarray, thin: np.ndarray) -> np.ndarray:
+    """axes (columns thinnest, middle, longest) turned so that the thinnest is `thin`."""
+    a0 = thin / np.linalg.norm(thin)
+    a2 = axes[:, 2] - (axes[:, 2] @ a0) * a0
+    if np.linalg.norm(a2) < 1e-6:
+        a2 = axes[:, 1] - (axes[:, 1] @ a0) * a0
+    a2 /= np.linalg.norm(a2)
+    return np.column_stack([a0, np.cross(a2, a0), a2])
 
 
 def _slide(parent: SceneObject, box: ParentBox, face_axis: int, normal: np.ndarray, face_point: np.ndarray,
@@ -321,11 +338,27 @@ def swept_pieces(parent: SceneObject, part: SceneObject, samples: int = 9) -> li
         return []
     T_parent_part = np.linalg.inv(parent.T_world_body) @ part.T_world_body
     corners = _box_corners(np.concatenate([h.vertices for h in part.hulls]))
-    poses = [joint.motion(q - joint.value) @ T_parent_part for q in np.linspace(*joint.range, samples)]
-    at = [corners @ T[:3, :3].T + T[:3, 3] for T in poses]
+    def corners_at(q: float) -> np.ndarray:
+        T = joint.motion(q - joint.value) @ T_parent_part
+        return corners @ T[:3, :3].T + T[:3, 3]
+
+    values = np.linspace(*joint.range, samples)
     if joint.type == "slide":  # a straight sweep: one piece from one end to the other
-        return [np.concatenate(at)]
-    return [np.concatenate([a, b]) for a, b in zip(at[:-1], at[1:])]  # covers the turn between
+        return [np.concatenate([corners_at(q) for q in values])]
+    axis = joint.axis / np.linalg.norm(joint.axis)
+    pieces = []
+    for a, b in zip(values[:-1], values[1:]):
+        # each corner's arc from a to b lies within the triangle of its two ends and the meeting point
+        # of their tangents: the mid-angle corner pushed out from the axis by 1 / cos(half the step)
+        mid = corners_at((a + b) / 2) - joint.pos
+        radial = mid - np.outer(mid @ axis, axis)
+        tangents = joint.pos + mid + radial * (1.0 / np.cos((b - a) / 2) - 1.0)
+        pieces.append(np.concatenate([corners_at(a), corners_at(b), tangents]))
+    return pieces
+
+
+TOUCH_VOLUME = 1e-9
+"""A piece overlapping a swept region by less than this [m³] (1 mm³: rounding) does not reach it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -394,7 +427,7 @@ def open_hulls(hulls: list[trimesh.Trimesh], regions: list[KeepOut], max_pieces:
     for region, solid in zip(regions, solids):
         next_pieces = []
         for piece in pieces:
-            if (piece ^ solid).volume() <= min_volume:  # the region does not reach it: keep it whole
+            if (piece ^ solid).volume() <= TOUCH_VOLUME:  # the region does not reach it: keep it whole
                 next_pieces.append(piece)
                 continue
             remaining = piece
@@ -406,11 +439,11 @@ def open_hulls(hulls: list[trimesh.Trimesh], regions: list[KeepOut], max_pieces:
                 if remaining.volume() <= 0:
                     break
         pieces = next_pieces
-    pieces = _merge(pieces, solids, min_volume)
+    pieces = _merge(pieces, solids)
     for slack in (0.1, 0.25, 0.5, 1.0, 3.0):
         if max_pieces is None or len(pieces) <= max_pieces:
             break
-        pieces = _merge(pieces, solids, min_volume, slack)
+        pieces = _merge(pieces, solids, slack)
     out = []
     for piece in pieces:
         vertices = np.asarray(piece.to_mesh().vert_properties)[:, :3]
@@ -419,7 +452,7 @@ def open_hulls(hulls: list[trimesh.Trimesh], regions: list[KeepOut], max_pieces:
     return out
 
 
-def _merge(pieces: list, boxes: list, min_volume: float, slack: float = 0.05) -> list:
+def _merge(pieces: list, boxes: list, slack: float = 0.05) -> list:
     """Greedily replace two pieces by the hull of both where that hull stays out of every box and adds
     at most `slack` of their volume (the cuts split hulls more than the opening needs)."""
     import manifold3d
@@ -433,7 +466,7 @@ def _merge(pieces: list, boxes: list, min_volume: float, slack: float = 0.05) ->
                 both = manifold3d.Manifold.batch_hull([pieces[i], pieces[j]])
                 if both.volume() > (1 + slack) * (pieces[i].volume() + pieces[j].volume()):
                     continue
-                if any((both ^ box).volume() > min_volume for box in boxes):
+                if any((both ^ box).volume() > TOUCH_VOLUME for box in boxes):
                     continue
                 pieces[i] = both
                 del pieces[j]

@@ -30,6 +30,7 @@ from real2sim.scene import CameraView, Scene, SceneObject
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
 # thinness weight; v6: watertight stitches slits
 RECON_CACHE_VERSION = "recon-v6"
+PART_RECON_VERSION = "part-v2"  # v2: parts seen flat are plates (objects keep their cache entries)
 
 
 @dataclasses.dataclass
@@ -87,7 +88,8 @@ def object_cache_key(observations: list[Observation], config: BuildConfig, part:
     """Cache key of an object's reconstruction + texture: its observations, whether it is a part, the
     reconstruction config, the visual mesh's face budget and texture size, and the reconstructor's
     weights (collision settings have their own cache: changing them redoes collision only)."""
-    return digest(RECON_CACHE_VERSION, _obs_digest(observations), part, config.reconstructor, _weights_digest(config),
+    return digest(RECON_CACHE_VERSION, _obs_digest(observations), PART_RECON_VERSION if part else False,
+                  config.reconstructor, _weights_digest(config),
                   dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size)
 
 
@@ -184,6 +186,7 @@ def _simulation_object(key: str, info: ObjectInfo, observations: list[Observatio
         texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations],
         joint_hint=info.joint,
         observed_points=int(len(recon.points_world)),
+        observed=np.asarray(recon.points_world)[:: max(1, len(recon.points_world) // 4000)].copy(),
     )
 
 

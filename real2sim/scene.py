@@ -51,7 +51,8 @@ class SceneObject:
         views: the image ids it was seen in.
         joint_hint: the capture's joint description of a part ("auto", "fixed", a dict or None);
             joint: the joint it moves on (parent body frame), None for a root or a welded part.
-        observed_points: fused observed points the reconstruction used.
+        observed_points: how many fused observed points the reconstruction used; observed: up to
+            4000 of them (N, 3), world frame as reconstructed [m] (joint estimation reads them).
     """
 
     key: str
@@ -76,6 +77,7 @@ class SceneObject:
     joint_hint: dict | str | None = None
     joint: Joint | None = None
     observed_points: int = 0
+    observed: np.ndarray | None = None
 
 
 @dataclasses.dataclass

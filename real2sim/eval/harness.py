@@ -25,6 +25,7 @@ and the "· best hypothesis" rows show what an oracle choice among them would ha
 from __future__ import annotations
 
 import dataclasses
+import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -90,7 +91,7 @@ def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow
 
     manifest_path = out / "manifest.json"
     if manifest_path.is_file() and allow_build and not _joints_match(Manifest.load(out), joints):
-        manifest_path.unlink()  # built with the other --joints mode: build it again (the cache keeps it quick)
+        shutil.rmtree(out)  # built with the other --joints mode: build it again (the cache keeps it quick)
     if not manifest_path.is_file():
         if not allow_build:
             return f"{out}: no build"

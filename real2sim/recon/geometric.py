@@ -25,7 +25,7 @@ from real2sim.geometry.pointmap import (
 )
 from real2sim.geometry.sim3 import Sim3, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
-from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, footprint_rectangle
+from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, footprint_rectangle, hull_sdf
 from real2sim.recon.select import FreeSpace, alignment_score, thinness
 
 MIN_POINTS = 30
@@ -155,6 +155,30 @@ def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int
     return poses
 
 
+PLATE_FLATNESS = 0.1
+"""A part's points are a plate when their thinnest spread is below this fraction of the next."""
+PLATE_THICKNESS = (0.05, 0.008, 0.03)
+"""A plate's thickness: this fraction of its longest side, within [0.008, 0.03] m (doors and lids)."""
+
+
+def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
+    """A part seen as one flat face, completed as a plate: the face pushed back, away from the camera,
+    by PLATE_THICKNESS; None when the points are not flat."""
+    centred = points - points.mean(axis=0)
+    spread, vectors = np.linalg.eigh(np.cov(centred.T))
+    spread = np.sqrt(np.clip(spread, 0.0, None))
+    if not spread[0] < PLATE_FLATNESS * spread[1]:
+        return None
+    normal = vectors[:, 0]
+    if abs(normal[2]) > 0.7:  # a lid seen from above: its thickness goes down
+        normal = normal if normal[2] < 0 else -normal
+    elif normal[:2] @ view_dir < 0:  # a door seen from the front: its thickness goes away from the camera
+        normal = -normal
+    fraction, low, high = PLATE_THICKNESS
+    thickness = float(np.clip(fraction * np.ptp(centred @ vectors[:, 2]), low, high))
+    return hull_sdf(np.concatenate([points, points + normal * thickness]))
+
+
 class GeometricReconstructor(Reconstructor):
     """Amodal completion on the CPU, no learned weights (see the module docstring)."""
 
@@ -174,6 +198,9 @@ class GeometricReconstructor(Reconstructor):
         if part:  # a door or a drawer hangs on its parent: no completion grows down to the support
             floating = {name: c for name, c in candidates.items() if name.endswith("_free")}
             candidates = floating or candidates
+            plate = plate_sdf(points, view_dir)
+            if plate is not None:  # one flat face seen: a door, a lid, a drawer's front, not a box
+                candidates = {"plate": plate}
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
         for name, (sdf, bounds) in candidates.items():
             scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
