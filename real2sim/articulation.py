@@ -126,11 +126,11 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     slab = extents[0] < SLAB_RATIO * extents[1]
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else None
     if seen is not None:  # what was seen decides between plate and box: a completion can fatten a door
-        spread = np.sqrt(np.linalg.eigvalsh(np.cov((seen - seen.mean(axis=0)).T)))  # ascending
-        if spread[0] < 0.1 * spread[1]:  # one flat face seen: a plate
+        variance, directions = np.linalg.eigh(np.cov((seen - seen.mean(axis=0)).T))  # ascending
+        spread = np.sqrt(np.clip(variance, 0.0, None))
+        if spread[0] < 0.1 * spread[1]:  # one flat face seen: a plate, its normal the seen face's
             slab, extents = True, np.array([min(extents[0], 4 * spread[0] + 0.004), extents[1], extents[2]])
-            normal_seen = np.linalg.eigh(np.cov((seen - seen.mean(axis=0)).T))[1][:, 0]
-            axes = _with_thin_axis(axes, normal_seen)
+            axes = _with_thin_axis(axes, directions[:, 0])
     turned = np.degrees(np.arccos(min(1.0, abs(float(axes[:, 0] @ normal)))))
     behind = max(0.0, -float(((Q - face_point) @ normal).min()))  # how deep it reaches into the parent
     upright = abs(float(axes[2, 0])) < 0.5  # a door is a standing slab; a drawer's tray is a lying one
