@@ -33,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--out", type=Path, default=REPO / "bench_out" / "joints")
-    parser.add_argument("--reconstructor", default="geometric")
+    parser.add_argument("--reconstructor", default="geometric", choices=("geometric", "naive", "recgen"))
     parser.add_argument("--cache-dir", type=Path, default=None, help="reconstruction cache (default: OUT/cache)")
     args = parser.parse_args(argv)
 
@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{scene.name}/{vs.tag}: {built}", file=sys.stderr)
                 continue
             rows += joint_rows(vs, built, builds / scene.name / vs.tag)
+    builds.mkdir(parents=True, exist_ok=True)
     with open(builds / "joints.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=sorted({k for r in rows for k in r}), extrasaction="ignore")
         writer.writeheader()

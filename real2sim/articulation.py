@@ -129,8 +129,10 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
         variance, directions = np.linalg.eigh(np.cov((seen - seen.mean(axis=0)).T))  # ascending
         spread = np.sqrt(np.clip(variance, 0.0, None))
         if spread[0] < 0.1 * spread[1]:  # one flat face seen: a plate, its normal the seen face's
-            slab, extents = True, np.array([min(extents[0], 4 * spread[0] + 0.004), extents[1], extents[2]])
             axes = _with_thin_axis(axes, directions[:, 0])
+            slab, plate_thickness = True, min(extents[0], 4 * spread[0] + 0.004)
+            extents = np.array([plate_thickness, extents[1], extents[2]])
+    thickness = float(np.ptp(Q @ axes[:, 0]))  # the part's own, along its thin axis (the hinge's offset)
     turned = np.degrees(np.arccos(min(1.0, abs(float(axes[:, 0] @ normal)))))
     behind = max(0.0, -float(((Q - face_point) @ normal).min()))  # how deep it reaches into the parent
     upright = abs(float(axes[2, 0])) < 0.5  # a door is a standing slab; a drawer's tray is a lying one
@@ -140,7 +142,8 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
         thin or turned > TURNED_DEG or behind < max(2 * extents[0], 0.15 * box.half[face_axis]))
     if joint_type == "slide" or (joint_type is None and face_axis != 2 and not door):
         return _slide(parent, box, face_axis, normal, face_point, Q, axes)
-    return _hinge(parent, box, normal, face_point, Q, axes, extents, "lid" if face_axis == 2 else "door")
+    return _hinge(parent, box, normal, face_point, Q, axes, np.array([thickness, *extents[1:]]),
+                  "lid" if face_axis == 2 else "door")
 
 
 def _with_thin_axis(axes: np.ndarray, thin: np.ndarray) -> np.ndarray:
@@ -169,7 +172,7 @@ def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: 
     if kind == "door":
         line = np.array([0.0, 0.0, 1.0])
     else:  # a lid turns about one of its in-plane axes, which stays horizontal; closed, the longer one
-        line = min((axes[:, 1], axes[:, 2]), key=lambda a: abs(a[2]) - (0.05 if a is axes[:, 2] else 0.0))
+        line = axes[:, min((1, 2), key=lambda k: abs(axes[2, k]) - (0.05 if k == 2 else 0.0))]
     line = line - (line @ normal) * normal
     line /= np.linalg.norm(line)
     width_dir = np.cross(axes[:, 0], line)
@@ -201,11 +204,12 @@ def given_joint(hint: dict, parent: SceneObject, part: SceneObject, T_world_capt
     axis_world = T_world_capture[:3, :3] @ np.asarray(hint["axis"], float)
     axis_world /= np.linalg.norm(axis_world)
     axis = parent.T_world_body[:3, :3].T @ axis_world
-    agrees = (estimate is not None and estimate.type == hint["type"]
-              and float(estimate.axis @ axis) > np.cos(np.radians(20)))  # measured about nearly this axis
+    cos_20 = np.cos(np.radians(20))
+    same_line = estimate is not None and estimate.type == hint["type"] and abs(float(estimate.axis @ axis)) > cos_20
+    agrees = same_line and estimate is not None and float(estimate.axis @ axis) > cos_20  # and the same way round
     if "pos" in hint:
         pos_world = T_world_capture[:3, :3] @ np.asarray(hint["pos"], float) + T_world_capture[:3, 3]
-    elif agrees and estimate is not None:
+    elif same_line and estimate is not None:  # a pivot on nearly this line, whichever way it points
         pos_world = parent.T_world_body[:3, :3] @ estimate.pos + parent.T_world_body[:3, 3]
     else:
         pos_world = world_vertices(part).mean(axis=0)
@@ -396,7 +400,11 @@ class KeepOut:
         hull = trimesh.convex.convex_hull(points)
         planes = np.column_stack([hull.face_normals, np.einsum("ij,ij->i", hull.face_normals, hull.triangles[:, 0])])
         planes = np.unique(np.round(planes, 6), axis=0)  # coplanar faces cut once
-        return cls(planes[:, :3], planes[:, 3] + margin, np.asarray(hull.vertices))
+        centre = hull.vertices.mean(axis=0)
+        away = hull.vertices - centre
+        away /= np.linalg.norm(away, axis=1, keepdims=True) + 1e-12
+        # the solid (touch test, merging) grown too: each corner pushed out by √3 × margin covers it
+        return cls(planes[:, :3], planes[:, 3] + margin, hull.vertices + away * np.sqrt(3) * margin)
 
     def solid(self):
         import manifold3d

@@ -186,7 +186,7 @@ def _simulation_object(key: str, info: ObjectInfo, observations: list[Observatio
         texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations],
         joint_hint=info.joint,
         observed_points=int(len(recon.points_world)),
-        observed=np.asarray(recon.points_world)[:: max(1, len(recon.points_world) // 4000)].copy(),
+        observed=np.asarray(recon.points_world)[:: max(1, -(-len(recon.points_world) // 4000))].copy(),
     )
 
 

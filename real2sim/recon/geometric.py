@@ -179,6 +179,14 @@ def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
     return hull_sdf(np.concatenate([points, points + normal * thickness]))
 
 
+def part_candidates(candidates: dict, points: np.ndarray, view_dir: np.ndarray) -> tuple[dict, dict]:
+    """(candidates, fallback) of a part: a door or a drawer hangs on its parent, so no completion grows
+    down to the support; one seen as a single flat face is a plate (the rest its fallback)."""
+    floating = {name: c for name, c in candidates.items() if name.endswith("_free")} or candidates
+    plate = plate_sdf(points, view_dir)
+    return ({"plate": plate}, floating) if plate else (floating, {})
+
+
 class GeometricReconstructor(Reconstructor):
     """Amodal completion on the CPU, no learned weights (see the module docstring)."""
 
@@ -195,20 +203,17 @@ class GeometricReconstructor(Reconstructor):
         size = max(size, 0.01)
         free_space = FreeSpace(observations, cfg.free_space_tolerance)
         candidates = self._candidates(support, view_dir, free_space)
-        if part:  # a door or a drawer hangs on its parent: no completion grows down to the support
-            floating = {name: c for name, c in candidates.items() if name.endswith("_free")}
-            candidates = floating or candidates
-            plate = plate_sdf(points, view_dir)
-            if plate is not None:  # one flat face seen: a door, a lid, a drawer's front, not a box
-                candidates = {"plate": plate}
+        candidates, fallback = part_candidates(candidates, points, view_dir) if part else (candidates, {})
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
         for name, (sdf, bounds) in candidates.items():
+            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
+        for name, (sdf, bounds) in fallback.items() if not scored else ():  # the plate did not mesh
             scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
         if not scored:
             raise ReconstructionError("every completion hypothesis failed")
         if cfg.fuse_top >= 3 and len(scored) >= 3:
             top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
-            fused_sdf, fused_bounds = median_sdf([candidates[n] for n in top])
+            fused_sdf, fused_bounds = median_sdf([{**fallback, **candidates}[n] for n in top])
             scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space)
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
