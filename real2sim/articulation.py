@@ -20,6 +20,8 @@ import dataclasses
 import numpy as np
 import trimesh
 
+from real2sim.geometry.pointmap import FLATNESS, principal_axes
+from real2sim.geometry.sim3 import frame_on_axis, transform_points
 from real2sim.manifest import Joint
 from real2sim.scene import Scene, SceneObject
 
@@ -91,8 +93,7 @@ def world_mesh(obj: SceneObject) -> trimesh.Trimesh:
 
 
 def world_vertices(obj: SceneObject) -> np.ndarray:
-    T = obj.T_world_body
-    return obj.visual.vertices @ T[:3, :3].T + T[:3, 3]
+    return transform_points(obj.T_world_body, obj.visual.vertices)
 
 
 def _to_body(T_world_body: np.ndarray, axis_world: np.ndarray, pos_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -126,9 +127,8 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     slab = extents[0] < SLAB_RATIO * extents[1]
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else None
     if seen is not None:  # what was seen decides between plate and box: a completion can fatten a door
-        variance, directions = np.linalg.eigh(np.cov((seen - seen.mean(axis=0)).T))  # ascending
-        spread = np.sqrt(np.clip(variance, 0.0, None))
-        if spread[0] < 0.1 * spread[1]:  # one flat face seen: a plate, its normal the seen face's
+        spread, directions = principal_axes(seen)
+        if spread[0] < FLATNESS * spread[1]:  # one flat face seen (as the reconstructor's plate test)
             axes = _with_thin_axis(axes, directions[:, 0])
             slab, plate_thickness = True, min(extents[0], 4 * spread[0] + 0.004)
             extents = np.array([plate_thickness, extents[1], extents[2]])
@@ -238,13 +238,12 @@ def closed_state_value(joint: Joint, parent: SceneObject, part: SceneObject, sam
     """The value in the joint's range whose undoing tucks the part best into its parent's box: a
     drawer closed sticks out least; a door or lid closed lies against the box, neither out nor in."""
     box = ParentBox.of(world_vertices(parent), world_mesh(parent))
-    T_body_world = np.linalg.inv(parent.T_world_body)
+    T_world_parent = parent.T_world_body
+    T_parent_world = np.linalg.inv(T_world_parent)
     Q = world_vertices(part)
-    Q_parent = Q @ T_body_world[:3, :3].T + T_body_world[:3, 3]
     best, best_cost = joint.range[0], np.inf
     for q in np.linspace(joint.range[0], joint.range[1], samples):
-        moved = Q_parent @ joint.motion(-q)[:3, :3].T + joint.motion(-q)[:3, 3]
-        world = moved @ parent.T_world_body[:3, :3].T + parent.T_world_body[:3, 3]
+        world = transform_points(T_world_parent @ joint.motion(-q) @ T_parent_world, Q)
         cost = float(box.outside(world).mean())
         if joint.type == "hinge":
             cost += float(box.inside(world).mean())
@@ -325,12 +324,14 @@ def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples:
                                frictionloss=round(max(1.5 * load, floor), 6))
 
 
+CUBE_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+"""(8, 3) the corners of the cube [-1, 1]³."""
+
+
 def _box_corners(points: np.ndarray) -> np.ndarray:
     """(8, 3) corners of the points' oriented bounding box."""
     T, extents = trimesh.bounds.oriented_bounds(points)
-    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-    T_box = np.linalg.inv(T)
-    return (signs * np.asarray(extents) / 2) @ T_box[:3, :3].T + T_box[:3, 3]
+    return transform_points(np.linalg.inv(T), CUBE_CORNERS * np.asarray(extents) / 2)
 
 
 def swept_pieces(parent: SceneObject, part: SceneObject, samples: int = 9) -> list[np.ndarray]:
@@ -343,8 +344,7 @@ def swept_pieces(parent: SceneObject, part: SceneObject, samples: int = 9) -> li
     T_parent_part = np.linalg.inv(parent.T_world_body) @ part.T_world_body
     corners = _box_corners(np.concatenate([h.vertices for h in part.hulls]))
     def corners_at(q: float) -> np.ndarray:
-        T = joint.motion(q - joint.value) @ T_parent_part
-        return corners @ T[:3, :3].T + T[:3, 3]
+        return transform_points(joint.motion(q - joint.value) @ T_parent_part, corners)
 
     values = np.linspace(*joint.range, samples)
     if joint.type == "slide":  # a straight sweep: one piece from one end to the other
@@ -378,11 +378,7 @@ class KeepOut:
     def box_along(cls, points: np.ndarray, axis: np.ndarray, margin: float) -> KeepOut:
         """The box around points with one side along `axis` (a slide's: the part moves along it) and
         the others the smallest rectangle of the points seen along it, grown by margin [m]."""
-        a = axis / np.linalg.norm(axis)
-        helper = np.array([0.0, 0.0, 1.0]) if abs(a[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-        u = np.cross(a, helper)
-        u /= np.linalg.norm(u)
-        v = np.cross(a, u)
+        a, u, v = frame_on_axis(axis).T
         T2, extent = trimesh.bounds.oriented_bounds_2D(np.column_stack([points @ u, points @ v]))
         R2, c2 = np.linalg.inv(T2)[:2, :2], np.linalg.inv(T2)[:2, 2]
         axes = np.column_stack([a, np.column_stack([u, v]) @ R2[:, 0], np.column_stack([u, v]) @ R2[:, 1]])
@@ -391,8 +387,7 @@ class KeepOut:
         half = np.array([np.ptp(along) / 2, extent[0] / 2, extent[1] / 2]) + margin
         normals = np.concatenate([axes.T, -axes.T])
         offsets = normals @ centre + np.concatenate([half, half])
-        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
-        return cls(normals, offsets, centre + (signs * half) @ axes.T)
+        return cls(normals, offsets, centre + (CUBE_CORNERS * half) @ axes.T)
 
     @classmethod
     def hull_of(cls, points: np.ndarray, margin: float) -> KeepOut:
@@ -412,11 +407,11 @@ class KeepOut:
         return manifold3d.Manifold.hull_points(np.asarray(self.corners, np.float64))
 
 
-def keep_outs(parent: SceneObject, part: SceneObject, margin: float) -> list[KeepOut]:
-    """The regions part's joint sweeps through, which the parent's hulls must leave free."""
+def keep_outs(part: SceneObject, pieces: list[np.ndarray], margin: float) -> list[KeepOut]:
+    """The regions a part's joint sweeps through (its swept_pieces), which its parent's hulls must
+    leave free."""
     if part.joint is None:
         return []
-    pieces = swept_pieces(parent, part)
     if part.joint.type == "slide":
         return [KeepOut.box_along(p, part.joint.axis, margin) for p in pieces]
     return [KeepOut.hull_of(p, margin) for p in pieces]

@@ -175,9 +175,9 @@ class Joint:
         if self.type == "slide":
             T[:3, 3] = axis * delta
             return T
-        x, y, z = axis
-        K = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-        T[:3, :3] = np.eye(3) + np.sin(delta) * K + (1 - np.cos(delta)) * K @ K  # Rodrigues
+        from scipy.spatial.transform import Rotation
+
+        T[:3, :3] = Rotation.from_rotvec(axis * delta).as_matrix()
         T[:3, 3] = self.pos - T[:3, :3] @ self.pos
         return T
 

@@ -222,11 +222,13 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
     max_hulls = profile_for(assets.collision_profile, assets.max_hulls, assets.max_hull_vertices).max_hulls
     margin = 0.5 * config.verify.max_penetration
     for parent in scene.objects:
-        children = [c for c in scene.children(parent) if c.joint is not None]
-        if not children:
+        swept = {c.key: swept_pieces(parent, c) for c in scene.children(parent) if c.joint is not None}
+        if not swept:
             continue
+        children = [c for c in scene.children(parent) if c.key in swept]
         try:
-            opened = open_hulls(parent.hulls, [r for c in children for r in keep_outs(parent, c, margin)], max_hulls)
+            opened = open_hulls(parent.hulls, [r for c in children for r in keep_outs(c, swept[c.key], margin)],
+                                max_hulls)
         except Exception as exc:  # a failed boolean keeps the closed hulls; the sweep check reports overlaps
             failures[f"{parent.key} joint"] = f"opening the collision hulls for its parts failed: {exc}"
             continue
@@ -237,7 +239,7 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
                             "max_vertices": max(len(h.vertices) for h in opened)}
         body_mesh = trimesh.Trimesh(parent.visual.vertices, parent.visual.faces, process=False)
         try:
-            solid = carve(body_mesh, [p for c in children for p in swept_pieces(parent, c)])
+            solid = carve(body_mesh, [p for pieces in swept.values() for p in pieces])
         except Exception:  # a failed boolean keeps the closed shape's mass
             continue
         if solid.volume > 0.05 * body_mesh.volume:

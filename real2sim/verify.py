@@ -148,13 +148,13 @@ def _collision_geoms(model, body: int) -> list[int]:
             and (model.geom_contype[g] or model.geom_conaffinity[g])]
 
 
-def _worst_overlap(model, data, part: int, parent: int) -> float:
+def _worst_overlap(model, data, part_geoms: list[int], parent_geoms: list[int]) -> float:
     """The deepest overlap of the part's collision geoms with its parent's at the current qpos [m]."""
     mujoco = _mujoco()
     mujoco.mj_kinematics(model, data)
     worst = 0.0
-    for g1 in _collision_geoms(model, part):
-        for g2 in _collision_geoms(model, parent):
+    for g1 in part_geoms:
+        for g2 in parent_geoms:
             worst = max(worst, -mujoco.mj_geomDistance(model, data, g1, g2, 0.01, None))
     return worst
 
@@ -174,11 +174,12 @@ def sweep_joints(xml_path: Path, config: VerifyConfig, samples: int = 25,
         adr, dof = int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])
         low, high = (float(v) for v in model.jnt_range[j])
         value = float(model.qpos0[adr])
+        geoms = _collision_geoms(model, part), _collision_geoms(model, int(model.body_parentid[part]))
         worst = 0.0
         for q in np.linspace(low, high, samples):
             mujoco.mj_resetData(model, data)
             data.qpos[adr] = q
-            worst = max(worst, _worst_overlap(model, data, part, int(model.body_parentid[part])))
+            worst = max(worst, _worst_overlap(model, data, *geoms))
         root = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, model.body_rootid[part])
         drift, rotation = _driven_root_motion(model, data, adr, dof, (value, low, high, value), sweep_s,
                                               free.get(root))

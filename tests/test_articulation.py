@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from real2sim.articulation import estimate_joint, keep_outs, open_hulls, resolve_joints, with_dynamics
+from real2sim.articulation import estimate_joint, keep_outs, open_hulls, resolve_joints, swept_pieces, with_dynamics
 from real2sim.assets.physics import mass_properties
 from real2sim.manifest import Joint, ManifestError
 from real2sim.records import TexturedMesh
@@ -159,7 +159,7 @@ def test_opened_hulls_leave_the_swept_space_free_and_keep_the_rest(assembly, see
     parent = scene.objects[0]
     assert len(parent.hulls) == 1  # the closed carcass / box: its bays and inside filled
     resolve_joints(scene)
-    regions = [r for o, _, _ in parts for r in keep_outs(parent, o, 0.0)]
+    regions = [r for o, _, _ in parts for r in keep_outs(o, swept_pieces(parent, o), 0.0)]
     opened = open_hulls(parent.hulls, regions)
     assert opened and len(opened) <= 32
     closed = manifold3d.Manifold.hull_points(np.asarray(parent.hulls[0].vertices, np.float64))

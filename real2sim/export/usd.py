@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from real2sim.geometry.sim3 import matrix_to_quat_wxyz
+from real2sim.geometry.sim3 import frame_on_axis, matrix_to_quat_wxyz
 from real2sim.scene import Scene, SceneObject, template_path
 
 
@@ -180,15 +180,6 @@ def _quat(R: np.ndarray):
     return Gf.Quatf(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
-def _frame_on_axis(x_axis: np.ndarray) -> np.ndarray:
-    """(3, 3) a rotation taking +X onto x_axis (a USD joint's axis token is X)."""
-    x = x_axis / np.linalg.norm(x_axis)
-    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    y = np.cross(helper, x)
-    y /= np.linalg.norm(y)
-    return np.column_stack([x, y, np.cross(x, y)])
-
-
 def _moving_joint(stage, obj: SceneObject, parent: SceneObject) -> None:
     """/World/Joints/<name>: a PhysicsRevoluteJoint or PhysicsPrismaticJoint along X of a frame on the
     joint axis. Body 1's frame is the one it has in the closed state, so the joint's position where the
@@ -199,7 +190,7 @@ def _moving_joint(stage, obj: SceneObject, parent: SceneObject) -> None:
     assert joint is not None
     UsdGeom.Scope.Define(stage, "/World/Joints")
     T_frame = np.eye(4)  # the joint frame in the parent's body frame
-    T_frame[:3, :3] = _frame_on_axis(joint.axis)
+    T_frame[:3, :3] = frame_on_axis(joint.axis)  # a USD joint's axis token is X
     T_frame[:3, 3] = joint.pos
     T_parent_part = np.linalg.inv(parent.T_world_body) @ obj.T_world_body
     T_part_frame = np.linalg.inv(joint.motion(-joint.value) @ T_parent_part) @ T_frame

@@ -4,6 +4,16 @@ from __future__ import annotations
 
 import numpy as np
 
+FLATNESS = 0.1
+"""Points are one flat face when their thinnest spread is below this fraction of the next."""
+
+
+def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(spread (3,): standard deviations along the principal axes, ascending [m], axes (3, 3): those
+    axes as columns) of (N, 3) points."""
+    variance, axes = np.linalg.eigh(np.cov(np.asarray(points, float).T))
+    return np.sqrt(np.clip(variance, 0.0, None)), axes
+
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Pointmap of a depth image.

@@ -75,6 +75,15 @@ def rigid_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     return T
 
 
+def frame_on_axis(axis: np.ndarray) -> np.ndarray:
+    """(3, 3) a rotation whose first column is the unit `axis` (the other two: any perpendicular pair)."""
+    x = axis / np.linalg.norm(axis)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(x[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    y = np.cross(helper, x)
+    y /= np.linalg.norm(y)
+    return np.column_stack([x, y, np.cross(x, y)])
+
+
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a (4, 4) matrix to (N, 3) points."""
     return np.asarray(points) @ T[:3, :3].T + T[:3, 3]

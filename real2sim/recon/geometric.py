@@ -18,8 +18,10 @@ import trimesh
 from real2sim.config import ReconConfig
 from real2sim.errors import ReconstructionError
 from real2sim.geometry.pointmap import (
+    FLATNESS,
     fill_missing_depth,
     masked_points,
+    principal_axes,
     remove_outliers,
     silhouette_points,
 )
@@ -155,19 +157,15 @@ def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int
     return poses
 
 
-PLATE_FLATNESS = 0.1
-"""A part's points are a plate when their thinnest spread is below this fraction of the next."""
 PLATE_THICKNESS = (0.05, 0.008, 0.03)
 """A plate's thickness: this fraction of its longest side, within [0.008, 0.03] m (doors and lids)."""
 
 
 def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
     """A part seen as one flat face, completed as a plate: the face pushed back, away from the camera,
-    by PLATE_THICKNESS; None when the points are not flat."""
-    centred = points - points.mean(axis=0)
-    spread, vectors = np.linalg.eigh(np.cov(centred.T))
-    spread = np.sqrt(np.clip(spread, 0.0, None))
-    if not spread[0] < PLATE_FLATNESS * spread[1]:
+    by PLATE_THICKNESS; None when the points are not flat (geometry.pointmap.FLATNESS)."""
+    spread, vectors = principal_axes(points)
+    if not spread[0] < FLATNESS * spread[1]:
         return None
     normal = vectors[:, 0]
     if abs(normal[2]) > 0.7:  # a lid seen from above: its thickness goes down
@@ -175,7 +173,7 @@ def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
     elif normal[:2] @ view_dir < 0:  # a door seen from the front: its thickness goes away from the camera
         normal = -normal
     fraction, low, high = PLATE_THICKNESS
-    thickness = float(np.clip(fraction * np.ptp(centred @ vectors[:, 2]), low, high))
+    thickness = float(np.clip(fraction * np.ptp(points @ vectors[:, 2]), low, high))
     return hull_sdf(np.concatenate([points, points + normal * thickness]))
 
 
