@@ -7,7 +7,7 @@ DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test bench bench-synth bench-eval bench-preview bench-recgen bench-assets clean
+.PHONY: setup demo test bench bench-synth bench-eval bench-preview bench-recgen bench-assets bench-ingest clean
 
 $(VENV)/.installed: pyproject.toml setup.py
 	@missing=""; for p in $(DEBIAN_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -43,6 +43,9 @@ bench-preview: setup
 
 bench-assets: setup
 	$(PY) benchmarks/bench_assets.py --baseline
+
+bench-ingest: setup
+	$(PY) benchmarks/bench_ingest.py --out bench_out/ingest
 
 bench-recgen: setup
 	$(PY) benchmarks/bench_recgen.py

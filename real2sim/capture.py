@@ -118,7 +118,7 @@ def unique_names(names: list[str]) -> list[str]:
 # before any work, with a message naming the file, the key and the value.
 
 
-def _number(path: Path, where: str, value: object, low: float | None = None, high: float | None = None) -> float:
+def json_number(path: Path, where: str, value: object, low: float | None = None, high: float | None = None) -> float:
     """A finite JSON number (not a bool or a string) within [low, high] (either bound optional)."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise CaptureError(f"{path}: {where} must be a number, got {_short(value)}")
@@ -135,13 +135,13 @@ def _number(path: Path, where: str, value: object, low: float | None = None, hig
     return number
 
 
-def _numbers(path: Path, where: str, value: object, count: int) -> np.ndarray:
+def json_numbers(path: Path, where: str, value: object, count: int) -> np.ndarray:
     """A list of `count` finite JSON numbers."""
     if isinstance(value, (list, tuple)) and value and all(isinstance(row, (list, tuple)) for row in value):
         value = [v for row in value for v in row]  # a nested matrix, e.g. [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
     if not isinstance(value, (list, tuple)) or len(value) != count:
         raise CaptureError(f"{path}: {where} must be a list of {count} numbers, got {_short(value)}")
-    return np.array([_number(path, f"{where}[{i}]", v) for i, v in enumerate(value)], dtype=float)
+    return np.array([json_number(path, f"{where}[{i}]", v) for i, v in enumerate(value)], dtype=float)
 
 
 def _short(value: object, limit: int = 60) -> str:
@@ -170,7 +170,7 @@ def by_image_id(path: Path, mapping: object) -> dict[int, object]:
     return out
 
 
-def _read_json(path: Path) -> object:
+def read_json_file(path: Path) -> object:
     if not path.is_file():
         raise CaptureError(f"{path}: file not found")
     return read_json(path, CaptureError)
@@ -179,7 +179,7 @@ def _read_json(path: Path) -> object:
 COLOUR_MODES = ("RGB", "RGBA", "RGBX", "L", "LA", "P", "PA", "CMYK", "YCbCr", "1")
 
 
-def _read_image(path: Path, kind: str = "raw") -> np.ndarray:
+def read_image(path: Path, kind: str = "raw") -> np.ndarray:
     """An image as an array: kind 'raw' keeps the stored values (depth, labels), 'colour' is (H, W, 3)
     uint8 RGB (grey, alpha, palette and CMYK converted), 'mask' resolves a palette to grey levels."""
     from PIL import Image
@@ -223,21 +223,25 @@ MIN_DEPTH_SCALE, MAX_DEPTH_SCALE = 1e-6, 1e4  # [mm per depth unit]
 MAX_DISTANCE = 1e3  # camera positions [m]
 
 
+def check_intrinsics(path: Path, where: str, K: np.ndarray) -> np.ndarray:
+    """K (3, 3) [px] when it is an upper-triangular camera matrix with plausible focal lengths."""
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise CaptureError(f"{path}: {where}: focal lengths must be positive, got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
+    if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
+        raise CaptureError(f"{path}: {where} must be [fx, s, cx, 0, fy, cy, 0, 0, 1], got {K.ravel().tolist()}")
+    if np.abs(K[:2]).max() > MAX_PIXELS or min(K[0, 0], K[1, 1]) < 1.0:
+        raise CaptureError(f"{path}: {where} entries must lie within 1-{MAX_PIXELS:g} px (focal lengths) "
+                           f"and ±{MAX_PIXELS:g} px, got {K[:2].ravel().tolist()}")
+    return K
+
+
 def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, float, np.ndarray | None]:
     """(K (3, 3) [px], depth_scale [mm per unit], T_world_cam (4, 4) [m] or None) of one view."""
     if not isinstance(entry, dict) or "cam_K" not in entry:
         raise CaptureError(f"{path}: view {im_id} has no intrinsics (cam_K)")
-    K = _numbers(path, f"view {im_id}: cam_K", entry["cam_K"], 9).reshape(3, 3)
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise CaptureError(f"{path}: view {im_id}: focal lengths in cam_K must be positive, "
-                           f"got fx={K[0, 0]:g}, fy={K[1, 1]:g}")
-    if not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-6) or abs(K[1, 0]) > 1e-9:
-        raise CaptureError(f"{path}: view {im_id}: cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1], "
-                           f"got {K.ravel().tolist()}")
-    if np.abs(K[:2]).max() > MAX_PIXELS or min(K[0, 0], K[1, 1]) < 1.0:
-        raise CaptureError(f"{path}: view {im_id}: cam_K entries must lie within 1-{MAX_PIXELS:g} px (focal lengths) "
-                           f"and ±{MAX_PIXELS:g} px, got {K[:2].ravel().tolist()}")
-    depth_scale = _number(path, f"view {im_id}: depth_scale", entry.get("depth_scale", 1.0), low=MIN_DEPTH_SCALE,
+    K = check_intrinsics(path, f"view {im_id}: cam_K",
+                         json_numbers(path, f"view {im_id}: cam_K", entry["cam_K"], 9).reshape(3, 3))
+    depth_scale = json_number(path, f"view {im_id}: depth_scale", entry.get("depth_scale", 1.0), low=MIN_DEPTH_SCALE,
                           high=MAX_DEPTH_SCALE)
     has_R, has_t = "cam_R_w2c" in entry, "cam_t_w2c" in entry
     if has_R != has_t:
@@ -245,8 +249,8 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
                            f"(only {'cam_R_w2c' if has_R else 'cam_t_w2c'} given)")
     T_world_cam = None
     if has_R:
-        R = _numbers(path, f"view {im_id}: cam_R_w2c", entry["cam_R_w2c"], 9).reshape(3, 3)
-        t = _numbers(path, f"view {im_id}: cam_t_w2c", entry["cam_t_w2c"], 3) / 1000.0
+        R = json_numbers(path, f"view {im_id}: cam_R_w2c", entry["cam_R_w2c"], 9).reshape(3, 3)
+        t = json_numbers(path, f"view {im_id}: cam_t_w2c", entry["cam_t_w2c"], 3) / 1000.0
         if np.abs(t).max() > MAX_DISTANCE:
             raise CaptureError(f"{path}: view {im_id}: cam_t_w2c must lie within ±{MAX_DISTANCE * 1000:g} mm, "
                                f"got {(t * 1000).tolist()}")
@@ -260,10 +264,10 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
     return K, depth_scale, T_world_cam
 
 
-def _read_depth(path: Path, depth_scale: float, max_depth: float, depth_8bit_mm: float | None = None) -> np.ndarray:
+def read_depth(path: Path, depth_scale: float, max_depth: float, depth_8bit_mm: float | None = None) -> np.ndarray:
     """Depth [m] of a 16-bit (value × depth_scale = mm), float (same) or, when depth_8bit_mm says what a
     unit is, 8-bit image; 0 where there is no measurement (0, saturated, non-finite, beyond max_depth)."""
-    raw = _read_image(path)
+    raw = read_image(path)
     if raw.ndim != 2:
         raise CaptureError(f"{path}: depth must be a single-channel image, got shape {raw.shape}")
     if raw.dtype in (np.uint8, np.bool_):
@@ -287,7 +291,7 @@ def _read_depth(path: Path, depth_scale: float, max_depth: float, depth_8bit_mm:
 
 
 def _binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
-    mask = _read_image(path, "mask")
+    mask = read_image(path, "mask")
     if mask.ndim == 3:
         mask = mask[..., 0]
     if mask.shape != shape:
@@ -299,9 +303,9 @@ def read_capture_json(root: Path) -> dict:
     """A capture's capture.json ({} when it has none), its top level checked; the objects' fields are
     checked by `load_capture`."""
     path = Path(root) / "capture.json"
-    if not os.path.lexists(path):  # a dangling link is reported by _read_json, not taken as absent
+    if not os.path.lexists(path):  # a dangling link is reported by read_json_file, not taken as absent
         return {}
-    data = _read_json(path)
+    data = read_json_file(path)
     if not isinstance(data, dict) or not isinstance(data.get("objects", {}), dict):
         raise CaptureError(f"{path}: expected {{\"objects\": {{\"<obj_id>\": {{...}}}}}}")
     return data
@@ -310,7 +314,7 @@ def read_capture_json(root: Path) -> dict:
 def read_scene_camera(root: Path) -> dict[int, dict]:
     """scene_camera.json of a capture, keyed by integer image id (BOP ids: "000000" is image 0)."""
     path = Path(root) / "scene_camera.json"
-    cameras = by_image_id(path, _read_json(path))
+    cameras = by_image_id(path, read_json_file(path))
     if not cameras:
         raise CaptureError(f"{path}: no views")
     return cameras  # type: ignore[return-value]
@@ -337,17 +341,18 @@ def load_capture(root: Path, max_depth: float = 5.0, im_ids: list[int] | None = 
     cameras = read_scene_camera(root)
     bop = (root / "mask_visib").is_dir()
     if not bop and not (root / "labels").is_dir():
-        raise CaptureError(f"{root}: no masks (expected mask_visib/ with scene_gt.json, or labels/)")
-    scene_gt = by_image_id(root / "scene_gt.json", _read_json(root / "scene_gt.json")) if bop else {}
+        raise CaptureError(f"{root}: no masks (expected mask_visib/ with scene_gt.json, or labels/); "
+                           f"`real2sim segment {root}` finds the objects from the depth and writes them")
+    scene_gt = by_image_id(root / "scene_gt.json", read_json_file(root / "scene_gt.json")) if bop else {}
     meta = read_capture_json(root).get("objects", {})
 
     views: list[View] = []
     seen_keys: dict[str, int] = {}
     for im_id in _selected_ids(camera_path, cameras, im_ids):
-        K, T_world_cam, rgb, depth, depth_path = _read_view_images(root, im_id, cameras[im_id], max_depth,
+        K, T_world_cam, rgb, depth, depth_path = read_view_images(root, im_id, cameras[im_id], max_depth,
                                                                    depth_8bit_mm)
         if bop:
-            masks, mask_files = _bop_masks(root, im_id, scene_gt.get(im_id), rgb.shape[:2], seen_keys)
+            masks, mask_files = read_bop_masks(root, im_id, scene_gt.get(im_id), rgb.shape[:2], seen_keys)
         else:
             masks, mask_files = _label_masks(root, im_id, rgb.shape[:2], seen_keys)
         views.append(View(im_id, rgb, depth, K, T_world_cam, masks, mask_files, depth_path))
@@ -369,7 +374,7 @@ def _selected_ids(camera_path: Path, cameras: dict[int, dict], im_ids: list[int]
     return available
 
 
-def _read_view_images(root: Path, im_id: int, entry: object, max_depth: float, depth_8bit_mm: float | None
+def read_view_images(root: Path, im_id: int, entry: object, max_depth: float, depth_8bit_mm: float | None
                       ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray, Path]:
     """The camera and the images of one view.
 
@@ -379,10 +384,10 @@ def _read_view_images(root: Path, im_id: int, entry: object, max_depth: float, d
     """
     K, depth_scale, T_world_cam = _parse_camera(root / "scene_camera.json", im_id, entry)
     rgb_path = _find_image(root / "rgb", im_id)
-    rgb = np.ascontiguousarray(_read_image(rgb_path, "colour"))
+    rgb = np.ascontiguousarray(read_image(rgb_path, "colour"))
     shape = rgb.shape[:2]
     depth_path = _find_image(root / "depth", im_id)
-    depth = _read_depth(depth_path, depth_scale, max_depth, depth_8bit_mm)
+    depth = read_depth(depth_path, depth_scale, max_depth, depth_8bit_mm)
     if depth.shape != shape:
         raise CaptureError(
             f"{depth_path}: depth size {depth.shape[1]}x{depth.shape[0]} != rgb size {shape[1]}x{shape[0]}"
@@ -390,7 +395,7 @@ def _read_view_images(root: Path, im_id: int, entry: object, max_depth: float, d
     return K, T_world_cam, rgb, depth, depth_path
 
 
-def _bop_masks(root: Path, im_id: int, instances: object, shape: tuple[int, int],
+def read_bop_masks(root: Path, im_id: int, instances: object, shape: tuple[int, int],
                seen_keys: dict[str, int]) -> tuple[dict[str, np.ndarray], dict[str, Path]]:
     """The (H, W) bool visible masks of one view of a BOP scene (mask_visib/<im_id>_<gt_idx>.png).
 
@@ -434,7 +439,7 @@ def _label_masks(root: Path, im_id: int, shape: tuple[int, int],
         object key → mask, and object key → the label image.
     """
     path = _find_image(root / "labels", im_id)
-    labels = _read_image(path)
+    labels = read_image(path)
     if labels.ndim == 3:
         labels = labels[..., 0]
     if labels.dtype == np.bool_:  # a 1-bit label image: object 1
@@ -516,7 +521,7 @@ def _object_fields(path: Path, where: str, info: object) -> dict:
     out["joint"] = _joint(path, f"{where}.joint", info.get("joint"))
     for field, (low, high) in PHYSICAL_RANGES.items():
         value = info.get(field)
-        out[field] = None if value is None else _number(path, f"{where}.{field}", value, low, high)
+        out[field] = None if value is None else json_number(path, f"{where}.{field}", value, low, high)
     return out
 
 
@@ -530,14 +535,14 @@ def _joint(path: Path, where: str, joint: object) -> dict | str | None:
         raise CaptureError(f"{path}: {where}.type must be one of {', '.join(JOINT_TYPES)}, got {_short(joint['type'])}")
     for field, count in (("axis", 3), ("pos", 3), ("range", 2)):
         if field in joint:
-            _numbers(path, f"{where}.{field}", joint[field], count)
+            json_numbers(path, f"{where}.{field}", joint[field], count)
     if "axis" in joint and not np.linalg.norm(joint["axis"]) > 0:
         raise CaptureError(f"{path}: {where}.axis must not be zero")
     if "range" in joint and not joint["range"][0] < joint["range"][1]:
         raise CaptureError(f"{path}: {where}.range must be [low, high] with low < high (a part that cannot move "
                            f"is \"fixed\"), got {joint['range']}")
     if "value" in joint:
-        _number(path, f"{where}.value", joint["value"])
+        json_number(path, f"{where}.value", joint["value"])
         if "range" in joint and not joint["range"][0] <= joint["value"] <= joint["range"][1]:
             raise CaptureError(f"{path}: {where}.value must lie in its range {joint['range']}, got {joint['value']}")
     return joint
@@ -612,8 +617,8 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[GroundTruthInstance]]:
         CaptureError: scene_gt.json missing or malformed.
     """
     scene_dir = Path(scene_dir)
-    gt = _read_json(scene_dir / "scene_gt.json")
-    info = _read_json(scene_dir / "scene_gt_info.json") if (scene_dir / "scene_gt_info.json").is_file() else {}
+    gt = read_json_file(scene_dir / "scene_gt.json")
+    info = read_json_file(scene_dir / "scene_gt_info.json") if (scene_dir / "scene_gt_info.json").is_file() else {}
     if not isinstance(gt, dict):
         raise CaptureError(f"{scene_dir / 'scene_gt.json'}: expected {{im_id: [instances]}}")
     out: dict[int, list[GroundTruthInstance]] = {}
@@ -687,7 +692,7 @@ class GroundTruthModels:
         if self._info is None:
             if not self._info_path.is_file():
                 raise CaptureError(f"{self._info_path}: file not found (the GT models are needed for scoring)")
-            info = _read_json(self._info_path)
+            info = read_json_file(self._info_path)
             if not isinstance(info, dict):
                 raise CaptureError(f"{self._info_path}: expected {{obj_id: {{diameter: mm, ...}}}}")
             self._info = info
@@ -710,8 +715,8 @@ class GroundTruthModels:
         if not isinstance(entry, dict):
             raise CaptureError(f"{self._info_path}: no entry for object {obj_id}")
         where = str(obj_id)
-        lo = [_number(self._info_path, f"{where}.min_{a}", entry.get(f"min_{a}")) for a in "xyz"]
-        size = [_number(self._info_path, f"{where}.size_{a}", entry.get(f"size_{a}"), low=0.0) for a in "xyz"]
+        lo = [json_number(self._info_path, f"{where}.min_{a}", entry.get(f"min_{a}")) for a in "xyz"]
+        size = [json_number(self._info_path, f"{where}.size_{a}", entry.get(f"size_{a}"), low=0.0) for a in "xyz"]
         return (np.array(lo) + np.array(size) / 2) / 1000.0
 
     def diameter(self, obj_id: int) -> float:
@@ -719,7 +724,7 @@ class GroundTruthModels:
         entry = self._read_info().get(str(obj_id))
         if not isinstance(entry, dict) or "diameter" not in entry:
             raise CaptureError(f"{self._info_path}: no diameter for object {obj_id}")
-        return _number(self._info_path, f"{obj_id}.diameter", entry["diameter"], low=0.0) / 1000.0
+        return json_number(self._info_path, f"{obj_id}.diameter", entry["diameter"], low=0.0) / 1000.0
 
 
 # ---------------------------------------------------------------------------- writing (synth)
@@ -737,12 +742,13 @@ def write_bop_scene(
         scene_dir: target folder (created).
         views: per view a dict with im_id, rgb (H, W, 3) uint8, depth (H, W) [m], K (3, 3),
             T_world_cam (4, 4) or None, and instances: list of dicts with obj_id, mask_visib and
-            mask (amodal) (H, W) bool, T_cam_obj (4, 4, metres).
+            mask (amodal) (H, W) bool, T_cam_obj (4, 4, metres; None or absent: no pose is written).
         objects: obj_id → capture.json fields (name, density, parent, ...).
         depth_scale: PNG value × depth_scale = millimetres.
     """
     scene_dir = Path(scene_dir)
-    for sub in ("rgb", "depth", "mask", "mask_visib"):
+    amodal = any("mask" in inst for view in views for inst in view["instances"])
+    for sub in ("rgb", "depth", "mask_visib") + (("mask",) if amodal else ()):
         (scene_dir / sub).mkdir(parents=True, exist_ok=True)
     cameras: dict[str, dict] = {}
     gts: dict[str, list] = {}
@@ -796,26 +802,24 @@ def _write_instance(scene_dir: Path, im_id: int, gt_idx: int, inst: dict, depth)
     from PIL import Image
 
     visib = np.asarray(inst["mask_visib"], dtype=bool)
-    amodal = np.asarray(inst.get("mask", visib), dtype=bool)
     Image.fromarray(visib.astype(np.uint8) * 255).save(
         scene_dir / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
+    gt: dict = {"obj_id": int(inst["obj_id"])}
+    if inst.get("T_cam_obj") is not None:  # an imported capture knows no poses
+        T = np.asarray(inst["T_cam_obj"])
+        gt = {"cam_R_m2c": T[:3, :3].reshape(-1).tolist(), "cam_t_m2c": (T[:3, 3] * 1000.0).tolist(), **gt}
+    n_vis = int(visib.sum())
+    visible = {"bbox_visib": _bbox(visib), "px_count_valid": int((visib & (np.asarray(depth) > 0)).sum()),
+               "px_count_visib": n_vis}
+    if "mask" not in inst:  # a real capture knows no amodal mask
+        return gt, visible
+    amodal = np.asarray(inst["mask"], dtype=bool)
     Image.fromarray(amodal.astype(np.uint8) * 255).save(
         scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
-    T = np.asarray(inst["T_cam_obj"])
-    gt = {
-        "cam_R_m2c": T[:3, :3].reshape(-1).tolist(),
-        "cam_t_m2c": (T[:3, 3] * 1000.0).tolist(),
-        "obj_id": int(inst["obj_id"]),
-    }
-    n_all, n_vis = int(amodal.sum()), int(visib.sum())
-    gt_info = {
-        "bbox_obj": _bbox(amodal),
-        "bbox_visib": _bbox(visib),
-        "px_count_all": n_all,
-        "px_count_valid": int((visib & (np.asarray(depth) > 0)).sum()),
-        "px_count_visib": n_vis,
-        "visib_fract": float(n_vis / n_all) if n_all else 0.0,
-    }
+    n_all = int(amodal.sum())
+    gt_info = {"bbox_obj": _bbox(amodal), "bbox_visib": visible["bbox_visib"], "px_count_all": n_all,
+               "px_count_valid": visible["px_count_valid"], "px_count_visib": n_vis,
+               "visib_fract": float(n_vis / n_all) if n_all else 0.0}
     return gt, gt_info
 
 

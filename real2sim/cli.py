@@ -10,7 +10,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
-from real2sim.config import BuildConfig, EvalConfig, PreviewConfig, SynthConfig, TrainConfig
+from real2sim.config import (
+    BuildConfig,
+    EvalConfig,
+    ImportConfig,
+    PreviewConfig,
+    SegmentCommandConfig,
+    SynthConfig,
+    TrainConfig,
+)
 from real2sim.errors import BuildError, CaptureError, Real2SimError
 
 if TYPE_CHECKING:
@@ -243,6 +251,37 @@ def train_main(config: TrainConfig) -> int:
     return 0
 
 
+def import_main(config: ImportConfig) -> int:
+    from real2sim.ingest.importer import import_capture
+
+    try:
+        result = import_capture(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except Real2SimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if result.registration is not None:
+        for name, fitness, rmse, method in zip(result.report["views"], result.registration.fitness,
+                                               result.registration.rmse, result.registration.method, strict=True):
+            if method != "first":
+                print(f"view {name['frame']}: registered ({method}), {fitness:.0%} of its object points within 1 cm, "
+                      f"RMS {1000 * rmse:.1f} mm", file=sys.stderr)
+    print(f"next: look at {result.out / 'segmentation'}, then `real2sim build {result.out}`", file=sys.stderr)
+    return 0
+
+
+def segment_main(config: SegmentCommandConfig) -> int:
+    from real2sim.ingest.importer import segment_capture
+
+    try:
+        result = segment_capture(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+    except Real2SimError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(f"next: look at {result.out / 'segmentation'} (edit mask_visib/ if needed), then "
+          f"`real2sim build {result.out}`", file=sys.stderr)
+    return 0
+
+
 def _with_positional(cls: type, field: str) -> type:
     """`cls` with `field` a positional argument (tyro stays out of the library's config module)."""
     import dataclasses
@@ -267,9 +306,14 @@ COMMANDS = {
     "train": _Command(TrainConfig, train_main, "Train the RecGen reconstructor on real2sim synth data."),
     "preview": _Command(PreviewConfig, preview_main, "Look at a built scene in the browser (viser) and simulate it."),
     "synth": _Command(SynthConfig, synth_main, "Generate a synthetic BOP dataset with ground truth from a scene spec."),
+    "import": _Command(ImportConfig, import_main,
+                       "Turn RGB-D frames as a sensor wrote them into a capture: masks and registration found."),
+    "segment": _Command(SegmentCommandConfig, segment_main,
+                        "Find the objects of a capture without masks from its depth; write their masks."),
 }
 
-POSITIONAL = {"build": "capture", "eval": "dataset", "preview": "build", "synth": "spec"}
+POSITIONAL = {"build": "capture", "eval": "dataset", "preview": "build", "synth": "spec", "import": "source",
+              "segment": "capture"}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -287,3 +287,100 @@ class TrainConfig:
     CNN trained from scratch). Nothing is downloaded."""
     device: str | None = None
     """torch device (default: cuda when available, else cpu)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SegmentConfig:
+    """Object masks from depth (ingest/segment.py)."""
+
+    plane_threshold: float = 0.01
+    """RANSAC inlier distance of the support plane [m]."""
+    min_height: float = 0.01
+    """Object points lie at least this far above the support [m] (its depth noise); lower pixels join
+    an object by their colour."""
+    max_height: float = 0.5
+    """... and at most this far [m]."""
+    cluster_eps: float = 0.015
+    """DBSCAN neighbourhood radius [m]; a depth step larger than this separates two objects."""
+    min_pixels: int = 150
+    """Smaller clusters are noise, not objects [px]."""
+    max_extent: float = 0.6
+    """Clusters wider than this are not tabletop objects (a person, a shelf) [m]."""
+    base_height: float = 0.03
+    """A cluster whose lowest point is higher than this above the support does not stand on it [m]."""
+    refine: bool = True
+    """Grow each mask by colour over the pixels the depth could not decide (no depth, near the support)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RegisterConfig:
+    """Registration of views without extrinsics (ingest/register.py)."""
+
+    voxel: float = 0.005
+    """Voxel size of the registration clouds [m]."""
+    min_fitness: float = 0.2
+    """A view is registered when at least this fraction of its object points lie within
+    `inlier_distance` of the first view's after alignment ..."""
+    max_conflict: float = 0.1
+    """... and, both ways, the objects' median fraction of points landing where the other view saw
+    through (in front of its depth by more than `free_space_margin`) is at most this. Otherwise the
+    import fails: a poor registration is an error, not a silent misfit."""
+    inlier_distance: float = 0.01
+    """[m]"""
+    free_space_margin: float = 0.02
+    """[m]"""
+
+
+@dataclasses.dataclass(frozen=True)
+class ImportConfig:
+    """`real2sim import SRC --out CAPTURE`: a capture as a sensor wrote it → a BOP capture with masks
+    and extrinsics, ready for `real2sim build`."""
+
+    source: Path
+    """A folder of RGB-D frames (color/ + depth/ + intrinsics.json), a BOP scene folder, or a RealSense
+    .bag / .db3 recording."""
+    out: Path
+    """The BOP capture to write (must not exist, or be empty; written atomically)."""
+    frames: tuple[int, ...] = ()
+    """Frames to use, by index in file order (default: --max-views evenly spaced)."""
+    max_views: int = 4
+    """Frames taken from a longer sequence when --frames is not given."""
+    max_depth: float = 5.0
+    """Depths beyond this are no measurement [m]."""
+    segment: SegmentConfig = SegmentConfig()
+    register: RegisterConfig = RegisterConfig()
+
+    def check(self) -> None:
+        """Every numeric option finite and in range (Real2SimError naming the flag)."""
+        check_positive({"max-views": self.max_views, "max-depth": self.max_depth}, "")
+        check_positive(dataclasses.asdict(self.segment), "segment.")
+        check_positive(dataclasses.asdict(self.register), "register.")
+
+
+def check_positive(values: dict, prefix: str) -> None:
+    """Each number of `values` (booleans aside) positive and finite, else Real2SimError naming --PREFIX<flag>."""
+    from real2sim.errors import Real2SimError
+
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not (value > 0 and value != float("inf")):
+            raise Real2SimError(f"--{prefix}{name.replace('_', '-')}: must be a positive finite number, got {value}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SegmentCommandConfig:
+    """`real2sim segment CAPTURE`: find the objects of a capture without masks from its depth and write
+    their masks into it (mask_visib/, scene_gt.json, segmentation/ pictures), to inspect, correct and build."""
+
+    capture: Path
+    """A BOP scene folder (scene_camera.json, rgb/, depth/) without masks; nothing in it is changed,
+    files are only added."""
+    max_depth: float = 5.0
+    """Depths beyond this are no measurement [m]."""
+    segment: SegmentConfig = SegmentConfig()
+
+    def check(self) -> None:
+        """Every numeric option finite and in range (Real2SimError naming the flag)."""
+        check_positive({"max-depth": self.max_depth}, "")
+        check_positive(dataclasses.asdict(self.segment), "segment.")

@@ -25,7 +25,7 @@ LAYERS = [
     ("registry", ["real2sim.recon.registry"]),
     ("pipeline", ["real2sim.pipeline", "real2sim.simulation", "real2sim.twin"]),
     ("preview", ["real2sim.preview"]),
-    ("tools", ["real2sim.eval", "real2sim.synth"]),
+    ("tools", ["real2sim.eval", "real2sim.synth", "real2sim.ingest"]),
     ("command line", ["real2sim.cli"]),
     ("library API", ["real2sim"]),  # the package itself: `real2sim.load`, imported lazily
 ]

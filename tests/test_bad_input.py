@@ -86,7 +86,7 @@ BAD_CAPTURES = {
                      "cam_K must be a list of 9 numbers, got '300 0 160'"),
     "cam_K 8 numbers": (camera(lambda v: v.update(cam_K=[300, 0, 160, 0, 300, 120, 0, 0])),
                         "cam_K must be a list of 9 numbers"),
-    "cam_K negative f": (camera(lambda v: v["cam_K"].__setitem__(0, -300)), "focal lengths in cam_K must be positive"),
+    "cam_K negative f": (camera(lambda v: v["cam_K"].__setitem__(0, -300)), "cam_K: focal lengths must be positive"),
     "cam_K last row": (camera(lambda v: v["cam_K"].__setitem__(8, 0)), "cam_K must be [fx, s, cx, 0, fy, cy, 0, 0, 1]"),
     "depth_scale NaN": (camera(lambda v: v.update(depth_scale=float("nan"))),
                         "view 0: depth_scale must be a finite number, got nan"),

@@ -149,9 +149,14 @@ def hypothesis_meshes(manifest: Manifest, build_dir: Path,
     return out
 
 
-def centre_errors(scene: Path, out: Path) -> dict[str, float]:
+def centre_errors(scene: Path, out: Path, built_keys: dict[str, str] | None = None) -> dict[str, float]:
     """Per GT instance of a build's first view: |built bbox centre − GT bbox centre| / GT diameter,
-    in that camera's frame (an instance the build lacks: inf, under its key)."""
+    in that camera's frame (an instance the build lacks: inf, under its key).
+
+    Args:
+        built_keys: GT instance key → the build's object key, when the build's capture names its
+            objects otherwise (an imported capture); default: the same keys.
+    """
     manifest = Manifest.load(out)
     models = GroundTruthModels(scene.parent.parent)  # DATASET/<split>/<scene>
     im_id = next(iter(manifest.views))
@@ -160,7 +165,7 @@ def centre_errors(scene: Path, out: Path) -> dict[str, float]:
     errors = {}
     for inst in load_ground_truth(scene).get(int(im_id), []):
         gt_centre = inst.T_cam_obj[:3, :3] @ models.bbox_centre(inst.obj_id) + inst.T_cam_obj[:3, 3]
-        obj = by_key.get(inst.key)
+        obj = by_key.get(inst.key if built_keys is None else built_keys.get(inst.key, ""))
         if obj is None:
             errors[inst.key] = float("inf")
             continue

@@ -1,0 +1,231 @@
+"""Register views that come without extrinsics: support plane, then FPFH + RANSAC, then coloured ICP.
+
+Each view's support plane (segment.support_plane) fixes its up axis and height, so two views differ
+by a turn about the vertical and a horizontal shift. Open3D's global registration (FPFH features,
+RANSAC) on the points standing on the support finds that turn, snapped to a vertical axis; a sweep
+of turns is the fallback when the features do not agree. Point-to-plane ICP and then coloured ICP
+(Park et al. 2017) refine it on the objects and the support near them. Every view is registered to
+the first; the first camera's frame is the capture frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from real2sim.config import RegisterConfig
+from real2sim.errors import CaptureError
+
+
+@dataclasses.dataclass
+class Registration:
+    """Camera → capture-frame transforms of the views, the first view's identity.
+
+    Attributes:
+        T_world_cam: per view (4, 4) [m].
+        fitness: per view, the fraction of its object points within `inlier_distance` of the first view's.
+        rmse: per view, the RMS distance of those inliers [m].
+        conflict: per view, the fraction of points of either view in the other's observed free space.
+        method: per view, "features" (FPFH + RANSAC) or "sweep" (turns tried in turn) or "first".
+    """
+
+    T_world_cam: list[np.ndarray]
+    fitness: list[float]
+    rmse: list[float]
+    conflict: list[float]
+    method: list[str]
+
+
+@dataclasses.dataclass
+class ViewCloud:
+    """A view's points standing on its support, in its support frame (z up, support at z = 0).
+
+    Attributes:
+        points: (N, 3) [m]; colours: (N, 3) in [0, 1]; labels: (N,) the object each point belongs to.
+        T_support_cam: (4, 4) camera → support frame.
+        depth: (H, W) the view's depth [m] and K (3, 3) its intrinsics: what it saw as free space.
+    """
+
+    points: np.ndarray
+    colours: np.ndarray
+    labels: np.ndarray
+    T_support_cam: np.ndarray
+    depth: np.ndarray
+    K: np.ndarray
+
+
+def support_frame(plane: np.ndarray, anchor: np.ndarray) -> np.ndarray:
+    """(4, 4) camera → support frame: z the plane normal, origin the foot of `anchor` (3,) on the plane."""
+    normal = plane[:3]
+    x = np.cross([0.0, 1.0, 0.0], normal)
+    if np.linalg.norm(x) < 1e-6:
+        x = np.cross([1.0, 0.0, 0.0], normal)
+    x /= np.linalg.norm(x)
+    y = np.cross(normal, x)
+    R = np.stack([x, y, normal])
+    origin = anchor - (anchor @ normal + plane[3]) * normal
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = -R @ origin
+    return T
+
+
+def register_views(clouds: list[ViewCloud], config: RegisterConfig,
+                   names: list[str] | None = None) -> Registration:
+    """Register every view's cloud to the first's.
+
+    Raises:
+        CaptureError: a view whose best alignment has too little overlap or contradicts what the
+            first view saw (naming the view and the figures).
+    """
+    names = names or [str(i) for i in range(len(clouds))]
+    target = clouds[0]
+    out = Registration([np.eye(4)], [1.0], [0.0], [0.0], ["first"])
+    T_cam0_support0 = np.linalg.inv(target.T_support_cam)
+    for name, source in zip(names[1:], clouds[1:], strict=True):
+        fit = _align(source, target, config)
+        if fit.fitness < config.min_fitness or fit.conflict > config.max_conflict:
+            raise CaptureError(
+                f"view {name}: could not be registered to view {names[0]} (best alignment: {fit.fitness:.0%} of "
+                f"its points matched, need {config.min_fitness:.0%}; {fit.conflict:.0%} seen through by the other "
+                f"view, at most {config.max_conflict:.0%}); give the views' extrinsics (poses.json, or cam_R_w2c "
+                "and cam_t_w2c in scene_camera.json)")
+        out.T_world_cam.append(T_cam0_support0 @ fit.T @ source.T_support_cam)
+        out.fitness.append(fit.fitness)
+        out.rmse.append(fit.rmse)
+        out.conflict.append(fit.conflict)
+        out.method.append(fit.method)
+    return out
+
+
+@dataclasses.dataclass
+class _Fit:
+    T: np.ndarray
+    """(4, 4) source support frame → target support frame."""
+    fitness: float
+    rmse: float
+    conflict: float
+    method: str
+
+    @property
+    def score(self) -> float:
+        """Overlap, less contradiction; an alignment that overlaps nothing is no candidate."""
+        return self.fitness - 4.0 * self.conflict if self.fitness > 0.05 else -np.inf
+
+
+def _cloud(points: np.ndarray, colours: np.ndarray, voxel: float):
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
+    cloud.colors = o3d.utility.Vector3dVector(colours)
+    cloud = cloud.voxel_down_sample(voxel)
+    cloud.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=4 * voxel, max_nn=30))
+    cloud.orient_normals_towards_camera_location(np.array([0.0, 0.0, 10.0]))
+    return cloud
+
+
+def _yaw_only(T: np.ndarray) -> np.ndarray:
+    """T with its rotation snapped to a turn about z and no vertical shift (both views' supports agree)."""
+    yaw = np.arctan2(T[1, 0], T[0, 0])
+    out = np.eye(4)
+    out[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+    out[:2, 3] = T[:2, 3]
+    return out
+
+
+def _align(source: ViewCloud, target: ViewCloud, config: RegisterConfig) -> _Fit:
+    """The best alignment of source to target: FPFH + RANSAC candidates and a sweep of turns, each
+    refined by ICP, scored by overlap and free-space conflict."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    voxel = config.voxel
+    src = _cloud(source.points, source.colours, voxel)
+    tgt = _cloud(target.points, target.colours, voxel)
+    if len(src.points) < 30 or len(tgt.points) < 30:
+        return _Fit(np.eye(4), 0.0, 0.0, 1.0, "features")
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=10 * voxel, max_nn=100)
+    src_fpfh = reg.compute_fpfh_feature(src, search)  # type: ignore[call-arg]  # indices is optional
+    tgt_fpfh = reg.compute_fpfh_feature(tgt, search)  # type: ignore[call-arg]
+    starts: list[tuple[np.ndarray, str]] = []
+    o3d.utility.random.seed(0)
+    for _ in range(3):
+        result = reg.registration_ransac_based_on_feature_matching(
+            src, tgt, src_fpfh, tgt_fpfh, False, 3 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
+            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(3 * voxel)],
+            reg.RANSACConvergenceCriteria(100000, 0.999))
+        starts.append((_yaw_only(np.asarray(result.transformation)), "features"))
+    src_c, tgt_c = np.asarray(src.points).mean(axis=0), np.asarray(tgt.points).mean(axis=0)
+    for yaw in np.radians(np.arange(0, 360, 20)):  # the sweep: each turn about the clouds' centroids
+        T = np.eye(4)
+        T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
+        T[:2, 3] = tgt_c[:2] - T[:2, :2] @ src_c[:2]
+        starts.append((T, "sweep"))
+    coarse = [(_icp(src, tgt, T, config), method) for T, method in starts]
+    fits = [_score(T, method, src, tgt, source, target, config) for T, method in coarse]
+    fits.sort(key=lambda f: -f.score)
+    # coloured ICP where it agrees better with both views (shading that differs between views can pull it off)
+    refined = fits[:3] + [_score(_coloured_icp(src, tgt, f.T, config), f.method, src, tgt, source, target, config)
+                          for f in fits[:3]]
+    return max(refined, key=lambda f: f.score)
+
+
+def _icp(src, tgt, T: np.ndarray, config: RegisterConfig) -> np.ndarray:
+    """Point-to-plane ICP from T, coarse to fine."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    for distance in (4 * config.inlier_distance, 2 * config.inlier_distance, config.inlier_distance):
+        T = np.asarray(reg.registration_icp(src, tgt, distance, T, reg.TransformationEstimationPointToPlane(),
+                                            reg.ICPConvergenceCriteria(max_iteration=30)).transformation)
+    return T
+
+
+def _coloured_icp(src, tgt, T: np.ndarray, config: RegisterConfig) -> np.ndarray:
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    try:
+        return np.asarray(reg.registration_colored_icp(
+            src, tgt, config.inlier_distance, T, reg.TransformationEstimationForColoredICP(),
+            reg.ICPConvergenceCriteria(relative_fitness=1e-6, relative_rmse=1e-6, max_iteration=30)).transformation)
+    except RuntimeError:  # too few correspondences for the colour term: keep the geometric fit
+        return T
+
+
+def _score(T: np.ndarray, method: str, src, tgt, source: ViewCloud, target: ViewCloud, config: RegisterConfig) -> _Fit:
+    import open3d as o3d
+
+    result = o3d.pipelines.registration.evaluate_registration(src, tgt, config.inlier_distance, T)
+    conflict = max(_seen_through(T, source, target, config), _seen_through(np.linalg.inv(T), target, source, config))
+    return _Fit(T, float(result.fitness), float(result.inlier_rmse), conflict, method)
+
+
+def _seen_through(T: np.ndarray, own: ViewCloud, other: ViewCloud, config: RegisterConfig, stride: int = 4) -> float:
+    """The objects' median (weighted by size) fraction of points that, moved by T from their own
+    support frame into the other's, land in front of what the other camera measured: where it saw
+    through to something behind."""
+    from real2sim.geometry.pointmap import project
+    from real2sim.geometry.sim3 import transform_points
+
+    points, labels = own.points[::stride], own.labels[::stride]
+    in_cam = transform_points(np.linalg.inv(other.T_support_cam) @ T, points)
+    uv, z = project(in_cam, other.K)
+    h, w = other.depth.shape
+    u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
+    inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    measured = np.zeros(len(points))
+    measured[inside] = other.depth[v[inside], u[inside]]
+    seen = measured > 0
+    if not seen.any():
+        return 1.0  # moved out of what the other view measured altogether
+    through = z < measured - config.free_space_margin
+    fractions, weights = [], []
+    for label in np.unique(labels[seen]):
+        member = seen & (labels == label)
+        fractions.append(through[member].mean())
+        weights.append(member.sum())
+    order = np.argsort(fractions)
+    cumulative = np.cumsum(np.asarray(weights)[order])
+    return float(np.asarray(fractions)[order][np.searchsorted(cumulative, cumulative[-1] / 2)])
