@@ -1,6 +1,7 @@
 """Captures without masks or extrinsics (`real2sim import`), against the ground truth they were stripped of.
 
-    python benchmarks/bench_ingest.py [--dexycb SCENE] [--scenes 12] [--seed 1000] [--out bench_out/ingest]
+    python benchmarks/bench_ingest.py [--dexycb SCENE] [--scenes 12] [--seed 1000] [--eval-scenes 6]
+                                      [--out bench_out/ingest]
 
 1. The DexYCB fixture with its masks and GT removed (RGB, depth, K only): automatic masks against each
    object's mask_visib (IoU, one to one), and the centres of the build of the imported capture
@@ -147,7 +148,7 @@ def scoring_scene(scene: Path, imported: Path, dest: Path) -> list[float]:
     return ious
 
 
-def synthetic(spec: str, scenes: int, seed: int, work: Path, evaluate: bool) -> None:
+def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -> None:
     dataset = work / "dataset"
     subprocess.run([sys.executable, "-m", "real2sim.cli", "synth", str(REPO / "scenes" / spec), "--out", str(dataset),
                     "--scenes", str(scenes), "--seed", str(seed)], check=True, capture_output=True)
@@ -185,13 +186,14 @@ def synthetic(spec: str, scenes: int, seed: int, work: Path, evaluate: bool) -> 
     iou = np.array(ious)
     print(f"mask IoU over {len(iou)} instance-views: median {np.median(iou):.3f}, ≥ 0.8 {np.mean(iou >= 0.8):.1%}, "
           f"≥ 0.5 {np.mean(iou >= 0.5):.1%}\n")
-    if evaluate:
+    if eval_scenes:
         for label, data in (("true masks + extrinsics", dataset), ("imported", scored)):
             results = work / f"eval_{label[:4]}"
             subprocess.run([sys.executable, "-m", "real2sim.cli", "eval", str(data), "--out", str(results),
-                            "--views", "2", "--baselines", "--no-diagnosis"], check=True, capture_output=True)
+                            "--views", "2", "--baselines", "--no-diagnosis", "--max-scenes", str(eval_scenes)],
+                           check=True, capture_output=True)
             table = (results / "table.md").read_text()
-            print(f"### eval --views 2, {label}\n{table}\n")
+            print(f"### eval --views 2 on the first {eval_scenes} scenes, {label}\n{table}\n")
 
 
 def main() -> None:
@@ -199,6 +201,7 @@ def main() -> None:
     parser.add_argument("--dexycb", type=Path, default=DEXYCB)
     parser.add_argument("--scenes", type=int, default=12)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--eval-scenes", type=int, default=6, help="scenes scored by real2sim eval (3 builds each)")
     parser.add_argument("--out", type=Path, default=None, help="keep the work here (default: a temporary folder)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
@@ -209,8 +212,8 @@ def main() -> None:
             dexycb(args.dexycb, work / "dexycb")
         else:
             print(f"{args.dexycb}: not found, DexYCB part skipped\n")
-        synthetic("two_view_orbit.yaml", args.scenes, args.seed, work / "orbit", evaluate=True)
-        synthetic("two_view.yaml", args.scenes, args.seed, work / "anywhere", evaluate=False)
+        synthetic("two_view_orbit.yaml", args.scenes, args.seed, work / "orbit", args.eval_scenes)
+        synthetic("two_view.yaml", args.scenes, args.seed, work / "anywhere", 0)
 
 
 if __name__ == "__main__":

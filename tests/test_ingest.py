@@ -246,7 +246,10 @@ def _cloud(view: dict, seg) -> ViewCloud:
     chosen = (labels >= 0) & (view["depth"] > 0)
     points = backproject(view["depth"], K)[chosen].astype(float)
     T = support_frame(seg.plane, np.median(points, axis=0))
-    return ViewCloud(transform_points(T, points), view["rgb"][chosen] / 255.0, labels[chosen], T, view["depth"], K)
+    table = seg.support_pixels & (view["depth"] > 0)
+    table_points = transform_points(T, backproject(view["depth"], K)[table].astype(float))
+    return ViewCloud(transform_points(T, points), view["rgb"][chosen] / 255.0, labels[chosen], table_points,
+                     view["rgb"][table] / 255.0, T, view["depth"], K)
 
 
 def test_two_views_without_extrinsics_register_within_a_centimetre_and_a_degree():

@@ -35,6 +35,9 @@ MIN_FOOTPRINT_IOU = 0.25
 DEPTH_SCALE = 0.1
 """Depth PNG unit of the written capture [mm] (up to 6.5 m; 1 mm when --max-depth is beyond)."""
 
+SUPPORT_MARGIN = 0.1
+"""Registration also aligns the support this far around the objects [m] (it holds the views' tilt)."""
+
 Log = Callable[[str], None]
 
 
@@ -179,8 +182,13 @@ def _register(raw: RawCapture, segmentations: list[Segmentation], config: Import
         if len(points) < 50:
             raise CaptureError(f"{view.depth_file or view.name}: too few object points to register this view")
         T_support_cam = support_frame(segmentation.plane, np.median(points, axis=0))
-        clouds.append(ViewCloud(transform_points(T_support_cam, points), view.rgb[chosen] / 255.0, labels[chosen],
-                                T_support_cam, view.depth, view.K))
+        objects = transform_points(T_support_cam, points)
+        table = segmentation.support_pixels & (view.depth > 0)
+        table_points = transform_points(T_support_cam, backproject(view.depth, view.K)[table].astype(np.float64))
+        lo, hi = objects[:, :2].min(axis=0) - SUPPORT_MARGIN, objects[:, :2].max(axis=0) + SUPPORT_MARGIN
+        near = np.all((table_points[:, :2] >= lo) & (table_points[:, :2] <= hi), axis=1)
+        clouds.append(ViewCloud(objects, view.rgb[chosen] / 255.0, labels[chosen], table_points[near],
+                                view.rgb[table][near] / 255.0, T_support_cam, view.depth, view.K))
     return register_views(clouds, config.register, [view.name for view in raw.views])
 
 

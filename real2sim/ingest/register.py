@@ -43,6 +43,7 @@ class ViewCloud:
 
     Attributes:
         points: (N, 3) [m]; colours: (N, 3) in [0, 1]; labels: (N,) the object each point belongs to.
+        support_points, support_colours: (M, 3) the support around the objects.
         T_support_cam: (4, 4) camera → support frame.
         depth: (H, W) the view's depth [m] and K (3, 3) its intrinsics: what it saw as free space.
     """
@@ -50,6 +51,8 @@ class ViewCloud:
     points: np.ndarray
     colours: np.ndarray
     labels: np.ndarray
+    support_points: np.ndarray
+    support_colours: np.ndarray
     T_support_cam: np.ndarray
     depth: np.ndarray
     K: np.ndarray
@@ -136,24 +139,26 @@ def _yaw_only(T: np.ndarray) -> np.ndarray:
 
 def _align(source: ViewCloud, target: ViewCloud, config: RegisterConfig) -> _Fit:
     """The best alignment of source to target: FPFH + RANSAC candidates and a sweep of turns, each
-    refined by ICP, scored by overlap and free-space conflict."""
+    refined by ICP on coarse clouds; the three best refined again on the fine clouds with the support
+    around the objects (which holds the tilt), with and without coloured ICP; scored by overlap and
+    free-space conflict."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    voxel = config.voxel
-    src = _cloud(source.points, source.colours, voxel)
-    tgt = _cloud(target.points, target.colours, voxel)
+    coarse_voxel = 2 * config.voxel
+    src, tgt = _cloud(source.points, source.colours, coarse_voxel), _cloud(target.points, target.colours, coarse_voxel)
     if len(src.points) < 30 or len(tgt.points) < 30:
         return _Fit(np.eye(4), 0.0, 0.0, 1.0, "features")
-    search = o3d.geometry.KDTreeSearchParamHybrid(radius=10 * voxel, max_nn=100)
+    search = o3d.geometry.KDTreeSearchParamHybrid(radius=5 * coarse_voxel, max_nn=100)
     src_fpfh = reg.compute_fpfh_feature(src, search)  # type: ignore[call-arg]  # indices is optional
     tgt_fpfh = reg.compute_fpfh_feature(tgt, search)  # type: ignore[call-arg]
     starts: list[tuple[np.ndarray, str]] = []
     o3d.utility.random.seed(0)
     for _ in range(3):
         result = reg.registration_ransac_based_on_feature_matching(
-            src, tgt, src_fpfh, tgt_fpfh, False, 3 * voxel, reg.TransformationEstimationPointToPoint(False), 3,
-            [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(3 * voxel)],
+            src, tgt, src_fpfh, tgt_fpfh, False, 1.5 * coarse_voxel, reg.TransformationEstimationPointToPoint(False),
+            3, [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+                reg.CorrespondenceCheckerBasedOnDistance(1.5 * coarse_voxel)],
             reg.RANSACConvergenceCriteria(100000, 0.999))
         starts.append((_yaw_only(np.asarray(result.transformation)), "features"))
     src_c, tgt_c = np.asarray(src.points).mean(axis=0), np.asarray(tgt.points).mean(axis=0)
@@ -162,22 +167,30 @@ def _align(source: ViewCloud, target: ViewCloud, config: RegisterConfig) -> _Fit
         T[:2, :2] = [[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]]
         T[:2, 3] = tgt_c[:2] - T[:2, :2] @ src_c[:2]
         starts.append((T, "sweep"))
-    coarse = [(_icp(src, tgt, T, config), method) for T, method in starts]
-    fits = [_score(T, method, src, tgt, source, target, config) for T, method in coarse]
-    fits.sort(key=lambda f: -f.score)
-    # coloured ICP where it agrees better with both views (shading that differs between views can pull it off)
-    refined = fits[:3] + [_score(_coloured_icp(src, tgt, f.T, config), f.method, src, tgt, source, target, config)
-                          for f in fits[:3]]
+    coarse = [_score(_icp(src, tgt, T, (4, 2), config), method, src, tgt, source, target, config)
+              for T, method in starts]
+    coarse.sort(key=lambda f: -f.score)
+    src_fine, tgt_fine = _cloud(source.points, source.colours, config.voxel), _cloud(target.points, target.colours,
+                                                                                     config.voxel)
+    src_all, tgt_all = (_cloud(np.concatenate([c.points, c.support_points]),
+                               np.concatenate([c.colours, c.support_colours]), config.voxel) for c in (source, target))
+    refined = []
+    for fit in coarse[:3]:
+        T = _icp(src_all, tgt_all, fit.T, (2, 1), config)
+        # coloured ICP only where it agrees better with both views (shading differs between views)
+        for candidate in (T, _coloured_icp(src_all, tgt_all, T, config)):
+            refined.append(_score(candidate, fit.method, src_fine, tgt_fine, source, target, config))
     return max(refined, key=lambda f: f.score)
 
 
-def _icp(src, tgt, T: np.ndarray, config: RegisterConfig) -> np.ndarray:
-    """Point-to-plane ICP from T, coarse to fine."""
+def _icp(src, tgt, T: np.ndarray, scales: tuple[float, ...], config: RegisterConfig) -> np.ndarray:
+    """Point-to-plane ICP from T at correspondence distances `scales` × inlier_distance, in turn."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    for distance in (4 * config.inlier_distance, 2 * config.inlier_distance, config.inlier_distance):
-        T = np.asarray(reg.registration_icp(src, tgt, distance, T, reg.TransformationEstimationPointToPlane(),
+    for scale in scales:
+        T = np.asarray(reg.registration_icp(src, tgt, scale * config.inlier_distance, T,
+                                            reg.TransformationEstimationPointToPlane(),
                                             reg.ICPConvergenceCriteria(max_iteration=30)).transformation)
     return T
 

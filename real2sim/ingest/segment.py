@@ -174,29 +174,41 @@ def _support_region(inliers: np.ndarray) -> np.ndarray:
 def _over_support(points: np.ndarray, plane: np.ndarray, support_pixels: np.ndarray,
                   candidates: np.ndarray) -> np.ndarray:
     """(H, W) bool: candidate points whose foot on the plane lies inside the support's convex hull."""
-    from scipy.spatial import Delaunay
+    from scipy.spatial import ConvexHull, QhullError
 
     normal = plane[:3]
     u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
     u /= np.linalg.norm(u)
     v = np.cross(normal, u)
-    support = points[support_pixels]
-    if len(support) < 3:
-        return np.zeros(support_pixels.shape, bool)
-    support = support[:: max(1, len(support) // 20000)]
-    hull = Delaunay(np.stack([support @ u, support @ v], axis=1))
     inside = np.zeros(support_pixels.shape, bool)
+    support = points[support_pixels]
+    try:
+        hull = ConvexHull(np.stack([support @ u, support @ v], axis=1))
+    except (QhullError, ValueError):  # fewer than 3 points, or all on a line
+        return inside
     cand = points[candidates]
-    inside[candidates] = hull.find_simplex(np.stack([cand @ u, cand @ v], axis=1)) >= 0
+    feet = np.stack([cand @ u, cand @ v], axis=1)
+    inside[candidates] = np.all(feet @ hull.equations[:, :2].T + hull.equations[:, 2] <= 1e-9, axis=1)
     return inside
 
 
-def _dbscan(points: np.ndarray, eps: float) -> np.ndarray:
-    """(N,) DBSCAN cluster label of each of (N, 3) points (−1: noise)."""
+def _dbscan(points: np.ndarray, eps: float, max_points: int = 20000) -> np.ndarray:
+    """(N,) DBSCAN cluster label of each of (N, 3) points (−1: noise). Beyond max_points, DBSCAN runs
+    on an even subset and every other point takes the label of its nearest subset point within eps."""
     import open3d as o3d
+    from scipy.spatial import cKDTree
 
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
-    return np.asarray(cloud.cluster_dbscan(eps, 8))
+    stride = int(np.ceil(len(points) / max_points))
+    subset = points[::stride]
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(subset))
+    labels = np.asarray(cloud.cluster_dbscan(eps, max(3, 8 // stride)))
+    if stride == 1:
+        return labels
+    distance, nearest = cKDTree(subset).query(points, k=1, distance_upper_bound=eps)
+    found = np.isfinite(distance)
+    out = np.full(len(points), -1)
+    out[found] = labels[nearest[found]]
+    return out
 
 
 def _clusters(standing: Standing, config: SegmentConfig) -> tuple[np.ndarray, list[str]]:
