@@ -30,11 +30,13 @@ from scipy.optimize import linear_sum_assignment
 
 from real2sim.capture import load_capture, load_ground_truth
 from real2sim.config import ImportConfig
+from real2sim.errors import CaptureError
 from real2sim.eval.harness import centre_errors
 from real2sim.ingest.importer import import_capture
 
 REPO = Path(__file__).resolve().parent.parent
 DEXYCB = REPO.parent / "shared" / "fixtures" / "dexycb_tabletop" / "test" / "000001"
+MARK = ".bench_ingest"
 
 
 def strip(scene: Path, dest: Path, extrinsics: bool = True) -> Path:
@@ -84,8 +86,9 @@ def dexycb(scene: Path, work: Path) -> None:
     build(imported, work / "build_auto", work / "cache")
     build(scene, work / "build_gt", work / "cache")
     keys = {k: str(i) for k, (i, _) in matches.items() if i is not None}
-    auto = centre_errors(scene, work / "build_auto", keys)
-    auto_by_key = dict(zip(truth.views[0].masks, auto.values(), strict=True))  # both in scene_gt order
+    # centre_errors names each row by the built object (object_<id> here, the GT name there), in GT order
+    auto_by_key = dict(zip(truth.views[0].masks, centre_errors(scene, work / "build_auto", keys).values(),
+                           strict=True))
     gt = centre_errors(scene, work / "build_gt")
     print("## DexYCB fixture, masks and GT removed (1 view)")
     print("| object | mask IoU | centre err / d (auto masks) | (GT masks) |")
@@ -161,12 +164,14 @@ def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -
         imported = work / "imported" / scene.name
         try:
             result = import_capture(ImportConfig(source=raw, out=imported))
-        except Exception as exc:  # a refused registration is a result here
+        except CaptureError as exc:  # a refused registration is a result here
             refused.append((scene.name, str(exc).split(" (")[0]))
             continue
+        if result.registration is None:
+            raise SystemExit(f"{scene}: imported without registration (were the extrinsics stripped?)")
         truth = load_capture(scene)
         T_true = np.linalg.inv(truth.views[0].T_world_cam) @ truth.views[1].T_world_cam
-        T_est = result.registration.T_world_cam[1] if result.registration else np.eye(4)
+        T_est = result.registration.T_world_cam[1]
         gt = load_ground_truth(scene)[truth.views[1].im_id]
         centre = np.median([inst.T_cam_obj[:3, 3] for inst in gt], axis=0)
         rows.append((scene.name, *relative_error(T_est, T_true, centre), result.registration.fitness[1]))
@@ -206,8 +211,12 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         work = args.out or Path(tmp)
-        if work.exists() and args.out:
+        if args.out and work.exists():  # only an earlier run of this benchmark is replaced
+            if not (work / MARK).is_file():
+                raise SystemExit(f"{work}: exists and is not an earlier bench_ingest run; choose another --out")
             shutil.rmtree(work)
+        work.mkdir(parents=True, exist_ok=True)
+        (work / MARK).write_text("bench_ingest")
         if args.dexycb.is_dir():
             dexycb(args.dexycb, work / "dexycb")
         else:

@@ -235,6 +235,14 @@ def check_intrinsics(path: Path, where: str, K: np.ndarray) -> np.ndarray:
     return K
 
 
+def check_rotation(path: Path, where: str, R: np.ndarray) -> np.ndarray:
+    """R (3, 3) made exactly orthonormal, when it is a rotation to 1e-3."""
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
+        raise CaptureError(f"{path}: {where} is not a rotation matrix (R Rᵀ ≠ I or det ≤ 0)")
+    u, _, vt = np.linalg.svd(R)
+    return u @ vt
+
+
 def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, float, np.ndarray | None]:
     """(K (3, 3) [px], depth_scale [mm per unit], T_world_cam (4, 4) [m] or None) of one view."""
     if not isinstance(entry, dict) or "cam_K" not in entry:
@@ -254,11 +262,8 @@ def _parse_camera(path: Path, im_id: int, entry: object) -> tuple[np.ndarray, fl
         if np.abs(t).max() > MAX_DISTANCE:
             raise CaptureError(f"{path}: view {im_id}: cam_t_w2c must lie within ±{MAX_DISTANCE * 1000:g} mm, "
                                f"got {(t * 1000).tolist()}")
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0:
-            raise CaptureError(f"{path}: view {im_id}: cam_R_w2c is not a rotation matrix (R Rᵀ ≠ I or det ≤ 0)")
-        u, _, vt = np.linalg.svd(R)  # exactly orthonormal from here on
         T_cam_world = np.eye(4)
-        T_cam_world[:3, :3] = u @ vt
+        T_cam_world[:3, :3] = check_rotation(path, f"view {im_id}: cam_R_w2c", R)
         T_cam_world[:3, 3] = t
         T_world_cam = np.linalg.inv(T_cam_world)
     return K, depth_scale, T_world_cam
@@ -290,7 +295,7 @@ def read_depth(path: Path, depth_scale: float, max_depth: float, depth_8bit_mm: 
     return depth
 
 
-def _binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
+def binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     mask = read_image(path, "mask")
     if mask.ndim == 3:
         mask = mask[..., 0]
@@ -422,7 +427,7 @@ def read_bop_masks(root: Path, im_id: int, instances: object, shape: tuple[int, 
         per_obj_count[obj_id] = n + 1
         key = instance_key(obj_id, n)
         path = root / "mask_visib" / f"{im_id:06d}_{gt_idx:06d}.png"
-        masks[key] = _binary_mask(path, shape)
+        masks[key] = binary_mask(path, shape)
         mask_files[key] = path
         seen_keys[key] = obj_id
     return masks, mask_files

@@ -251,35 +251,45 @@ def train_main(config: TrainConfig) -> int:
     return 0
 
 
-def import_main(config: ImportConfig) -> int:
-    from real2sim.ingest.importer import import_capture
+def _ingest(run, config, next_step: str) -> int:
+    """Run an ingest command: its progress on stderr, one line on error, Ctrl-C / SIGTERM clean."""
+    import signal
 
+    previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        result = import_capture(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+        result = run(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
     except Real2SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, _Terminated) as exc:
+        print("error: interrupted; nothing was written", file=sys.stderr)
+        return 130 if isinstance(exc, KeyboardInterrupt) else 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     if result.registration is not None:
-        for name, fitness, rmse, method in zip(result.report["views"], result.registration.fitness,
+        for view, fitness, rmse, method in zip(result.report["views"], result.registration.fitness,
                                                result.registration.rmse, result.registration.method, strict=True):
             if method != "first":
-                print(f"view {name['frame']}: registered ({method}), {fitness:.0%} of its object points within 1 cm, "
-                      f"RMS {1000 * rmse:.1f} mm", file=sys.stderr)
-    print(f"next: look at {result.out / 'segmentation'}, then `real2sim build {result.out}`", file=sys.stderr)
+                print(f"view {view['frame']}: registered ({method}), {fitness:.0%} of its object points within "
+                      f"1 cm, RMS {1000 * rmse:.1f} mm", file=sys.stderr)
+    print(next_step.format(out=result.out), file=sys.stderr)
     return 0
+
+
+def import_main(config: ImportConfig) -> int:
+    from real2sim.ingest.importer import import_capture
+
+    return _ingest(import_capture, config, "next: look at {out}/segmentation, then `real2sim build {out}`")
 
 
 def segment_main(config: SegmentCommandConfig) -> int:
     from real2sim.ingest.importer import segment_capture
 
-    try:
-        result = segment_capture(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
-    except Real2SimError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"next: look at {result.out / 'segmentation'} (edit mask_visib/ if needed), then "
-          f"`real2sim build {result.out}`", file=sys.stderr)
-    return 0
+    return _ingest(segment_capture, config, "next: look at {out}/segmentation (edit mask_visib/ and scene_gt.json "
+                                            "if needed), then `real2sim build {out}`")
 
 
 def _with_positional(cls: type, field: str) -> type:

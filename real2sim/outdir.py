@@ -59,7 +59,7 @@ def check_output(out: Path, capture_root: Path, force: bool = False) -> Path:
         problem = _not_replaceable(out)
         if problem and not force:
             raise OutputError(f"{out}: {problem}; choose another --out or pass --force")
-    _check_writable(out.parent)
+    check_writable(out.parent)
     return out
 
 
@@ -103,7 +103,7 @@ def file_digests(root: Path) -> dict[str, str]:
     return out
 
 
-def _check_writable(folder: Path) -> None:
+def check_writable(folder: Path) -> None:
     """The nearest existing ancestor of folder must be a directory we can create entries in."""
     existing = folder
     while not os.path.lexists(existing) and existing.parent != existing:

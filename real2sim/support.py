@@ -54,7 +54,7 @@ def _capture_points(capture: Capture, stride: int) -> tuple[np.ndarray, np.ndarr
     return np.concatenate(free), np.concatenate(objects), np.array(centres)
 
 
-def _fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, float]:
     centroid = points.mean(axis=0)
     _, _, vt = np.linalg.svd(points - centroid, full_matrices=False)
     normal = vt[2]
@@ -82,7 +82,7 @@ def _ransac(points: np.ndarray, threshold: float, iterations: int, rng: np.rando
     inliers = np.abs(points @ normal + d) < threshold
     if inliers.sum() < 3:
         return None
-    normal, d = _fit_plane(points[inliers])  # least-squares refit on all inliers
+    normal, d = fit_plane(points[inliers])  # least-squares refit on all inliers
     inliers = np.abs(points @ normal + d) < threshold
     return normal, d, inliers
 

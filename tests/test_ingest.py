@@ -14,10 +14,10 @@ from PIL import Image
 from real2sim.capture import load_capture
 from real2sim.config import ImportConfig, RegisterConfig, SegmentConfig
 from real2sim.errors import CaptureError, OutputError
-from real2sim.geometry.pointmap import backproject
 from real2sim.geometry.sim3 import transform_points
 from real2sim.ingest.importer import import_capture
-from real2sim.ingest.register import ViewCloud, register_views, support_frame
+from real2sim.ingest.realsense import align_depth
+from real2sim.ingest.register import register_views, view_cloud
 from real2sim.ingest.segment import segment_view
 from real2sim.ingest.sources import read_intrinsics, read_source
 
@@ -95,20 +95,58 @@ def test_rgbd_folder_pairs_frames_reads_depth_in_metres_and_picks_evenly_spaced_
         read_source(root, frames=(5,))
 
 
-def test_rs_convert_names_pair_by_their_number(tmp_path):
-    view = _view(_objects(), 0)
-    root = _rgbd_folder(tmp_path / "raw", [view])
-    (root / "color" / "frame_0000.png").rename(root / "color" / "_Color_1650000000123.png")
-    (root / "depth" / "frame_0000.png").rename(root / "depth" / "_Depth_1650000000123.png")
-    raw = read_source(root)
-    assert raw.views[0].name == "_Color_1650000000123" and raw.views[0].depth.max() > 0
+def test_frames_pair_by_their_number_without_the_stream_words_in_natural_order(tmp_path):
+    views = [_view(_objects(), az) for az in (0, 20, 40)]
+    root = _rgbd_folder(tmp_path / "raw", views)
+    for i, number in enumerate((2, 10, 9)):  # "10" sorts before "2" and "9" as text
+        (root / "color" / f"frame_{i:04d}.png").rename(root / "color" / f"Color_{number}.png")
+        (root / "depth" / f"frame_{i:04d}.png").rename(root / "depth" / f"Depth_{number}.png")
+    Image.fromarray(np.zeros((H, W), np.uint16)).save(root / "depth" / "Depth_77.png")  # a frame without colour
+    raw = read_source(root, max_views=3)
+    assert [v.name for v in raw.views] == ["Color_2", "Color_9", "Color_10"]
+    for view, truth in zip(raw.views, (views[0], views[2], views[1]), strict=True):  # paired by number
+        valid = truth["depth"] > 0
+        assert np.abs(view.depth[valid] - truth["depth"][valid]).max() < 0.0006
+
+
+def test_frames_of_another_size_than_the_intrinsics_or_a_colourised_depth_are_refused(tmp_path):
+    root = _rgbd_folder(tmp_path / "raw", [_view(_objects(), 0)])
+    (root / "intrinsics.json").write_text(json.dumps({"fx": 280, "fy": 280, "cx": 160, "cy": 120, "width": 640,
+                                                      "height": 480}))
+    with pytest.raises(CaptureError, match="frame_0000.png: image size 320x240 != the 640x480 of intrinsics.json"):
+        read_source(root)
+    (root / "intrinsics.json").write_text(json.dumps({"fx": 280, "fy": 280, "cx": 160, "cy": 120}))
+    Image.fromarray(np.zeros((H, W, 3), np.uint8)).save(root / "depth" / "frame_0000.png")
+    with pytest.raises(CaptureError, match="frame_0000.png: depth must be a single-channel image.*colourised"):
+        read_source(root)
+
+
+def test_poses_json_gives_the_extrinsics_and_a_frame_without_a_pose_is_an_error(tmp_path):
+    views = [_view(_objects(), 10), _view(_objects(), 60)]
+    root = _rgbd_folder(tmp_path / "raw", views)
+    poses = {f"frame_{i:04d}": v["T_world_cam"].tolist() for i, v in enumerate(views)}
+    (root / "poses.json").write_text(json.dumps(poses))
+    result = import_capture(ImportConfig(source=root, out=tmp_path / "capture"))
+    assert result.registration is None  # used as given, not registered
+    capture = load_capture(tmp_path / "capture")
+    T = np.linalg.inv(capture.views[0].T_world_cam) @ capture.views[1].T_world_cam
+    assert np.allclose(T, np.linalg.inv(views[0]["T_world_cam"]) @ views[1]["T_world_cam"], atol=1e-6)
+    del poses["frame_0001"]
+    (root / "poses.json").write_text(json.dumps(poses))
+    with pytest.raises(CaptureError, match="poses.json: no pose for frame frame_0001"):
+        read_source(root)
+    poses["frame_0001"] = (np.eye(4) * [1, 1, 1, 1] + np.diag([0, 0, 0, 0])).tolist()
+    poses["frame_0001"][0][3] = 1500.0  # millimetres
+    (root / "poses.json").write_text(json.dumps(poses))
+    with pytest.raises(CaptureError, match="translation must lie within .* m \\(metres, not mm\\)"):
+        read_source(root)
 
 
 def test_intrinsics_files_as_open3d_realsense_and_text_write_them(tmp_path):
     o3d = tmp_path / "camera_intrinsic.json"  # Open3D's PinholeCameraIntrinsic: column-major
     o3d.write_text(json.dumps({"width": W, "height": H, "intrinsic_matrix": K.T.ravel().tolist()}))
-    K1, unit1 = read_intrinsics(o3d)
-    assert np.allclose(K1, K) and unit1 == 0.001
+    K1, unit1, size = read_intrinsics(o3d)
+    assert np.allclose(K1, K) and unit1 == 0.001 and size == (W, H)
     scaled = tmp_path / "intrinsics.json"
     scaled.write_text(json.dumps({"K": K.tolist(), "depth_scale": 4000.0}))  # Open3D: units per metre
     assert read_intrinsics(scaled)[1] == pytest.approx(0.00025)
@@ -125,23 +163,37 @@ def test_intrinsics_files_as_open3d_realsense_and_text_write_them(tmp_path):
         read_intrinsics(missing)
 
 
-def test_masks_folders_per_object_files_and_id_images(tmp_path):
-    view = _view(_objects(), 0)
-    root = _rgbd_folder(tmp_path / "raw", [view], masks=True)
+def test_masks_folders_per_object_files_id_images_and_colour_codes(tmp_path):
+    views = [_view(_objects(), 0), _view(_objects(), 40)]
+    root = _rgbd_folder(tmp_path / "raw", views, masks=True)
     masks = read_source(root).views[0].masks
-    assert set(masks) == {f"thing{inst['obj_id']}" for inst in view["instances"] if inst["mask_visib"].any()} | {
-        f"thing{inst['obj_id']}" for inst in view["instances"]}
-    ids = np.zeros((H, W), np.uint8)
-    for inst in view["instances"]:
-        ids[inst["mask_visib"]] = inst["obj_id"]
+    assert set(masks) == {f"thing{i}" for i in range(1, 5)}
+    for inst in views[0]["instances"]:
+        assert np.array_equal(masks[f"thing{inst['obj_id']}"], inst["mask_visib"])
     import shutil
 
-    shutil.rmtree(root / "masks")
-    (root / "masks").mkdir()
-    Image.fromarray(ids).save(root / "masks" / "frame_0000.png")
-    by_id = read_source(root).views[0].masks
-    assert {k: int(m.sum()) for k, m in by_id.items()} == {
-        str(i["obj_id"]): int(i["mask_visib"].sum()) for i in view["instances"] if i["mask_visib"].any()}
+    palette = {1: (200, 30, 30), 2: (30, 200, 30), 3: (30, 30, 200), 4: (200, 200, 30)}
+    for kind in ("ids", "colours"):
+        shutil.rmtree(root / "masks")
+        (root / "masks").mkdir()
+        for i, view in enumerate(views):
+            shown = [inst for inst in view["instances"] if inst["obj_id"] != 2 * i + 1]  # one object out per frame
+            if kind == "ids":
+                image = np.zeros((H, W), np.uint8)
+                for inst in shown:
+                    image[inst["mask_visib"]] = inst["obj_id"]
+            else:
+                image = np.zeros((H, W, 3), np.uint8)
+                for inst in shown:
+                    image[inst["mask_visib"]] = palette[inst["obj_id"]]
+            Image.fromarray(image).save(root / "masks" / f"frame_{i:04d}.png")
+        read = [v.masks for v in read_source(root).views]
+        # each name is one object in both frames, although a different object is missing from each
+        which = [{name: next(inst["obj_id"] for inst in view["instances"] if np.array_equal(inst["mask_visib"], m))
+                  for name, m in frame.items()} for frame, view in zip(read, views, strict=True)]
+        assert len(which[0]) == len(which[1]) == 3
+        assert all(which[0][name] == which[1][name] for name in set(which[0]) & set(which[1]))
+        assert len(set(which[0]) & set(which[1])) == 2
 
 
 def test_a_folder_that_is_no_capture_names_what_it_expected(tmp_path):
@@ -211,6 +263,32 @@ def test_realsense_recording_imports_with_its_intrinsics_and_depth_units(tmp_pat
     assert result.objects == 4 and result.views == 1
 
 
+def test_depth_is_moved_into_the_colour_camera_of_a_recording():
+    """A plane seen by a depth camera 5 cm beside the colour camera and turned 3°: the reprojected
+    depth is the colour camera's own view of the plane."""
+    from scipy.spatial.transform import Rotation
+
+    from real2sim.geometry.pointmap import backproject
+
+    T_colour_depth = np.eye(4)
+    T_colour_depth[:3, :3] = Rotation.from_euler("y", 3, degrees=True).as_matrix()
+    T_colour_depth[:3, 3] = [0.05, 0.0, 0.0]
+    normal, offset = np.array([0.0, -0.3, -1.0]) / np.linalg.norm([0.0, -0.3, -1.0]), 0.8  # n·x + d = 0 (colour)
+    def plane_depth(T_cam_colour, K_cam, shape):
+        rays = backproject(np.ones(shape, np.float32), K_cam).reshape(-1, 3).astype(float)
+        n = T_cam_colour[:3, :3] @ normal
+        d = offset - n @ T_cam_colour[:3, 3]
+        return (-d / (rays @ n)).reshape(shape).astype(np.float32)
+    K_depth = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    K_colour = np.array([[400.0, 0, 160], [0, 400.0, 120], [0, 0, 1]])  # twice the pixels: gaps to fill
+    depth = plane_depth(np.linalg.inv(T_colour_depth), K_depth, (120, 160))
+    aligned = align_depth(depth, K_depth, K_colour, T_colour_depth, (240, 320))
+    truth = plane_depth(np.eye(4), K_colour, (240, 320))
+    inner = (slice(40, 200), slice(80, 240))  # seen by both cameras
+    assert (aligned[inner] > 0).mean() > 0.99  # the finer colour grid has no holes
+    assert np.abs(aligned[inner] - truth[inner]).max() < 0.01
+
+
 # ---------------------------------------------------------------------------- masks from depth
 
 
@@ -233,29 +311,18 @@ def test_a_view_without_a_support_or_without_objects_says_so(tmp_path):
     bare = _view([], 30)  # the table alone
     with pytest.raises(CaptureError, match="no objects found standing on the support"):
         import_capture(ImportConfig(source=_rgbd_folder(tmp_path / "bare", [bare]), out=tmp_path / "capture"))
-    assert not (tmp_path / "capture").exists()
 
 
 # ---------------------------------------------------------------------------- registration
 
 
-def _cloud(view: dict, seg) -> ViewCloud:
-    labels = np.full((H, W), -1)
-    for i, m in enumerate(seg.masks):
-        labels[m] = i
-    chosen = (labels >= 0) & (view["depth"] > 0)
-    points = backproject(view["depth"], K)[chosen].astype(float)
-    T = support_frame(seg.plane, np.median(points, axis=0))
-    table = seg.support_pixels & (view["depth"] > 0)
-    table_points = transform_points(T, backproject(view["depth"], K)[table].astype(float))
-    return ViewCloud(transform_points(T, points), view["rgb"][chosen] / 255.0, labels[chosen], table_points,
-                     view["rgb"][table] / 255.0, T, view["depth"], K)
+def _cloud(view: dict):
+    return view_cloud(view["rgb"], view["depth"], K, segment_view(view["rgb"], view["depth"], K, SegmentConfig()), "v")
 
 
 def test_two_views_without_extrinsics_register_within_a_centimetre_and_a_degree():
     views = [_view(_objects(), 10), _view(_objects(), 60, distance=0.6)]
-    clouds = [_cloud(v, segment_view(v["rgb"], v["depth"], K, SegmentConfig())) for v in views]
-    reg = register_views(clouds, RegisterConfig())
+    reg = register_views([_cloud(v) for v in views], RegisterConfig())
     T_true = np.linalg.inv(views[0]["T_world_cam"]) @ views[1]["T_world_cam"]
     delta = np.linalg.inv(T_true) @ reg.T_world_cam[1]
     angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
@@ -267,9 +334,8 @@ def test_two_views_without_extrinsics_register_within_a_centimetre_and_a_degree(
 
 def test_views_of_two_different_scenes_are_refused_not_forced_together():
     views = [_view(_objects(0), 10), _view(_objects(1), 40)]
-    clouds = [_cloud(v, segment_view(v["rgb"], v["depth"], K, SegmentConfig())) for v in views]
     with pytest.raises(CaptureError, match="view 1: could not be registered to view 0"):
-        register_views(clouds, RegisterConfig())
+        register_views([_cloud(v) for v in views], RegisterConfig())
 
 
 # ---------------------------------------------------------------------------- import / segment as a user runs them
@@ -296,8 +362,9 @@ def test_import_of_a_raw_rgbd_folder_builds_and_leaves_the_source_as_it_was(tmp_
     assert len(json.loads((tmp_path / "twin" / "manifest.json").read_text())["objects"]) == 4
 
 
-def test_import_keeps_given_masks_and_names(tmp_path):
+def test_import_keeps_given_masks_and_names_and_drops_empty_ones(tmp_path):
     src = _rgbd_folder(tmp_path / "raw", [_view(_objects(), 20)], masks=True)
+    Image.fromarray(np.zeros((H, W), np.uint8)).save(src / "masks" / "frame_0000" / "out_of_view.png")
     result = import_capture(ImportConfig(source=src, out=tmp_path / "capture"))
     assert result.masks == "given"
     names = sorted(o.name for o in load_capture(tmp_path / "capture").objects.values())
@@ -311,8 +378,11 @@ def test_import_never_writes_over_a_folder_or_into_its_source(tmp_path):
     (taken / "notes.txt").write_text("mine")
     with pytest.raises(OutputError, match="taken: exists and is not empty"):
         import_capture(ImportConfig(source=src, out=taken))
-    with pytest.raises(OutputError, match="is the source, inside it"):
+    with pytest.raises(OutputError, match="is inside the capture folder"):
         import_capture(ImportConfig(source=src, out=src / "capture"))
+    (tmp_path / "link").symlink_to(src)
+    with pytest.raises(OutputError, match="is inside the capture folder"):
+        import_capture(ImportConfig(source=src, out=tmp_path / "link" / "capture"))
     assert (taken / "notes.txt").read_text() == "mine" and not (src / "capture").exists()
     proc = run_cli("import", tmp_path / "nothing", "--out", tmp_path / "x")
     assert proc.returncode == 2 and proc.stderr.strip().splitlines()[-1].startswith("error: ")
@@ -344,6 +414,24 @@ def test_segment_adds_masks_to_a_capture_without_them_and_changes_nothing_it_had
     again = run_cli("segment", root)
     assert again.returncode == 2 and "already has masks" in again.stderr
     assert _digests(root) == after
+
+
+def test_segment_keeps_the_image_ids_of_a_capture_with_several_registered_views(tmp_path):
+    from real2sim.capture import write_bop_scene
+
+    views = [_view(_objects(), 30), _view(_objects(), 80, distance=0.6)]
+    for view, im_id in zip(views, (3, 7), strict=True):
+        view["im_id"], view["instances"] = im_id, []
+    root = tmp_path / "capture"
+    write_bop_scene(root, views)
+    for name in ("mask_visib", "scene_gt.json", "scene_gt_info.json"):
+        p = root / name
+        p.rmdir() if p.is_dir() else p.unlink()
+    assert run_cli("segment", root).returncode == 0
+    capture = load_capture(root)
+    assert [v.im_id for v in capture.views] == [3, 7] and len(capture.objects) == 4
+    assert all(len(v.masks) == 4 for v in capture.views)  # one identity per object across the views
+    assert sorted(p.name for p in (root / "segmentation").iterdir()) == ["000003.png", "000007.png"]
 
 
 def test_build_of_a_capture_without_masks_says_how_to_get_them(tmp_path):

@@ -29,6 +29,8 @@ class RawView:
     T_world_cam: np.ndarray | None = None
     masks: dict[str, np.ndarray] | None = None
     depth_file: Path | None = None
+    im_id: int = 0
+    """The image id it is written under: a BOP source's own, else its place among the chosen frames."""
 
 
 @dataclasses.dataclass

@@ -27,25 +27,26 @@ def read_recording(path: Path, frames: tuple[int, ...], max_views: int, max_dept
     """The selected frames of a RealSense recording (see sources.read_source), in one pass of its
     playback (a second pass need not deliver the same framesets)."""
     rs = _pyrealsense(path)
-    kept: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+    kept: list[tuple] = []
     stride, count = 1, 0
     for colour, depth, depth_unit in _framesets(rs, path):
         if count % stride == 0 and (not frames or count in frames):
-            raw = np.asanyarray(depth.get_data()).astype(np.float32) * depth_unit
-            kept.append((count, _colour_image(rs, path, colour), raw, _intrinsics(colour), _intrinsics(depth),
-                         _extrinsics(path, depth.profile.get_extrinsics_to(colour.profile))))
+            raw = np.asanyarray(depth.get_data()).copy()  # uint16 while held: a float copy is twice the size
+            kept.append((count, _colour_image(rs, path, colour), raw, depth_unit, _intrinsics(colour),
+                         _intrinsics(depth), _extrinsics(path, depth.profile.get_extrinsics_to(colour.profile))))
             if len(kept) > MAX_KEPT and not frames:
                 kept, stride = kept[::2], 2 * stride
         count += 1
     index = select_frames(path, count, frames, max_views)
     by_count = {entry[0]: entry for entry in kept}
     kept_numbers = np.array(sorted(by_count))
-    chosen = [by_count[int(kept_numbers[np.argmin(np.abs(kept_numbers - i))])] for i in index]  # nearest kept
-    views = []
-    for number, rgb, raw, K_colour, K_depth, T_colour_depth in chosen:
-        raw[(raw <= 0) | (raw > max_depth)] = 0.0
-        aligned = align_depth(raw, K_depth, K_colour, T_colour_depth, rgb.shape[:2])
-        views.append(RawView(f"{number:06d}", rgb, aligned, K_colour, None, None, path))
+    nearest = sorted({int(kept_numbers[np.argmin(np.abs(kept_numbers - i))]) for i in index})  # a kept one each
+    views: list[RawView] = []
+    for number, rgb, raw, depth_unit, K_colour, K_depth, T_colour_depth in (by_count[n] for n in nearest):
+        metres = raw.astype(np.float32) * depth_unit
+        metres[(metres <= 0) | (metres > max_depth)] = 0.0
+        aligned = align_depth(metres, K_depth, K_colour, T_colour_depth, rgb.shape[:2])
+        views.append(RawView(f"{number:06d}", rgb, aligned, K_colour, None, None, path, len(views)))
     return RawCapture(path, "realsense-recording", views, count)
 
 
@@ -64,6 +65,13 @@ def align_depth(depth: np.ndarray, K_depth: np.ndarray, K_colour: np.ndarray, T_
     inside = (z > 0) & (u >= 0) & (u < shape[1]) & (v >= 0) & (v < shape[0])
     out = np.full(shape, np.inf, np.float32)
     np.minimum.at(out, (v[inside], u[inside]), z[inside].astype(np.float32))
+    # a colour camera of finer pixels than the depth camera leaves gaps between the moved pixels:
+    # a gap takes the nearest surface around it (3×3), as librealsense's align does with its footprints
+    import cv2
+
+    filled = cv2.erode(out, np.ones((3, 3), np.uint8), borderType=cv2.BORDER_REPLICATE)
+    gaps = ~np.isfinite(out) & np.isfinite(filled)
+    out[gaps] = filled[gaps]
     out[~np.isfinite(out)] = 0.0
     return out
 
@@ -73,7 +81,7 @@ def _pyrealsense(path: Path):
         import pyrealsense2 as rs
     except ImportError:
         raise CaptureError(f"{path}: reading RealSense recordings needs pyrealsense2 "
-                           "(pip install pyrealsense2), or export the frames with rs-convert") from None
+                           "(pip install real2sim[realsense])") from None
     return rs
 
 

@@ -58,6 +58,38 @@ class ViewCloud:
     K: np.ndarray
 
 
+SUPPORT_MARGIN = 0.1
+"""Registration also aligns the support this far around the objects [m] (it holds the views' tilt)."""
+
+
+def view_cloud(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, segmentation, where: str) -> ViewCloud:
+    """A view's registration cloud: its objects' points (segmentation.masks) and the support around
+    them, in its support frame.
+
+    Raises:
+        CaptureError: too few object points to register the view.
+    """
+    from real2sim.geometry.pointmap import backproject
+    from real2sim.geometry.sim3 import transform_points
+
+    labels = np.full(depth.shape, -1)
+    for i, mask in enumerate(segmentation.masks):
+        labels[mask] = i
+    chosen = (labels >= 0) & (depth > 0)
+    pointmap = backproject(depth, K).astype(np.float64)
+    points = pointmap[chosen]
+    if len(points) < 50:
+        raise CaptureError(f"{where}: too few object points ({len(points)}) to register this view")
+    T_support_cam = support_frame(segmentation.plane, np.median(points, axis=0))
+    objects = transform_points(T_support_cam, points)
+    table = segmentation.support_pixels & (depth > 0)
+    table_points = transform_points(T_support_cam, pointmap[table])
+    lo, hi = objects[:, :2].min(axis=0) - SUPPORT_MARGIN, objects[:, :2].max(axis=0) + SUPPORT_MARGIN
+    near = np.all((table_points[:, :2] >= lo) & (table_points[:, :2] <= hi), axis=1)
+    return ViewCloud(objects, rgb[chosen] / 255.0, labels[chosen], table_points[near], rgb[table][near] / 255.0,
+                     T_support_cam, depth, K)
+
+
 def support_frame(plane: np.ndarray, anchor: np.ndarray) -> np.ndarray:
     """(4, 4) camera → support frame: z the plane normal, origin the foot of `anchor` (3,) on the plane."""
     normal = plane[:3]

@@ -6,14 +6,16 @@ One view at a time (camera frame, OpenCV axes, metres):
    side), or a parallel plane above it (a table above the floor); its extent is the largest
    image-connected region of its inliers;
 2. object pixels: points between `min_height` and `max_height` above it whose foot lies over the
-   support (inside the convex hull of its region), less low surfaces that face up like the support
-   (a warped table edge) and low support-coloured surfaces with nothing standing above them (a
-   stereo camera bridges textureless gaps between objects with a false surface);
+   support (inside the convex hull of its region);
 3. objects: Open3D's DBSCAN on those points (a depth step separates objects that touch in the
    image); clusters that do not reach down to the support are merged into the nearest one that
-   does, or dropped (a hand, an arm); clusters wider than `max_extent` are dropped (a person);
+   does, or dropped (a hand, an arm); clusters wider than `max_extent` are dropped (a person); a
+   cluster is split where taking out its "bridge" pixels (low, the support's colour, nothing
+   standing above them: the false surface a stereo camera spans over a textureless gap between
+   two objects) leaves two or more clusters;
 4. masks: each object's pixels, grown by colour over the pixels the depth could not decide (no
-   depth, too near the support), also behind an object in front of it.
+   depth, too near the support), also behind an object in front of it; a pixel two masks grow
+   over goes to the one whose own pixels are nearer.
 
 Where it fails: objects that touch in 3D and share a colour stay one object; flat objects (a plate,
 a book) lower than about 2·min_height are missed or lose their base; stereo speckle that stands
@@ -29,6 +31,7 @@ import numpy as np
 from real2sim.config import SegmentConfig
 from real2sim.errors import CaptureError
 from real2sim.geometry.pointmap import backproject
+from real2sim.support import fit_plane
 
 MIN_SUPPORT_SHARE = 0.05
 """The support holds at least this fraction of a view's points with depth."""
@@ -110,7 +113,7 @@ def segment_view(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, config: Segm
     if config.refine:
         height = standing.height
         undecided = (depth <= 0) | ((height > -config.plane_threshold) & (height < config.base_height))
-        masks = _refine(rgb, depth, undecided, standing.support_pixels, masks)
+        masks = _one_owner(_refine(rgb, depth, undecided, standing.support_pixels, masks), masks)
     masks.sort(key=lambda m: -int(m.sum()))
     return Segmentation(masks, standing.plane, standing.support_pixels, dropped)
 
@@ -129,7 +132,8 @@ def support_plane(points: np.ndarray, config: SegmentConfig, where: str) -> np.n
             break
         cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(remaining))
         _, inliers = cloud.segment_plane(config.plane_threshold, 3, 500, probability=0.9999)
-        plane = _least_squares_plane(remaining[inliers])
+        normal, offset = fit_plane(remaining[inliers])  # RANSAC's own model rests on three points
+        plane = np.append(normal, offset)
         if plane[3] < 0:  # toward the camera at the origin: n·0 + d > 0
             plane = -plane
         candidates.append((plane, len(inliers)))
@@ -147,13 +151,6 @@ def support_plane(points: np.ndarray, config: SegmentConfig, where: str) -> np.n
         if n >= 0.15 * count and p[:3] @ best[:3] > np.cos(np.radians(10)) and p[3] < best[3] - 0.1:
             best, count = p, n
     return best
-
-
-def _least_squares_plane(points: np.ndarray) -> np.ndarray:
-    """(4,) the least-squares plane of (N, 3) points (RANSAC's own model rests on three of them)."""
-    centroid = points.mean(axis=0)
-    normal = np.linalg.svd(points - centroid, full_matrices=False)[2][2]
-    return np.append(normal, -normal @ centroid)
 
 
 def _support_region(inliers: np.ndarray) -> np.ndarray:
@@ -213,6 +210,8 @@ def _dbscan(points: np.ndarray, eps: float, max_points: int = 20000) -> np.ndarr
 
 def _clusters(standing: Standing, config: SegmentConfig) -> tuple[np.ndarray, list[str]]:
     """(H, W) int object label (−1 = none), and why clusters were dropped."""
+    from scipy.spatial import cKDTree
+
     rows, cols = np.nonzero(standing.above)
     labels_image = np.full(standing.above.shape, -1, int)
     dropped: list[str] = []
@@ -227,23 +226,33 @@ def _clusters(standing: Standing, config: SegmentConfig) -> tuple[np.ndarray, li
     for label in range(labels.max() + 1):
         member = labels == label
         (standing_labels if h[member].min() < config.base_height else floating).append(label)
+    on_support = np.isin(labels, standing_labels)
+    support_labels = labels[on_support]
+    tree = cKDTree(pts[on_support]) if on_support.any() else None
     for label in floating:  # a part of a standing object that the depth cut off, or an occluder
         member = labels == label
-        near = [(np.min(np.linalg.norm(pts[labels == s][:: 10, None] - pts[member][None, :: 10], axis=2)), s)
-                for s in standing_labels]
-        best = min(near, default=(np.inf, -1))
-        labels[member] = best[1] if best[0] < 3 * config.cluster_eps else -1
-    out = 0
+        if tree is not None:
+            distance, nearest = tree.query(pts[member], k=1, distance_upper_bound=3 * config.cluster_eps)
+        if tree is not None and np.isfinite(distance).any():
+            labels[member] = support_labels[nearest[np.argmin(distance)]]
+        else:
+            labels[member] = -1
+            if member.sum() >= config.min_pixels:
+                dropped.append(f"a cluster of {member.sum()} px that does not reach the support (a hand, an arm)")
+    out, small = 0, 0
     for label in standing_labels:
         for member in _split_bridged(labels == label, pts, bridge, config):
             extent = np.ptp(pts[member], axis=0).max() if member.any() else 0.0
             if member.sum() < config.min_pixels:
+                small += 1
                 continue
             if extent > config.max_extent:
                 dropped.append(f"a cluster {extent:.2f} m wide (larger than max_extent {config.max_extent} m)")
                 continue
             labels_image[rows[member], cols[member]] = out
             out += 1
+    if small:
+        dropped.append(f"{small} clusters smaller than min_pixels ({config.min_pixels} px)")
     return labels_image, dropped
 
 
@@ -299,6 +308,22 @@ def _support_coloured(rgb: np.ndarray, support: np.ndarray, candidates: np.ndarr
     distance, _ = cKDTree(features(support)).query(features(candidates), k=1)
     out[candidates] = distance < tolerance * np.sqrt(2.0)
     return out
+
+
+def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray]) -> list[np.ndarray]:
+    """The grown masks with each pixel that several grew over given to the one whose seed is nearest."""
+    import cv2
+
+    if len(grown) < 2:
+        return grown
+    claims = np.sum(grown, axis=0)
+    contested = claims > 1
+    if not contested.any():
+        return grown
+    distance = np.stack([cv2.distanceTransform((~seed).astype(np.uint8), cv2.DIST_L2, 3) for seed in seeds])
+    distance[~np.stack(grown)] = np.inf
+    owner = np.argmin(distance, axis=0)
+    return [mask & (~contested | (owner == i)) for i, mask in enumerate(grown)]
 
 
 def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: np.ndarray,

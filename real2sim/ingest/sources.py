@@ -4,7 +4,7 @@ Detected from what the folder holds:
 - a BOP scene folder without masks: `scene_camera.json`, `rgb/`, `depth/`;
 - a plain RGB-D folder: `color/` (or `colour/`, `rgb/`, `image/`, `images/`) and `depth/` image pairs
   and an intrinsics file (`intrinsics.json`, `camera.json`, `camera_intrinsic.json`, `intrinsic.json`
-  or `cam_K.txt`), as RealSense `rs-convert`, Open3D's RGBD sequences and many lab scripts write;
+  or `cam_K.txt`), as Open3D's RGBD sequences, pyrealsense2 capture scripts and many lab scripts write;
   optionally `masks/` (SAM / SAM 2 style: `masks/<frame>/<object>.png` binary masks, or
   `masks/<frame>.png` id images) and `poses.json` ({"<frame>": 4×4 camera → world, metres});
 - a RealSense recording, `.bag` or `.db3` (needs `pyrealsense2`; realsense.py).
@@ -19,8 +19,11 @@ import numpy as np
 
 from real2sim.capture import (
     IMAGE_SUFFIXES,
+    MAX_DISTANCE,
+    binary_mask,
     by_image_id,
     check_intrinsics,
+    check_rotation,
     json_number,
     json_numbers,
     read_bop_masks,
@@ -80,23 +83,28 @@ def _read_bop(root: Path, frames: tuple[int, ...], max_views: int, max_depth: fl
         masks = None
         if scene_gt is not None:
             masks, _ = read_bop_masks(root, im_id, scene_gt.get(im_id), rgb.shape[:2], {})
-        views.append(RawView(f"{im_id:06d}", rgb, depth, K, T_world_cam, masks, depth_path))
+        views.append(RawView(f"{im_id:06d}", rgb, depth, K, T_world_cam, masks, depth_path, im_id))
     return RawCapture(root, "bop", views, len(ids))
 
 
 # ---------------------------------------------------------------------------- plain RGB-D folders
 
 
+def _natural(path: Path) -> list:
+    """Sort key: frame_2 before frame_10."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
 def _frame_key(stem: str) -> str:
-    """A frame's name without the stream words rs-convert and others put in it ("_Color_123" → "123")."""
+    """A frame's name without the stream words that recording scripts put in it ("Color_123" → "123")."""
     key = re.sub(r"(?i)(colou?r|rgb|depth|image|frame)", "", stem).strip("_-. ")
     return key or stem
 
 
 def _pair_frames(colour_dir: Path, depth_dir: Path) -> list[tuple[str, Path, Path]]:
     """(frame name, colour file, depth file) of each frame, matched by name, else by order."""
-    colour = sorted(p for p in colour_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
-    depth = sorted(p for p in depth_dir.iterdir() if p.suffix.lower() in DEPTH_SUFFIXES)
+    colour = sorted((p for p in colour_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
+    depth = sorted((p for p in depth_dir.iterdir() if p.suffix.lower() in DEPTH_SUFFIXES), key=_natural)
     if not colour:
         raise CaptureError(f"{colour_dir}: no colour images ({', '.join(IMAGE_SUFFIXES)})")
     if not depth:
@@ -111,8 +119,9 @@ def _pair_frames(colour_dir: Path, depth_dir: Path) -> list[tuple[str, Path, Pat
                        f"vs {len(depth)} depth images, so they cannot be paired in order)")
 
 
-def read_intrinsics(path: Path) -> tuple[np.ndarray, float]:
-    """K (3, 3) [px] and metres per depth unit of an intrinsics file.
+def read_intrinsics(path: Path) -> tuple[np.ndarray, float, tuple[int, int] | None]:
+    """K (3, 3) [px], metres per depth unit and (width, height) [px] (None when not given) of an
+    intrinsics file.
 
     JSON with fx, fy, cx, cy (or ppx, ppy as pyrealsense2 names them), or K / camera_matrix /
     cam_K (3×3), or Open3D's PinholeCameraIntrinsic (intrinsic_matrix, column-major); optional
@@ -126,14 +135,18 @@ def read_intrinsics(path: Path) -> tuple[np.ndarray, float]:
             raise CaptureError(f"{path}: expected three rows of three numbers (fx 0 cx / 0 fy cy / 0 0 1)") from None
         if values.size != 9 or not np.all(np.isfinite(values)):
             raise CaptureError(f"{path}: expected 9 finite numbers (a 3×3 camera matrix), got {values.size}")
-        return check_intrinsics(path, "camera matrix", values.reshape(3, 3)), DEFAULT_DEPTH_UNIT
+        return check_intrinsics(path, "camera matrix", values.reshape(3, 3)), DEFAULT_DEPTH_UNIT, None
     data = read_json_file(path)
     if isinstance(data, dict) and isinstance(data.get("color"), dict):  # {"color": {...}, "depth": {...}}
         data = {**data["color"], **{k: v for k, v in data.items() if k not in ("color", "depth")}}
     if not isinstance(data, dict):
         raise CaptureError(f"{path}: expected a JSON object with fx, fy, cx, cy")
     K = _camera_matrix(path, data)
-    return check_intrinsics(path, "intrinsics", K), _depth_unit(path, data)
+    size = None
+    if "width" in data and "height" in data:
+        size = (int(json_number(path, "width", data["width"], low=1)), int(json_number(path, "height", data["height"],
+                                                                                       low=1)))
+    return check_intrinsics(path, "intrinsics", K), _depth_unit(path, data), size
 
 
 def _camera_matrix(path: Path, data: dict) -> np.ndarray:
@@ -178,7 +191,11 @@ def _read_depth_file(path: Path, unit: float, max_depth: float) -> np.ndarray:
         metres = raw.astype(np.float32) * (unit if np.issubdtype(raw.dtype, np.integer) else 1.0)
         metres[~np.isfinite(metres) | (metres <= 0) | (metres > max_depth)] = 0.0
         return metres
-    floating = np.issubdtype(read_image(path).dtype, np.floating)
+    image = read_image(path)
+    if image.ndim == 3:
+        raise CaptureError(f"{path}: depth must be a single-channel image (16-bit, float or .npy), got "
+                           f"{image.shape[2]} channels: a colourised depth picture, not the measurement")
+    floating = np.issubdtype(image.dtype, np.floating)
     return read_depth(path, 1000.0 if floating else unit * 1000.0, max_depth)
 
 
@@ -188,19 +205,25 @@ def _read_rgbd_folder(root: Path, colour_dir: Path, frames: tuple[int, ...], max
     if intrinsics is None:
         raise CaptureError(f"{root}: no intrinsics file (one of {', '.join(INTRINSICS_FILES)}: fx, fy, cx, cy "
                            "and depth_scale)")
-    K, unit = read_intrinsics(intrinsics)
+    K, unit, size = read_intrinsics(intrinsics)
     pairs = _pair_frames(colour_dir, root / "depth")
     poses = _read_poses(root / "poses.json", [name for name, _, _ in pairs])
-    views = []
-    for index in select_frames(colour_dir, len(pairs), frames, max_views):
+    views: list[RawView] = []
+    for im_id, index in enumerate(select_frames(colour_dir, len(pairs), frames, max_views)):
         name, colour_path, depth_path = pairs[index]
         rgb = read_image(colour_path, "colour")
+        if size is not None and (rgb.shape[1], rgb.shape[0]) != size:
+            raise CaptureError(f"{colour_path}: image size {rgb.shape[1]}x{rgb.shape[0]} != the {size[0]}x{size[1]} "
+                               f"of {intrinsics.name} (intrinsics of another resolution)")
+        if views and rgb.shape != views[0].rgb.shape:
+            raise CaptureError(f"{colour_path}: image size {rgb.shape[1]}x{rgb.shape[0]} differs from the first "
+                               f"frame's {views[0].rgb.shape[1]}x{views[0].rgb.shape[0]} (one intrinsics file)")
         depth = _read_depth_file(depth_path, unit, max_depth)
         if depth.shape != rgb.shape[:2]:
             raise CaptureError(f"{depth_path}: depth size {depth.shape[1]}x{depth.shape[0]} != colour size "
                                f"{rgb.shape[1]}x{rgb.shape[0]} (the depth must be aligned to the colour camera)")
         masks = _read_masks(root / "masks", name, rgb.shape[:2])
-        views.append(RawView(name, rgb, depth, K, poses.get(name), masks, depth_path))
+        views.append(RawView(name, rgb, depth, K, poses.get(name), masks, depth_path, im_id))
     return RawCapture(root, "rgbd-folder", views, len(pairs))
 
 
@@ -214,10 +237,12 @@ def _read_poses(path: Path, names: list[str]) -> dict[str, np.ndarray]:
     poses = {}
     for name, value in data.items():
         T = json_numbers(path, str(name), value, 16).reshape(4, 4)
-        R = T[:3, :3]
-        if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) <= 0 or not np.allclose(
-                T[3], [0, 0, 0, 1]):
-            raise CaptureError(f"{path}: {name}: not a rigid transform (rotation part not orthonormal)")
+        if not np.allclose(T[3], [0, 0, 0, 1]):
+            raise CaptureError(f"{path}: {name}: the last row of a 4×4 pose must be 0 0 0 1")
+        if np.abs(T[:3, 3]).max() > MAX_DISTANCE:
+            raise CaptureError(f"{path}: {name}: translation must lie within ±{MAX_DISTANCE:g} m (metres, not mm), "
+                               f"got {T[:3, 3].tolist()}")
+        T[:3, :3] = check_rotation(path, f"{name}: the rotation", T[:3, :3])
         poses[str(name)] = T
     missing = [n for n in names if n not in poses]
     if poses and missing:
@@ -226,31 +251,25 @@ def _read_poses(path: Path, names: list[str]) -> dict[str, np.ndarray]:
 
 
 def _read_masks(folder: Path, frame: str, shape: tuple[int, int]) -> dict[str, np.ndarray] | None:
-    """A frame's masks: masks/<frame>/<object>.png (binary, one per object) or masks/<frame>.png (id
-    image: each value > 0 an object); None when there are none."""
+    """A frame's masks: masks/<frame>/<object>.png (binary, one per object) or masks/<frame>.png (an id
+    image: each value > 0, or each colour but black, an object); None when there are none."""
     if not folder.is_dir():
         return None
     per_object = folder / frame
     if per_object.is_dir():
-        masks = {}
-        for path in sorted(p for p in per_object.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES):
-            mask = read_image(path, "mask")
-            masks[path.stem] = _check_shape(path, mask[..., 0] if mask.ndim == 3 else mask, shape) > 0
-        return masks
+        return {path.stem: binary_mask(path, shape)
+                for path in sorted(p for p in per_object.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)}
     id_image = next((folder / f"{frame}{s}" for s in IMAGE_SUFFIXES if (folder / f"{frame}{s}").is_file()), None)
     if id_image is None:
         raise CaptureError(f"{folder}: no masks for frame {frame} (expected {folder / frame}/<object>.png "
                            f"or {folder / frame}.png)")
     ids = read_image(id_image)  # a palette image (SAM 2, DAVIS) keeps its indices
-    if ids.ndim == 3:  # colour-coded: each colour but black an object, numbered in colour order
-        colours, inverse = np.unique(ids[..., :3].reshape(-1, 3), axis=0, return_inverse=True)
-        offset = 0 if colours[0].any() else -1
-        ids = (inverse.reshape(ids.shape[:2]) + 1 + offset).astype(np.int64)
-    ids = _check_shape(id_image, ids, shape)
+    if ids.ndim == 3 and ids.shape[2] == 2:  # grey + alpha
+        ids = ids[..., 0]
+    if ids.shape[:2] != shape:
+        raise CaptureError(f"{id_image}: mask size {ids.shape[1]}x{ids.shape[0]} != colour size {shape[1]}x{shape[0]}")
+    if ids.ndim == 3:  # colour-coded: an object per colour, named by it, so the same in every frame
+        rgb = ids[..., :3].astype(np.int64)
+        code = (rgb[..., 0] << 16) | (rgb[..., 1] << 8) | rgb[..., 2]
+        return {f"{int(c):06x}": code == c for c in np.unique(code) if c > 0}
     return {str(int(v)): ids == v for v in np.unique(ids) if v > 0}
-
-
-def _check_shape(path: Path, image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
-    if image.shape != shape:
-        raise CaptureError(f"{path}: mask size {image.shape[1]}x{image.shape[0]} != colour size {shape[1]}x{shape[0]}")
-    return image
