@@ -192,13 +192,38 @@ def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -
     print(f"mask IoU over {len(iou)} instance-views: median {np.median(iou):.3f}, ≥ 0.8 {np.mean(iou >= 0.8):.1%}, "
           f"≥ 0.5 {np.mean(iou >= 0.5):.1%}\n")
     if eval_scenes:
-        for label, data in (("true masks + extrinsics", dataset), ("imported", scored)):
-            results = work / f"eval_{label[:4]}"
-            subprocess.run([sys.executable, "-m", "real2sim.cli", "eval", str(data), "--out", str(results),
-                            "--views", "2", "--baselines", "--no-diagnosis", "--max-scenes", str(eval_scenes)],
-                           check=True, capture_output=True)
-            table = (results / "table.md").read_text()
-            print(f"### eval --views 2 on the first {eval_scenes} scenes, {label}\n{table}\n")
+        evaluate(dataset, scored, work, eval_scenes)
+
+
+def evaluate(dataset: Path, scored: Path, work: Path, eval_scenes: int) -> None:
+    """`real2sim eval --views 2` of the true and the imported captures, then the fused builds of both
+    on the instances both have (the imported set lacks the objects segmentation missed)."""
+    import csv
+
+    tables = {}
+    for label, data in (("true masks + extrinsics", dataset), ("imported", scored)):
+        results = work / f"eval_{label[:4]}"
+        subprocess.run([sys.executable, "-m", "real2sim.cli", "eval", str(data), "--out", str(results),
+                        "--views", "2", "--baselines", "--no-diagnosis", "--max-scenes", str(eval_scenes)],
+                       check=True, capture_output=True)
+        table = (results / "table.md").read_text()
+        print(f"### eval --views 2 on the first {eval_scenes} scenes, {label}\n{table}\n")
+        with open(results / "results.csv") as f:
+            tables[label] = {(r["scene"], r["key"]): r for r in csv.DictReader(f)
+                             if r["views"] == "2" and r["method"] == "geometric · 2 views · fused"}
+    common = sorted(set(tables["true masks + extrinsics"]) & set(tables["imported"]))
+    print(f"### fused 2-view builds on the {len(common)} instances both have")
+    print("| capture | CD_norm mean / median | ADD-SB mean / median | @0.1 | @0.05 | DRE@0.05 |")
+    print("|---|---|---|---|---|---|")
+    for label, rows in tables.items():
+        add = np.array([float(rows[k]["add_sb"]) for k in common])
+        cd = np.array([float(rows[k]["cd_norm"]) for k in common])
+        dre = np.array([float(rows[k]["dre"]) for k in common])
+        print(f"| {label} | {cd.mean():.3f} / {np.median(cd):.3f} | {add.mean():.3f} / {np.median(add):.3f} | "
+              f"{np.mean(add < 0.1):.1%} | {np.mean(add < 0.05):.1%} | {np.mean(dre < 0.05):.1%} |")
+    missed = sorted(set(tables["true masks + extrinsics"]) - set(tables["imported"]))
+    print(f"\nnot found by segmentation: {len(missed)} ("
+          + ", ".join(tables["true masks + extrinsics"][k]["object"] for k in missed) + ")\n")
 
 
 def main() -> None:

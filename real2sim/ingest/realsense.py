@@ -19,6 +19,8 @@ from real2sim.ingest.frames import RawCapture, RawView, select_frames
 RECORDING_SUFFIXES = (".bag", ".db3")
 
 
+PLAYBACK_PATIENCE = 10.0
+"""Seconds to wait for the next frameset before taking the recording as ended."""
 MAX_KEPT = 240
 """Framesets held in memory while a recording plays (every other one is let go when full)."""
 
@@ -94,12 +96,18 @@ def _framesets(rs, path: Path):
     except RuntimeError as exc:
         raise CaptureError(f"{path}: not a readable RealSense recording ({exc})") from None
     try:
-        profile.get_device().as_playback().set_real_time(False)
+        playback = profile.get_device().as_playback()
+        playback.set_real_time(False)
         depth_unit = profile.get_device().first_depth_sensor().get_depth_scale()
+        waited = 0.0
         while True:
-            ok, frames = pipeline.try_wait_for_frames(2000)
-            if not ok:
-                return
+            ok, frames = pipeline.try_wait_for_frames(500)
+            if not ok:  # the end of the recording, or a busy machine slow to the next frameset
+                waited += 0.5
+                if playback.current_status() == rs.playback_status.stopped or waited >= PLAYBACK_PATIENCE:
+                    return
+                continue
+            waited = 0.0
             colour, depth = frames.get_color_frame(), frames.get_depth_frame()
             if colour and depth:
                 yield colour, depth, depth_unit
