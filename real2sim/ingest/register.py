@@ -11,11 +11,15 @@ the first; the first camera's frame is the capture frame.
 from __future__ import annotations
 
 import dataclasses
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from real2sim.config import RegisterConfig
 from real2sim.errors import CaptureError
+
+if TYPE_CHECKING:
+    from real2sim.ingest.segment import Segmentation
 
 
 @dataclasses.dataclass
@@ -62,7 +66,8 @@ SUPPORT_MARGIN = 0.1
 """Registration also aligns the support this far around the objects [m] (it holds the views' tilt)."""
 
 
-def view_cloud(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, segmentation, where: str) -> ViewCloud:
+def view_cloud(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, segmentation: Segmentation,
+               where: str) -> ViewCloud:
     """A view's registration cloud: its objects' points (segmentation.masks) and the support around
     them, in its support frame.
 

@@ -74,12 +74,11 @@ class Standing:
 
 
 def standing_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, config: SegmentConfig,
-                    plane: np.ndarray | None = None, where: str = "view") -> Standing:
+                    where: str = "view") -> Standing:
     """The support plane of one RGB-D view and the points standing on it (steps 1 and 2 above).
 
     Args:
         rgb: (H, W, 3) uint8; depth: (H, W) [m], 0 = no measurement; K: (3, 3) [px].
-        plane: (4,) the support plane in this camera's frame when known.
         where: the view's file, for error messages.
 
     Raises:
@@ -87,8 +86,7 @@ def standing_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, config: S
     """
     points = backproject(depth, K).astype(np.float64)
     valid = depth > 0
-    if plane is None:
-        plane = support_plane(points[valid], config, where)
+    plane = support_plane(points[valid], config, where)
     height = points @ plane[:3] + plane[3]
     support_pixels = _support_region(valid & (np.abs(height) < config.plane_threshold))
     above = valid & (height > config.min_height) & (height < config.max_height)
@@ -101,13 +99,13 @@ def standing_points(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, config: S
 
 
 def segment_view(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, config: SegmentConfig,
-                 plane: np.ndarray | None = None, where: str = "view") -> Segmentation:
+                 where: str = "view") -> Segmentation:
     """Segment the objects standing on the support in one RGB-D view (arguments as `standing_points`).
 
     Raises:
         CaptureError: no support plane.
     """
-    standing = standing_points(rgb, depth, K, config, plane, where)
+    standing = standing_points(rgb, depth, K, config, where)
     labels, dropped = _clusters(standing, config)
     masks = [labels == i for i in range(labels.max() + 1)]
     if config.refine:
