@@ -191,12 +191,21 @@ def _read_depth_file(path: Path, unit: float, max_depth: float) -> np.ndarray:
         metres = raw.astype(np.float32) * (unit if np.issubdtype(raw.dtype, np.integer) else 1.0)
         metres[~np.isfinite(metres) | (metres <= 0) | (metres > max_depth)] = 0.0
         return metres
-    image = read_image(path)
-    if image.ndim == 3:
-        raise CaptureError(f"{path}: depth must be a single-channel image (16-bit, float or .npy), got "
-                           f"{image.shape[2]} channels: a colourised depth picture, not the measurement")
-    floating = np.issubdtype(image.dtype, np.floating)
-    return read_depth(path, 1000.0 if floating else unit * 1000.0, max_depth)
+    mode = _image_mode(path)  # from the header: the pixels are read once, by read_depth
+    if mode in ("RGB", "RGBA", "RGBX", "P", "CMYK", "YCbCr", "LA", "PA"):
+        raise CaptureError(f"{path}: depth must be a single-channel image (16-bit, float or .npy), got mode "
+                           f"{mode}: a colourised depth picture, not the measurement")
+    return read_depth(path, 1000.0 if mode == "F" else unit * 1000.0, max_depth)  # float images are metres
+
+
+def _image_mode(path: Path) -> str:
+    from PIL import Image
+
+    try:
+        with Image.open(path) as image:
+            return image.mode
+    except (OSError, ValueError):
+        return ""  # read_depth names the problem
 
 
 def _read_rgbd_folder(root: Path, colour_dir: Path, frames: tuple[int, ...], max_views: int,
