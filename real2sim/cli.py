@@ -5,6 +5,7 @@ Exit codes: 0 ok, 1 build failed or (--strict) unstable, 2 bad input.
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -106,17 +107,25 @@ def _raise_terminated(signum, frame):
     raise _Terminated
 
 
-def build_main(config: BuildConfig) -> int:
+@contextlib.contextmanager
+def _sigterm_raises():
+    """SIGTERM raises _Terminated in the main thread while inside (cleaned up like Ctrl-C)."""
     import signal
 
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        return _build_main(config)
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def build_main(config: BuildConfig) -> int:
+    try:
+        with _sigterm_raises():
+            return _build_main(config)
     except (KeyboardInterrupt, _Terminated) as exc:
         print("error: build interrupted; its workers were stopped and nothing was written", file=sys.stderr)
         return 130 if isinstance(exc, KeyboardInterrupt) else 143
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _build_main(config: BuildConfig) -> int:
@@ -253,11 +262,9 @@ def train_main(config: TrainConfig) -> int:
 
 def _ingest(run, config, next_step: str) -> int:
     """Run an ingest command: its progress on stderr, one line on error, Ctrl-C / SIGTERM clean."""
-    import signal
-
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        result = run(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
+        with _sigterm_raises():
+            result = run(config, log=lambda msg: print(msg, file=sys.stderr, flush=True))
     except Real2SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -267,8 +274,6 @@ def _ingest(run, config, next_step: str) -> int:
     except (KeyboardInterrupt, _Terminated) as exc:
         print("error: interrupted; nothing was written", file=sys.stderr)
         return 130 if isinstance(exc, KeyboardInterrupt) else 143
-    finally:
-        signal.signal(signal.SIGTERM, previous)
     if result.registration is not None:
         for view, fitness, rmse, method in zip(result.report["views"], result.registration.fitness,
                                                result.registration.rmse, result.registration.method, strict=True):

@@ -171,9 +171,7 @@ class BuildConfig:
                     "assets.coacd-timeout": self.assets.coacd_timeout, "verify.duration": self.verify.duration,
                     "support.thickness": self.support.thickness,
                     "support.ransac-threshold": self.support.ransac_threshold}
-        for flag, value in positive.items():
-            if value is not None and not (value > 0 and value != float("inf")):
-                raise Real2SimError(f"--{flag}: must be a positive finite number, got {value}")
+        check_positive(positive, "")
         if not self.assets.collision_fidelity <= 1.0:
             raise Real2SimError(f"--assets.collision-fidelity: must be in (0, 1], got {self.assets.collision_fidelity}")
         if self.assets.max_hull_vertices is not None and self.assets.max_hull_vertices < 8:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -23,7 +22,7 @@ from real2sim.config import ImportConfig, RegisterConfig, SegmentCommandConfig, 
 from real2sim.errors import CaptureError, OutputError
 from real2sim.geometry.pointmap import backproject
 from real2sim.geometry.sim3 import transform_points
-from real2sim.ingest.frames import RawCapture, RawView
+from real2sim.ingest.frames import RawCapture, RawView, natural_key
 from real2sim.ingest.register import Registration, register_views, support_frame, view_cloud
 from real2sim.ingest.segment import Segmentation, segment_view, standing_points
 from real2sim.ingest.sources import read_source
@@ -194,18 +193,13 @@ def _given_objects(raw: RawCapture) -> tuple[list[dict[int, np.ndarray]], dict[i
     dropped). A BOP source whose objects each appear once keeps its object ids and capture.json entries;
     otherwise (named masks, a repeated object) the masks are numbered in name order and keep their names."""
     masks = [{name: m for name, m in (view.masks or {}).items() if m.any()} for view in raw.views]
-    names = sorted({name for view_masks in masks for name in view_masks}, key=_natural)
+    names = sorted({name for view_masks in masks for name in view_masks}, key=natural_key)
     numbered = all(name.isdigit() for name in names)
     ids = {name: int(name) if numbered else i + 1 for i, name in enumerate(names)}
     meta = read_capture_json(raw.source).get("objects", {}) if raw.kind == "bop" else {}
     objects = {ids[name]: meta.get(name) or {"name": f"object_{name}" if name.isdigit() else name}
                for name in names}
     return [{ids[name]: m for name, m in view_masks.items()} for view_masks in masks], objects
-
-
-def _natural(name: str) -> list:
-    """Sort key: "frame_2" before "frame_10"."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
 
 
 def _check_out(out: Path, source: Path) -> Path:

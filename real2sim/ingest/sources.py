@@ -34,7 +34,7 @@ from real2sim.capture import (
     read_view_images,
 )
 from real2sim.errors import CaptureError
-from real2sim.ingest.frames import RawCapture, RawView, select_frames
+from real2sim.ingest.frames import RawCapture, RawView, natural_key, select_frames
 from real2sim.ingest.realsense import RECORDING_SUFFIXES, read_recording
 
 COLOUR_FOLDERS = ("color", "colour", "rgb", "image", "images")
@@ -90,9 +90,8 @@ def _read_bop(root: Path, frames: tuple[int, ...], max_views: int, max_depth: fl
 # ---------------------------------------------------------------------------- plain RGB-D folders
 
 
-def _natural(path: Path) -> list:
-    """Sort key: frame_2 before frame_10."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+def _by_name(path: Path) -> list:
+    return natural_key(path.name)
 
 
 def _frame_key(stem: str) -> str:
@@ -103,8 +102,8 @@ def _frame_key(stem: str) -> str:
 
 def _pair_frames(colour_dir: Path, depth_dir: Path) -> list[tuple[str, Path, Path]]:
     """(frame name, colour file, depth file) of each frame, matched by name, else by order."""
-    colour = sorted((p for p in colour_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_natural)
-    depth = sorted((p for p in depth_dir.iterdir() if p.suffix.lower() in DEPTH_SUFFIXES), key=_natural)
+    colour = sorted((p for p in colour_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=_by_name)
+    depth = sorted((p for p in depth_dir.iterdir() if p.suffix.lower() in DEPTH_SUFFIXES), key=_by_name)
     if not colour:
         raise CaptureError(f"{colour_dir}: no colour images ({', '.join(IMAGE_SUFFIXES)})")
     if not depth:
