@@ -3,6 +3,7 @@ views without extrinsics, and `real2sim import` / `real2sim segment` as a user r
 
 import hashlib
 import json
+import sqlite3
 from pathlib import Path
 
 import numpy as np
@@ -254,7 +255,11 @@ def test_realsense_recording_imports_with_its_intrinsics_and_depth_units(tmp_pat
     view = _view(_objects(), 20)
     recording = _record(tmp_path / "table.db3", [view, view])
     raw = read_source(recording)
-    assert raw.kind == "realsense-recording" and raw.frame_count >= 2
+    assert raw.kind == "realsense-recording"
+    with sqlite3.connect(recording) as db:  # the framesets the recorder kept (it may drop the first)
+        recorded = db.execute("SELECT COUNT(*) FROM messages JOIN topics ON topic_id = topics.id "
+                              "WHERE topics.name LIKE '%Color_0/image/data%'").fetchone()[0]
+    assert recorded >= 2 and raw.frame_count == recorded  # every one of them read, none let go
     assert np.allclose(raw.views[0].K, K)
     valid = view["depth"] > 0
     assert np.abs(raw.views[-1].depth[valid] - view["depth"][valid]).max() < 0.0006

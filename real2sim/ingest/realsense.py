@@ -7,6 +7,10 @@ cameras record close to none).
 
 from __future__ import annotations
 
+import contextlib
+import queue
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +24,7 @@ RECORDING_SUFFIXES = (".bag", ".db3")
 
 
 PLAYBACK_PATIENCE = 10.0
-"""Seconds to wait for the next frameset before taking the recording as ended."""
+"""Seconds to wait for the next frame before taking the recording as ended."""
 MAX_KEPT = 240
 """Framesets held in memory while a recording plays (every other one is let go when full)."""
 
@@ -29,26 +33,25 @@ def read_recording(path: Path, frames: tuple[int, ...], max_views: int, max_dept
     """The selected frames of a RealSense recording (see sources.read_source), in one pass of its
     playback (a second pass need not deliver the same framesets)."""
     rs = _pyrealsense(path)
-    kept: list[tuple] = []
+    kept: list[tuple[int, np.ndarray, np.ndarray]] = []
     stride, count = 1, 0
-    for colour, depth, depth_unit in _framesets(rs, path):
-        if count % stride == 0 and (not frames or count in frames):
-            raw = np.asanyarray(depth.get_data()).copy()  # uint16 while held: a float copy is twice the size
-            kept.append((count, _colour_image(rs, path, colour), raw, depth_unit, _intrinsics(colour),
-                         _intrinsics(depth), _extrinsics(path, depth.profile.get_extrinsics_to(colour.profile))))
-            if len(kept) > MAX_KEPT and not frames:
-                kept, stride = kept[::2], 2 * stride
-        count += 1
+    with _Playback(rs, path) as playback:
+        for colour, depth in playback.framesets():
+            if count % stride == 0 and (not frames or count in frames):
+                kept.append((count, colour, depth))
+                if len(kept) > MAX_KEPT and not frames:
+                    kept, stride = kept[::2], 2 * stride
+            count += 1
     index = select_frames(path, count, frames, max_views)
     by_count = {entry[0]: entry for entry in kept}
     kept_numbers = np.array(sorted(by_count))
     nearest = sorted({int(kept_numbers[np.argmin(np.abs(kept_numbers - i))]) for i in index})  # a kept one each
     views: list[RawView] = []
-    for number, rgb, raw, depth_unit, K_colour, K_depth, T_colour_depth in (by_count[n] for n in nearest):
-        metres = raw.astype(np.float32) * depth_unit
+    for number, rgb, raw in (by_count[n] for n in nearest):
+        metres = raw.astype(np.float32) * playback.depth_unit
         metres[(metres <= 0) | (metres > max_depth)] = 0.0
-        aligned = align_depth(metres, K_depth, K_colour, T_colour_depth, rgb.shape[:2])
-        views.append(RawView(f"{number:06d}", rgb, aligned, K_colour, None, None, path, len(views)))
+        aligned = align_depth(metres, playback.K_depth, playback.K_colour, playback.T_colour_depth, rgb.shape[:2])
+        views.append(RawView(f"{number:06d}", rgb, aligned, playback.K_colour, None, None, path, len(views)))
     return RawCapture(path, "realsense-recording", views, count)
 
 
@@ -87,50 +90,122 @@ def _pyrealsense(path: Path):
     return rs
 
 
-def _framesets(rs, path: Path):
-    """(colour frame, depth frame, metres per depth unit) of each frameset holding both, in order."""
-    pipeline, config = rs.pipeline(), rs.config()
-    try:
-        config.enable_device_from_file(str(path), repeat_playback=False)
-        profile = pipeline.start(config)
-    except RuntimeError as exc:
-        raise CaptureError(f"{path}: not a readable RealSense recording ({exc})") from None
-    try:
-        playback = profile.get_device().as_playback()
-        playback.set_real_time(False)
-        depth_unit = profile.get_device().first_depth_sensor().get_depth_scale()
-        waited = 0.0
-        while True:
-            ok, frames = pipeline.try_wait_for_frames(500)
-            if not ok:  # the end of the recording, or a busy machine slow to the next frameset
-                waited += 0.5
-                if playback.current_status() == rs.playback_status.stopped or waited >= PLAYBACK_PATIENCE:
-                    return
+class _Playback:
+    """A recording played through its playback device's own sensors, not through an rs.pipeline:
+    the pipeline's syncer lets framesets go when the reader is not there to take them, even with
+    real-time playback off (librealsense#1180, realsense-ros#2669), so a short recording could read
+    as having no frames at all. Each sensor's frames come to a callback here, all of them and in
+    order; a colour frame and a depth frame are paired by timestamp.
+
+    Attributes (once entered): depth_unit [m per unit]; K_colour, K_depth (3, 3) [px];
+    T_colour_depth (4, 4) depth camera → colour camera [m].
+    """
+
+    def __init__(self, rs, path: Path):
+        self.rs, self.path = rs, path
+        self.sensors: list = []
+        self.arrived: queue.Queue = queue.Queue(maxsize=16)  # the playback waits while it is full
+        self.closing = threading.Event()
+
+    def __enter__(self) -> _Playback:
+        rs, path = self.rs, self.path
+        try:
+            self.device = rs.context().load_device(str(path))
+        except RuntimeError as exc:
+            raise CaptureError(f"{path}: not a readable RealSense recording ({exc})") from None
+        try:
+            self._open()
+        except RuntimeError as exc:
+            self.__exit__()
+            raise CaptureError(f"{path}: the recording cannot be played ({exc})") from None
+        return self
+
+    def _open(self) -> None:
+        rs, path = self.rs, self.path
+        self.playback = self.device.as_playback()
+        self.playback.set_real_time(False)
+        profiles: dict = {}  # stream type → (sensor, profile)
+        for sensor in self.device.query_sensors():
+            for profile in sensor.get_stream_profiles():
+                if profile.stream_type() in (rs.stream.depth, rs.stream.color):
+                    profiles.setdefault(profile.stream_type(), (sensor, profile.as_video_stream_profile()))
+        missing = [name for kind, name in ((rs.stream.depth, "depth"), (rs.stream.color, "colour"))
+                   if kind not in profiles]
+        if missing:
+            raise CaptureError(f"{path}: the recording has no {' and no '.join(missing)} stream")
+        depth_sensor, depth_profile = profiles[rs.stream.depth]
+        colour_profile = profiles[rs.stream.color][1]
+        self.colour_format = colour_profile.format()
+        if self.colour_format not in (rs.format.rgb8, rs.format.bgr8, rs.format.rgba8, rs.format.bgra8):
+            raise CaptureError(f"{path}: colour stream format {self.colour_format} is not supported "
+                               "(record rgb8 or bgr8)")
+        self.depth_unit = depth_sensor.as_depth_sensor().get_depth_scale()
+        self.K_colour, self.K_depth = _intrinsics(colour_profile), _intrinsics(depth_profile)
+        self.T_colour_depth = _extrinsics(path, depth_profile.get_extrinsics_to(colour_profile))
+        fastest = max(depth_profile.fps(), colour_profile.fps(), 1)
+        self.pairing_ms = 500.0 / fastest  # half a frame of the faster stream
+        by_sensor: dict = {}
+        for sensor, profile in profiles.values():
+            by_sensor.setdefault(sensor, (sensor, []))[1].append(profile)
+        for sensor, sensor_profiles in by_sensor.values():
+            sensor.open(sensor_profiles)
+            self.sensors.append(sensor)
+        for sensor in self.sensors:
+            sensor.start(self._arrive)
+
+    def _arrive(self, frame) -> None:
+        """On the playback's thread: a copy of the frame's pixels, handed to the reader."""
+        is_depth = frame.profile.stream_type() == self.rs.stream.depth
+        pixels = np.asanyarray(frame.get_data()).copy()  # depth stays uint16 while held
+        while not self.closing.is_set():
+            try:
+                self.arrived.put((is_depth, frame.get_timestamp(), pixels), timeout=0.1)
+                return
+            except queue.Full:
                 continue
-            waited = 0.0
-            colour, depth = frames.get_color_frame(), frames.get_depth_frame()
-            if colour and depth:
-                yield colour, depth, depth_unit
-    except RuntimeError as exc:
-        raise CaptureError(f"{path}: the recording has no depth or no colour stream ({exc})") from None
-    finally:
-        pipeline.stop()
+
+    def framesets(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """(colour image (H, W, 3) uint8 RGB, depth (h, w) uint16 units) of each pair, in order."""
+        held: dict[bool, tuple[float, np.ndarray]] = {}
+        waited, started = 0.0, False
+        while True:
+            try:
+                is_depth, stamp, pixels = self.arrived.get(timeout=0.1)
+            except queue.Empty:
+                waited += 0.1
+                stopped = self.playback.current_status() == self.rs.playback_status.stopped
+                if (stopped and (started or waited >= 1.0)) or waited >= PLAYBACK_PATIENCE:
+                    return  # (a playback not yet begun reads as stopped too)
+                continue
+            waited, started = 0.0, True
+            other = held.get(not is_depth)
+            if other is not None and abs(other[0] - stamp) <= self.pairing_ms:
+                del held[not is_depth]
+                depth, colour = (pixels, other[1]) if is_depth else (other[1], pixels)
+                yield self._rgb(colour), depth
+            else:
+                held[is_depth] = (stamp, pixels)  # a frame without its partner is let go by the next one
+
+    def _rgb(self, image: np.ndarray) -> np.ndarray:
+        fmt, rs = self.colour_format, self.rs
+        if fmt == rs.format.bgr8:
+            return image[..., ::-1].copy()
+        if fmt == rs.format.rgba8:
+            return image[..., :3].copy()
+        if fmt == rs.format.bgra8:
+            return image[..., 2::-1].copy()
+        return image
+
+    def __exit__(self, *exc) -> None:
+        self.closing.set()
+        for sensor in self.sensors:
+            with contextlib.suppress(RuntimeError):  # it had stopped with the playback's end
+                sensor.stop()
+            sensor.close()
 
 
-def _colour_image(rs, path: Path, frame) -> np.ndarray:
-    image = np.asanyarray(frame.get_data())
-    fmt = frame.profile.format()
-    if fmt == rs.format.rgb8:
-        return image.copy()
-    if fmt == rs.format.bgr8:
-        return image[..., ::-1].copy()
-    if fmt in (rs.format.rgba8, rs.format.bgra8):
-        return (image[..., :3] if fmt == rs.format.rgba8 else image[..., 2::-1]).copy()
-    raise CaptureError(f"{path}: colour stream format {fmt} is not supported (record rgb8 or bgr8)")
-
-
-def _intrinsics(frame) -> np.ndarray:
-    intr = frame.profile.as_video_stream_profile().intrinsics
+def _intrinsics(profile) -> np.ndarray:
+    intr = profile.intrinsics
     return np.array([[intr.fx, 0.0, intr.ppx], [0.0, intr.fy, intr.ppy], [0.0, 0.0, 1.0]])
 
 
