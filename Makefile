@@ -7,7 +7,7 @@ DEBIAN_LIBS := libusb-1.0-0 libosmesa6 libgl1 libegl1 chromium
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: setup demo test bench bench-synth bench-eval bench-preview bench-recgen bench-assets bench-ingest clean
+.PHONY: setup demo test bench bench-synth bench-eval bench-preview bench-recgen bench-assets bench-ingest bench-scale clean
 
 $(VENV)/.installed: pyproject.toml setup.py
 	@missing=""; for p in $(DEBIAN_LIBS); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
@@ -46,6 +46,9 @@ bench-assets: setup
 
 bench-ingest: setup
 	$(PY) benchmarks/bench_ingest.py --out bench_out/ingest
+
+bench-scale: setup
+	$(PY) benchmarks/bench_scale.py --out bench_out/scale
 
 bench-recgen: setup
 	$(PY) benchmarks/bench_recgen.py

@@ -650,6 +650,37 @@ def load_ground_truth(scene_dir: Path) -> dict[int, list[GroundTruthInstance]]:
 # ---------------------------------------------------------------------------- datasets (eval, training)
 
 
+def is_capture(path: Path) -> bool:
+    """Whether path is a capture folder (it has a scene_camera.json)."""
+    return (Path(path) / "scene_camera.json").is_file()
+
+
+def capture_folders(paths: list[Path]) -> list[Path]:
+    """The captures that paths name: each a capture folder, or a folder of capture folders (a BOP
+    split, e.g. test/), in natural order.
+
+    Raises:
+        CaptureError: a path that is neither.
+    """
+    found: list[Path] = []
+    for path in map(Path, paths):
+        if is_capture(path):
+            found.append(path)
+            continue
+        if not path.is_dir():
+            raise CaptureError(f"{path}: capture directory not found")
+        inside = sorted((d for d in path.iterdir() if d.is_dir() and is_capture(d)), key=lambda d: natural_key(d.name))
+        if not inside:
+            raise CaptureError(f"{path}: neither a capture (no scene_camera.json) nor a folder of captures")
+        found += inside
+    return found
+
+
+def natural_key(name: str) -> list:
+    """Sort key: "frame_2" before "frame_10"."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]
+
+
 def find_split(dataset: Path, split: str | None = None) -> Path:
     """The folder of scene folders: DATASET/<split> when given, else the first DATASET/test* folder."""
     dataset = Path(dataset)

@@ -61,9 +61,10 @@ class RichProgress:
             done = self.stages.index(stage) if stage in self.stages else 0
             self.progress.update(self.tasks[key], completed=done, stage=stage)
 
-    def drain(self, queue) -> None:
-        while queue is not None and not queue.empty():
-            self._event(*queue.get_nowait())
+    def events(self, events) -> None:
+        """Show (key, stage) events as they came from the workers."""
+        for event in events:
+            self._event(*event)
 
     def finish(self, key: str, result) -> None:
         if key in self.tasks:
@@ -119,19 +120,22 @@ def _sigterm_raises():
         signal.signal(signal.SIGTERM, previous)
 
 
-def build_main(config: BuildConfig) -> int:
+def build_main(config: BuildConfig, captures: tuple[Path, ...] = ()) -> int:
+    """`real2sim build CAPTURE [CAPTURE ...]`: one capture into --out, or several (or a folder of
+    capture folders) each into --out/<capture name>/."""
     try:
         with _sigterm_raises():
-            return _build_main(config)
+            return _build_main(config, captures or (config.capture,))
     except (KeyboardInterrupt, _Terminated) as exc:
         print("error: build interrupted; its workers were stopped and nothing was written", file=sys.stderr)
         return 130 if isinstance(exc, KeyboardInterrupt) else 143
 
 
-def _build_main(config: BuildConfig) -> int:
+def _build_main(config: BuildConfig, captures: tuple[Path, ...]) -> int:
     from rich.console import Console
 
-    from real2sim.pipeline import build
+    from real2sim.capture import capture_folders, is_capture
+    from real2sim.pipeline import build, build_many
 
     console = Console(stderr=True)
     try:
@@ -144,8 +148,23 @@ def _build_main(config: BuildConfig) -> int:
             checkpoint = config.recon.checkpoint or WEIGHTS
             if not Path(checkpoint).is_file():
                 raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
-        with RichProgress(console) as progress:  # build() checks --out, then the capture, before any work
-            report = build(config, progress)
+        many = None
+        if len(captures) > 1:
+            many = capture_folders(list(captures))
+        elif not is_capture(captures[0]):
+            with contextlib.suppress(CaptureError):  # else build() names what the capture lacks
+                many = capture_folders(list(captures))
+        if many is not None and config.preview:
+            raise Real2SimError("--preview builds one capture; preview a twin of this build afterwards")
+        with contextlib.ExitStack() as stack:
+            executor = stack.enter_context(_cluster(config)) if config.ray or config.ray_address else None
+            with RichProgress(console) as progress:  # build() checks --out, then the capture, before any work
+                if many is not None:
+                    outcomes = build_many(config, many, Path(config.out or "out"), progress, executor)
+                else:
+                    report = build(config, progress, executor=executor)
+            if executor is not None:
+                console.print(executor.summary())
     except CaptureError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -155,12 +174,51 @@ def _build_main(config: BuildConfig) -> int:
     except Real2SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    if many is not None:
+        return _many_summary(console, outcomes, config.strict)
     code = _summary(console, report, config.strict)
     if config.preview:
         if report.out is None:  # build() always sets it
             raise RuntimeError("build() returned a report without its output directory")
         return preview_main(PreviewConfig(Path(report.out), config.preview_host, config.preview_port)) or code
     return code
+
+
+def _cluster(config: BuildConfig | SynthConfig | EvalConfig):
+    """The Ray cluster of --ray (local, --workers CPUs) or --ray-address."""
+    from real2sim.cluster import Cluster
+
+    return Cluster(config.ray_address, num_cpus=None if config.ray_address else config.workers)
+
+
+def _many_summary(console, outcomes, strict: bool) -> int:
+    """One row per capture; exit 2 if any was bad input or refused, else 1 if any failed (or, --strict, is
+    unstable)."""
+    from rich.table import Table
+
+    table = Table(title=f"real2sim build: {len(outcomes)} captures")
+    for col in ("capture", "status", "objects", "stable", "time [s]", "twin"):
+        table.add_column(col)
+    for o in outcomes:
+        r = o.report
+        if r is None:
+            table.add_row(str(o.capture), f"[red]{o.status}", "-", "-", "-", "-")
+            continue
+        status = "[green]built" if o.status == "built" else "[cyan]up to date (not rebuilt)"
+        objects = f"{r.built} built" + (f", [red]{r.failed} failed" if r.failed else "")
+        table.add_row(str(o.capture), status, objects, "[green]yes" if r.stable else "[yellow]no",
+                      f"{r.timings.get('total', 0.0):.1f}" if o.status == "built" else "-", str(o.out))
+    console.print(table)
+    for o in outcomes:
+        if o.report is None:
+            print(f"error: {o.error}", file=sys.stderr)  # whole, one line each, as a single build's
+    counts = {s: sum(o.status == s for o in outcomes) for s in ("built", "current", "failed", "bad input", "refused")}
+    console.print(", ".join(f"{n} {s if s != 'current' else 'up to date'}" for s, n in counts.items() if n))
+    if counts["bad input"] or counts["refused"]:
+        return 2
+    if counts["failed"] or (strict and any(not o.report.stable or o.report.failed for o in outcomes if o.report)):
+        return 1
+    return 0
 
 
 def preview_main(config: PreviewConfig) -> int:
@@ -190,11 +248,15 @@ def synth_main(config: SynthConfig) -> int:
     console = Console(stderr=True)
     try:
         spec = load_spec(config.spec)
-        with Progress(TextColumn("synth {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
-                      TextColumn("scenes · {task.fields[views]} views"), TimeElapsedColumn(), console=console) as bar:
-            task = bar.add_task("scenes", total=config.scenes, name=spec.name, views=0)
-            summary = generate(spec, config.out, config.scenes, config.seed, config.workers, config.overwrite,
-                               progress=lambda done, total, views: bar.update(task, completed=done, views=views))
+        with contextlib.ExitStack() as stack:
+            executor = stack.enter_context(_cluster(config)) if config.ray or config.ray_address else None
+            with Progress(TextColumn("synth {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
+                          TextColumn("scenes · {task.fields[views]} views"), TimeElapsedColumn(),
+                          console=console) as bar:
+                task = bar.add_task("scenes", total=config.scenes, name=spec.name, views=0)
+                summary = generate(spec, config.out, config.scenes, config.seed, config.workers, config.overwrite,
+                                   progress=lambda done, total, views: bar.update(task, completed=done, views=views),
+                                   executor=executor)
     except Real2SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -228,11 +290,13 @@ def eval_main(config: EvalConfig) -> int:
     try:
         list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
         GroundTruthModels(config.dataset)  # bad input: before any display
-        with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[what]}"),
-                      TimeElapsedColumn(), console=console) as bar:
-            task = bar.add_task("eval", total=None, what="")
-            results = evaluate(config, progress=lambda done, total, what: bar.update(task, completed=done, total=total,
-                                                                                      what=what))
+        with contextlib.ExitStack() as stack:
+            executor = stack.enter_context(_cluster(config)) if config.ray or config.ray_address else None
+            with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[what]}"),
+                          TimeElapsedColumn(), console=console) as bar:
+                task = bar.add_task("eval", total=None, what="")
+                results = evaluate(config, lambda done, total, what: bar.update(task, completed=done, total=total,
+                                                                                 what=what), executor)
     except Real2SimError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -297,13 +361,15 @@ def segment_main(config: SegmentCommandConfig) -> int:
                                             "if needed), then `real2sim build {out}`")
 
 
-def _with_positional(cls: type, field: str) -> type:
-    """`cls` with `field` a positional argument (tyro stays out of the library's config module)."""
+def _with_positional(cls: type, field: str, many: bool = False) -> type:
+    """`cls` with `field` a positional argument, one or (many) several paths (tyro stays out of the
+    library's config module)."""
     import dataclasses
 
     import tyro
 
-    return dataclasses.make_dataclass(cls.__name__, [(field, tyro.conf.Positional[Path])], bases=(cls,), frozen=True)
+    kind = tyro.conf.Positional[tuple[Path, ...]] if many else tyro.conf.Positional[Path]
+    return dataclasses.make_dataclass(cls.__name__, [(field, kind)], bases=(cls,), frozen=True)
 
 
 class _Command(NamedTuple):
@@ -344,9 +410,18 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if argv and argv[0] in ("-h", "--help") else 2
     cls, run, description = COMMANDS[argv[0]]
     if argv[0] in POSITIONAL:
-        parsed: object = tyro.cli(_with_positional(cls, POSITIONAL[argv[0]]), args=argv[1:], prog=f"real2sim {argv[0]}",
-                                  description=description)
-        config = cls(**{f.name: getattr(parsed, f.name) for f in dataclasses.fields(cls)})  # picklable again
+        many = argv[0] == "build"  # build CAPTURE [CAPTURE ...]
+        parsed: object = tyro.cli(_with_positional(cls, POSITIONAL[argv[0]], many), args=argv[1:],
+                                  prog=f"real2sim {argv[0]}", description=description)
+        values = {f.name: getattr(parsed, f.name) for f in dataclasses.fields(cls)}
+        if many:
+            captures = values["capture"]
+            if not captures:
+                print("error: real2sim build: give a capture folder (or several, or a folder of them)", file=sys.stderr)
+                return 2
+            config = cls(**{**values, "capture": captures[0]})  # picklable again
+            return build_main(config, captures)
+        config = cls(**values)
     else:
         config = tyro.cli(cls, args=argv[1:], prog=f"real2sim {argv[0]}", description=description)
     return run(config)

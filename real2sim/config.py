@@ -116,15 +116,18 @@ class BuildConfig:
     """Build a simulation-ready digital twin from an RGB-D capture."""
 
     capture: Path
-    """Capture directory (a BOP scene folder, or rgb/ depth/ labels/ with scene_camera.json)."""
+    """Capture directory (a BOP scene folder, or rgb/ depth/ labels/ with scene_camera.json). On the
+    command line several may be given, or a folder of capture folders (a BOP split): each is built
+    into --out/<capture name>/ (--out default: out), and a twin already up to date is not rebuilt."""
     format: str = "mjcf"
     """Comma-separated outputs: mjcf, usd, urdf (e.g. mjcf,usd)."""
     mjcf_single_file: bool = False
     """Write every object into scene.xml itself (no <include>s), for tools that cannot follow
     includes (objects/<name>.xml are written either way)."""
     out: Path | None = None
-    """Output directory (default: out/<capture name>). Only a previous build is replaced (atomically);
-    any other existing file or folder is an error unless --force."""
+    """Output directory (default: out/<capture name>; with several captures, the folder of their
+    twins, default out). Only a previous build is replaced (atomically); any other existing file or
+    folder is an error unless --force."""
     force: bool = False
     """Replace an existing --out that is not a real2sim build (never the capture itself)."""
     reconstructor: ReconstructorName = "geometric"
@@ -137,7 +140,11 @@ class BuildConfig:
     strict: bool = False
     """Exit non-zero when any object is unstable or failed."""
     workers: int = 2
-    """Objects processed in parallel."""
+    """Objects processed in parallel (processes; with --ray, the local cluster's CPUs)."""
+    ray: bool = False
+    """Spread objects and captures over a local Ray cluster started for this build."""
+    ray_address: str | None = None
+    """Spread them over a running Ray cluster: auto, HOST:6379 or ray://HOST:10001 (see README)."""
     cache_dir: Path | None = None
     """Cache for reconstructions and CoACD hulls (default: $REAL2SIM_CACHE or ~/.cache/real2sim)."""
     no_cache: bool = False
@@ -206,7 +213,11 @@ class SynthConfig:
     seed: int = 0
     """Base seed; scene s uses (seed, s)."""
     workers: int = 2
-    """Scenes generated in parallel (processes)."""
+    """Scenes generated in parallel (processes; with --ray, the local cluster's CPUs)."""
+    ray: bool = False
+    """Render the scenes as tasks of a local Ray cluster started for this run."""
+    ray_address: str | None = None
+    """... of a running Ray cluster: auto, HOST:6379 or ray://HOST:10001 (the same dataset either way)."""
     overwrite: bool = False
     """Replace a non-empty output directory."""
 
@@ -245,6 +256,13 @@ class EvalConfig:
     diagnosis: bool = True
     """Score every completion hypothesis a build kept too (hypotheses.csv, the best-hypothesis rows):
     about two thirds of the scoring time."""
+    workers: int = 2
+    """Objects of all the view sets' builds processed in parallel (processes; with --ray, the local
+    cluster's CPUs)."""
+    ray: bool = False
+    """Build the view sets on a local Ray cluster started for this run."""
+    ray_address: str | None = None
+    """... on a running Ray cluster: auto, HOST:6379 or ray://HOST:10001."""
 
 
 @dataclasses.dataclass(frozen=True)

@@ -413,6 +413,8 @@ class Report:
         warnings: MuJoCo warning name → count; initial_penetration: the deepest [m].
         usd_validation: the USD checker's messages; objects: name → its ObjectReport.
         timings: stage → seconds.
+        inputs: digest of what the build read (the capture's files, the options that shape the
+            twin, real2sim's version): a rebuild of many captures skips a twin whose inputs match.
     """
 
     stable: bool
@@ -425,6 +427,7 @@ class Report:
     objects: dict[str, ObjectReport]
     timings: dict[str, float]
     joints_ok: bool = True
+    inputs: str = ""
     out: Path | None = None
     """Where the build was written (not part of report.json)."""
 
@@ -443,6 +446,7 @@ class Report:
             failures=f.kind("failures", dict, {}), usd_validation=list(f.kind("usd_validation", list, [])),
             objects={k: ObjectReport.from_json(path, f"objects.{k}", v) for k, v in objects.items()},
             timings=f.kind("timings", dict, {}), joints_ok=f.boolean("joints_ok", True),
+            inputs=f.text("inputs", ""),
         )
 
     @classmethod

@@ -63,6 +63,11 @@ def check_output(out: Path, capture_root: Path, force: bool = False) -> Path:
     return out
 
 
+def is_unchanged_build(out: Path) -> bool:
+    """Whether out is a real2sim build whose files are all as it wrote them (none added or changed)."""
+    return out.is_dir() and not out.is_symlink() and is_build(out) and not _not_replaceable(out)
+
+
 def _not_replaceable(out: Path) -> str:
     """Why replacing `out` could lose the user's files ('' when it cannot)."""
     if out.is_symlink():

@@ -12,20 +12,23 @@ import re
 import shutil
 import time
 import traceback
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
 
 from real2sim.assets.cache import Cache, default_cache_dir, digest
 from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
+from real2sim.cluster import Cluster, run_in_folder, write_files
 from real2sim.config import BuildConfig
-from real2sim.errors import BuildError, Real2SimError
+from real2sim.errors import BuildError, CaptureError, OutputError, Real2SimError
 from real2sim.manifest import CameraRecord, Manifest, ObjectRecord, ObjectReport, Report
 from real2sim.mujoco_setup import load_mujoco
-from real2sim.outdir import Staging, check_output, file_digests, write_json
+from real2sim.outdir import Staging, check_output, file_digests, is_unchanged_build, write_json
 from real2sim.processes import init_pool_worker, worker_pool
 from real2sim.records import BodyStability, Observation, StabilityResult
 from real2sim.scene import CameraView, Scene, SceneObject
+from real2sim.support import Support
 
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
 # thinness weight; v6: watertight stitches slits
@@ -99,7 +102,7 @@ class StageClock:
     def __init__(self, announce=None):
         self.timings: dict[str, float] = {}
         self.announce = announce
-        self.started = time.perf_counter()
+        self.started = time.time()  # wall clock: the twin may be written on another node of a cluster
 
     @contextlib.contextmanager
     def stage(self, name: str, label: str | None = None):
@@ -110,13 +113,17 @@ class StageClock:
         self.timings[name] = self.timings.get(name, 0.0) + time.perf_counter() - t
 
     def total(self) -> float:
-        return time.perf_counter() - self.started
+        return time.time() - self.started
 
 
 def build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,
-                 cache_root: str | None, events=None, recon_key: str | None = None) -> ObjectResult:
-    """Reconstruct → watertight → texture → collision → mass for one object. Never raises."""
-    clock = StageClock(None if events is None else (lambda name: events.put((key, name))))
+                 cache_root: str | None, events=None, recon_key: str | None = None,
+                 tag: str | None = None) -> ObjectResult:
+    """Reconstruct → watertight → texture → collision → mass for one object. Never raises.
+
+    events: a queue that gets (tag, stage) as each stage starts (tag: `key` unless given)."""
+    tag = tag or key
+    clock = StageClock(None if events is None else (lambda name: events.put((tag, name))))
     cache = Cache(Path(cache_root) if cache_root else None)
     try:
         recon, textured = _reconstruct_and_texture(observations, config, cache, info.parent is not None,
@@ -124,7 +131,7 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
                                                                                  info.parent is not None), clock)
         obj = _simulation_object(key, info, observations, recon, textured, config, cache, clock)
         if events is not None:
-            events.put((key, "done"))
+            events.put((tag, "done"))
         return ObjectResult(key, True, obj=obj, timings=clock.timings)
     except Real2SimError as exc:
         return ObjectResult(key, False, error=str(exc), timings=clock.timings)
@@ -248,47 +255,142 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
             parent.mass = mass_properties(solid, density, parent.mass.friction)
 
 
-def _run_objects(capture: Capture, config: BuildConfig, T_world_capture: np.ndarray, cache_root: str | None,
-                 progress) -> list[ObjectResult]:
-    jobs = {}
+@dataclasses.dataclass
+class ObjectJob:
+    """One object's reconstruction and assets (build_object's arguments); progress shows it as `tag`."""
+
+    tag: str
+    key: str
+    info: ObjectInfo
+    observations: list[Observation]
+    recon_key: str
+    config: BuildConfig
+    cache_root: str | None
+
+    def run(self, events=None) -> ObjectResult:
+        return build_object(self.key, self.info, self.observations, self.config, self.cache_root, events,
+                            self.recon_key, self.tag)
+
+
+def object_jobs(capture: Capture, config: BuildConfig, T_world_capture: np.ndarray, cache_root: str | None,
+                tag_prefix: str = "") -> list[ObjectJob]:
+    jobs = []
     for key, info in capture.objects.items():
         obs = observations_for(capture, key, T_world_capture)
-        jobs[key] = (info, obs, object_cache_key(obs, config, info.parent is not None))
+        jobs.append(ObjectJob(tag_prefix + key, key, info, obs, object_cache_key(obs, config, info.parent is not None),
+                              config, cache_root))
+    return jobs
+
+
+def _run_job(job: ObjectJob, events=None) -> ObjectResult:
+    """An object job in a worker: a pool worker's progress goes to the queue it inherited."""
+    return job.run(events if events is not None else _worker_events)
+
+
+class LocalPool:
+    """Forked worker processes of this machine (they die with the build); the executor interface
+    that Ray's cluster.Cluster shares: submit, wait, get, events, drain, cancel."""
+
+    def __init__(self, workers: int):
+        self.workers = workers
+
+    def __enter__(self) -> LocalPool:
+        self.queue = multiprocessing.get_context("fork").Queue()  # progress events; inherited by the workers
+        self._stack = contextlib.ExitStack()
+        self.pool = self._stack.enter_context(worker_pool(self.workers, _init_worker, (self.queue,)))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._stack.__exit__(*exc)  # an error inside kills the workers at once
+        self.queue.close()
+
+    events = None
+    """What jobs are given to put progress into (pool workers use the queue they inherited)."""
+
+    def submit(self, fn, *args):
+        return self.pool.submit(fn, *args)
+
+    def wait(self, handles: list, timeout: float) -> tuple[list, list]:
+        done, pending = futures.wait(handles, timeout=timeout, return_when=futures.FIRST_COMPLETED)
+        return list(done), list(pending)
+
+    def get(self, handle):
+        """A finished job's value; a worker that died (a segfault in native code) raises BuildError."""
+        try:
+            return handle.result()
+        except futures.process.BrokenProcessPool as exc:
+            raise BuildError(f"worker crashed: {exc}") from None
+
+    def drain(self):
+        while not self.queue.empty():
+            yield self.queue.get_nowait()
+
+    def cancel(self, handles: list) -> None:
+        for handle in handles:
+            handle.cancel()
+
+
+def _drive(executor, pending: dict, progress, on_done) -> None:
+    """Wait for every handle in `pending` (handle → what it is), streaming progress events, and
+    call on_done(what, value, error) for each as it finishes; on_done may add to pending."""
+    try:
+        while pending:
+            done, _ = executor.wait(list(pending), 0.2)
+            progress.events(executor.drain())
+            for handle in done:
+                what = pending.pop(handle)
+                try:
+                    value, error = executor.get(handle), ""
+                except Real2SimError as exc:  # bad input, no object built, a worker that died
+                    value, error = None, str(exc)
+                except Exception as exc:  # a defect: named, and the other jobs go on
+                    value, error = None, f"{type(exc).__name__}: {exc}"
+                on_done(what, value, error)
+        progress.events(executor.drain())
+    except BaseException:
+        executor.cancel(list(pending))
+        raise
+
+
+def run_objects(jobs: list[ObjectJob], progress, workers: int, executor=None) -> dict[str, ObjectResult]:
+    """Every job's result by tag: cached objects here (they take milliseconds), the rest on
+    `executor` (a Ray cluster), else in `workers` forked processes, else here."""
     results: dict[str, ObjectResult] = {}
-    cache = Cache(Path(cache_root) if cache_root else None)
-    # Cached objects take milliseconds: build them here, and only the rest in worker processes.
-    inline = [k for k, (_, _, rk) in jobs.items() if cache.contains("object", rk)]
-    remote = [k for k in jobs if k not in inline]
-    workers = max(1, min(config.workers, len(remote), os.cpu_count() or 1))
-    if config.reconstructor == "recgen":  # torch hangs in forked children once used; it uses all cores anyway
-        workers = 1
-    if workers == 1:
-        inline, remote = list(jobs), []
-    for key in inline:
-        info, obs, rk = jobs[key]
-        progress.start(key, info.name)
-        results[key] = build_object(key, info, obs, config, cache_root, progress.queue, rk)
-        progress.finish(key, results[key])
-    if remote:
-        queue = multiprocessing.get_context("fork").Queue()  # progress events; inherited by the forked workers
-        with worker_pool(workers, _init_worker, (queue,)) as pool:
-            pending = {pool.submit(_build_in_worker, key, *jobs[key][:2], config, cache_root, jobs[key][2]): key
-                       for key in remote}
-            for key in remote:
-                progress.start(key, jobs[key][0].name)
-            while pending:
-                done, _ = futures.wait(pending, timeout=0.2, return_when=futures.FIRST_COMPLETED)
-                progress.drain(queue)
-                for fut in done:
-                    key = pending.pop(fut)
-                    try:
-                        results[key] = fut.result()
-                    except Exception as exc:  # a worker that died (segfault in native code)
-                        results[key] = ObjectResult(key, False, error=f"worker crashed: {exc}")
-                    progress.finish(key, results[key])
-            progress.drain(queue)
-        queue.close()
-    return [results[k] for k in jobs]
+    inline = [j for j in jobs if Cache(Path(j.cache_root) if j.cache_root else None).contains("object", j.recon_key)]
+    remote = [j for j in jobs if j not in inline]
+    if executor is None:
+        workers = max(1, min(workers, len(remote), os.cpu_count() or 1))
+        if any(j.config.reconstructor == "recgen" for j in jobs):  # torch hangs in forked children once used
+            workers = 1
+        if workers == 1:
+            inline, remote = jobs, []
+    for job in inline:
+        progress.start(job.tag, job.info.name)
+        results[job.tag] = job.run(progress.queue)
+        progress.finish(job.tag, results[job.tag])
+    if not remote:
+        return results
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            executor = stack.enter_context(LocalPool(workers))
+        pending = {_submit_job(executor, job): job for job in remote}
+        for job in remote:
+            progress.start(job.tag, job.info.name)
+
+        def done(job, result, error):
+            results[job.tag] = result if result is not None else ObjectResult(job.key, False, error=error)
+            progress.finish(job.tag, results[job.tag])
+
+        _drive(executor, pending, progress, done)
+    return results
+
+
+def _submit_job(executor, job: ObjectJob):
+    """An object's job on the executor: on a cluster, a RecGen object takes a GPU where there is one."""
+    if not isinstance(executor, Cluster):
+        return executor.submit(_run_job, job, executor.events)
+    gpus = 1 if job.config.reconstructor == "recgen" and executor.resources().get("GPU", 0) >= 1 else 0
+    return executor.submit(_run_job, job, executor.events, num_gpus=gpus)
 
 
 _worker_events = None
@@ -300,16 +402,12 @@ def _init_worker(parent_pid: int, events) -> None:
     _worker_events = events
 
 
-def _build_in_worker(key, info, observations, config, cache_root, recon_key) -> ObjectResult:
-    return build_object(key, info, observations, config, cache_root, _worker_events, recon_key)
-
-
 class _NoProgress:
     queue = None
 
     def start(self, key, name): ...
 
-    def drain(self, queue): ...
+    def events(self, events): ...
 
     def finish(self, key, result): ...
 
@@ -327,11 +425,46 @@ def output_path(config: BuildConfig) -> Path:
     return check_output(out, config.capture, config.force)
 
 
-def build(config: BuildConfig, progress=None, capture: Capture | None = None) -> Report:
+@dataclasses.dataclass
+class PreparedBuild:
+    """A capture read, its support found and its objects' jobs listed: what remains is to run the
+    jobs (run_objects) and write the twin (write_twin)."""
+
+    config: BuildConfig
+    out: Path
+    capture: Capture
+    support: Support
+    cache_root: str | None
+    clock: StageClock
+    jobs: list[ObjectJob]
+    inputs: str
+
+
+def prepare_build(config: BuildConfig, progress, capture: Capture | None = None, tag_prefix: str = "",
+                  out: Path | None = None, inputs: str | None = None) -> PreparedBuild:
+    """--out checked (unless given), then the capture read and its support plane estimated (see build)."""
+    from real2sim.support import estimate_support
+
+    clock = StageClock((progress or _NoProgress()).stage)
+    config.formats()  # a bad --format fails before any work
+    out = out or output_path(config)
+    with clock.stage("load_capture", "reading capture"):
+        if capture is None:
+            capture = load_capture(config.capture, config.capture_options.max_depth,
+                                   depth_8bit_mm=config.capture_options.depth_8bit_mm)
+    with clock.stage("support", "estimating support plane"):
+        support = estimate_support(capture, config.support)
+    cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
+    jobs = object_jobs(capture, config, support.T_world_capture, cache_root, tag_prefix)
+    return PreparedBuild(config, out, capture, support, cache_root, clock, jobs, inputs or build_inputs(config))
+
+
+def build(config: BuildConfig, progress=None, capture: Capture | None = None, executor=None) -> Report:
     """Build the digital twin of config.capture into config.out (atomically).
 
-    Stages: read the capture → support plane → objects (in parallel) → scene → MJCF (objects MuJoCo
-    refuses are dropped) → interpenetration → stability → USD → preview.png → manifest and report.
+    Stages: read the capture → support plane → objects (in parallel: config.workers processes, or
+    the tasks of `executor`, a cluster.Cluster) → scene → MJCF (objects MuJoCo refuses are dropped)
+    → interpenetration → stability → USD → preview.png → manifest and report.
 
     Returns:
         the report (also written to OUT/report.json), with `out` set.
@@ -341,51 +474,275 @@ def build(config: BuildConfig, progress=None, capture: Capture | None = None) ->
         OutputError: the output location cannot be used (nothing is touched).
         BuildError: no object could be built (nothing is written).
     """
-    from real2sim.support import estimate_support
-
     progress = progress or _NoProgress()
-    clock = StageClock(progress.stage)
-    config.formats()  # a bad --format fails before any work
-    out = output_path(config)
-    with clock.stage("load_capture", "reading capture"):
-        if capture is None:
-            capture = load_capture(config.capture, config.capture_options.max_depth,
-                                   depth_8bit_mm=config.capture_options.depth_8bit_mm)
-    with clock.stage("support", "estimating support plane"):
-        support = estimate_support(capture, config.support)
-    cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
-    with clock.stage("objects", "building objects"):
-        results = _run_objects(capture, config, support.T_world_capture, cache_root, progress)
+    prepared = prepare_build(config, progress, capture)
+    with prepared.clock.stage("objects", "building objects"):
+        results = run_objects(prepared.jobs, progress, config.workers, executor)
+    with Staging(prepared.out, force=config.force) as staging:
+        report = write_twin(staging.path, prepared, [results[j.tag] for j in prepared.jobs], progress)
+        staging.commit()
+    return dataclasses.replace(report, out=prepared.out)
+
+
+def write_twin(folder: Path, prepared: PreparedBuild, results: list[ObjectResult], progress=None) -> Report:
+    """The twin of built objects written into `folder` (the build's staging folder): joints, the
+    scene resting on its support, MJCF, interpenetration, stability, USD, preview, manifest, report.
+
+    Raises:
+        BuildError: no object could be built, or MuJoCo loads none of them.
+    """
+    progress = progress or _NoProgress()
+    config, capture, support, clock, out = (prepared.config, prepared.capture, prepared.support, prepared.clock,
+                                            prepared.out)
+    clock.announce = progress.stage
     built, failures = _built_objects(results, capture, config)
     scene = _scene(capture, support, built, config)
     with clock.stage("joints", "estimating joints"):
         _articulate(scene, capture, config, failures)
     _rest_on_support(scene)  # on the collision geometry as written: opening a parent may lift its base
     T_estimated = {o.name: o.T_world_body.copy() for o in built}
-    scene_cache = Cache(Path(cache_root) if cache_root else None)
+    scene_cache = Cache(Path(prepared.cache_root) if prepared.cache_root else None)
+    with clock.stage("assemble", "writing assets"):
+        xml = _assemble_mjcf(folder, scene, failures, out, scene_cache, config, progress)
+    with clock.stage("verify", "simulating 2 s in MuJoCo"):
+        scene_key = _files_digest(folder)  # the written scene: keys the simulation and the render
+        stability = _stability(xml, scene_key, scene, scene_cache, config)
+    usd_issues = _write_other_formats(folder, scene, config.formats(), clock)
+    if config.preview_image:
+        with clock.stage("preview", "rendering preview.png"):
+            _preview_png(folder, xml, scene_key, capture, scene_cache, failures)
+    if "mjcf" not in config.formats():
+        (folder / "scene.xml").unlink()
+        shutil.rmtree(folder / "objects")
+    clock.timings["total"] = clock.total()
+    report = dataclasses.replace(_report(capture, results, failures, stability, usd_issues, clock.timings, scene),
+                                 inputs=prepared.inputs)
+    write_json(folder / "report.json", report.to_json())
+    manifest = _manifest(capture, scene, support, T_estimated, config.formats())
+    manifest = dataclasses.replace(manifest, files=file_digests(folder))  # what a rebuild may replace
+    write_json(folder / "manifest.json", manifest.to_json())
+    return report
 
-    with Staging(out, force=config.force) as staging:
-        tmp = staging.path
-        with clock.stage("assemble", "writing assets"):
-            xml = _assemble_mjcf(tmp, scene, failures, out, scene_cache, config, progress)
-        with clock.stage("verify", "simulating 2 s in MuJoCo"):
-            scene_key = _files_digest(tmp)  # the written scene: keys the simulation and the render
-            stability = _stability(xml, scene_key, scene, scene_cache, config)
-        usd_issues = _write_other_formats(tmp, scene, config.formats(), clock)
-        if config.preview_image:
-            with clock.stage("preview", "rendering preview.png"):
-                _preview_png(tmp, xml, scene_key, capture, scene_cache, failures)
-        if "mjcf" not in config.formats():
-            (tmp / "scene.xml").unlink()
-            shutil.rmtree(tmp / "objects")
-        clock.timings["total"] = clock.total()
-        report = _report(capture, results, failures, stability, usd_issues, clock.timings, scene)
-        write_json(tmp / "report.json", report.to_json())
-        manifest = _manifest(capture, scene, support, T_estimated, config.formats())
-        manifest = dataclasses.replace(manifest, files=file_digests(tmp))  # what a rebuild may replace
-        write_json(tmp / "manifest.json", manifest.to_json())
-        staging.commit()
-    return dataclasses.replace(report, out=out)
+
+@dataclasses.dataclass
+class CaptureOutcome:
+    """How one capture of build_many went: status is "built", "current" (its twin was complete and
+    up to date, so it was not rebuilt), "failed", "bad input" or "refused" (its twin folder would
+    lose files); error says why."""
+
+    capture: Path
+    out: Path
+    status: str
+    report: Report | None = None
+    error: str = ""
+
+
+def build_many(config: BuildConfig, captures: list[Path], out_root: Path, progress=None,
+               executor=None) -> list[CaptureOutcome]:
+    """One twin per capture, under out_root/<capture name>/, each written atomically.
+
+    The objects of all captures share the workers (`executor`: a cluster.Cluster; else
+    config.workers forked processes), and a capture's twin is written, by a worker too, as soon as
+    its objects are done. A capture that fails is reported and the others go on. A twin that is
+    complete (its files as written) and current (build_inputs unchanged) is not rebuilt.
+    """
+    names = twin_names(captures)
+
+    def prepare(capture: Path, name: str) -> PreparedBuild | CaptureOutcome:
+        cfg = dataclasses.replace(config, capture=capture, out=out_root / name)
+        out = Path(os.path.abspath(out_root / name))
+        try:
+            _check_apart(out, captures)
+            inputs = build_inputs(cfg)
+            if is_current(out, inputs):
+                return CaptureOutcome(capture, out, "current", Report.load(out))
+            check_output(out, capture, config.force)
+            return prepare_build(cfg, progress, tag_prefix=f"{name}/", out=out, inputs=inputs)
+        except CaptureError as exc:
+            return CaptureOutcome(capture, out, "bad input", error=str(exc))
+        except OutputError as exc:
+            return CaptureOutcome(capture, out, "refused", error=str(exc))
+        except (Real2SimError, OSError) as exc:
+            return CaptureOutcome(capture, out, "failed", error=str(exc))
+
+    outcomes: dict[str, CaptureOutcome] = {}
+    workers = 1 if config.reconstructor == "recgen" else config.workers  # torch hangs in forked children
+    build_prepared(((name, functools.partial(prepare, capture, name)) for capture, name in zip(captures, names,
+                                                                                                strict=True)),
+                   outcomes, workers, progress, executor)
+    return [outcomes[name] for name in names]
+
+
+def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | CaptureOutcome]]],
+                   outcomes: dict[str, CaptureOutcome], workers: int, progress=None, executor=None) -> None:
+    """Build each (name, prepare) of builds into outcomes[name]: prepare() gives the PreparedBuild
+    (or the CaptureOutcome of a capture that needs no build), its objects run on the workers
+    (cached ones here), and its twin is written by a worker as soon as they are done.
+
+    Captures are prepared here a few at a time while the workers build the objects of earlier
+    ones: at most 2 × workers + 1 are held in memory, however many there are.
+    """
+    progress = progress or _NoProgress()
+    todo = iter(builds)
+    prepared: dict[str, PreparedBuild] = {}
+    results: dict[str, dict[str, ObjectResult]] = {}
+    started: dict[str, float] = {}
+    pending: dict = {}
+    with contextlib.ExitStack() as stack:
+        if executor is None:
+            workers = max(1, min(workers, os.cpu_count() or 1))
+            executor = stack.enter_context(LocalPool(workers)) if workers > 1 else SerialExecutor()
+        else:
+            workers = int(executor.resources().get("CPU", 1))
+        window = 2 * workers + 1
+
+        def refill() -> None:
+            while len(prepared) < window:
+                item = next(todo, None)
+                if item is None:
+                    return
+                name, prepare = item
+                build = prepare()
+                if isinstance(build, CaptureOutcome):
+                    outcomes[name] = build
+                    continue
+                prepared[name], results[name], started[name] = build, {}, time.time()
+                for job in build.jobs:
+                    progress.start(job.tag, f"{name}/{job.info.name}")
+                    cache = Cache(Path(job.cache_root) if job.cache_root else None)
+                    if cache.contains("object", job.recon_key):  # milliseconds: here, not on a worker
+                        done(("object", (name, job)), job.run(progress.queue), "")
+                    else:
+                        pending[_submit_job(executor, job)] = ("object", (name, job))
+                if not build.jobs:
+                    write_twin_when_done(name)  # fails at once: no object
+
+        def write_twin_when_done(name: str) -> None:
+            build = prepared[name]
+            if len(results[name]) < len(build.jobs):
+                return
+            build.clock.timings["objects"] = time.time() - started[name]
+            build.clock.announce = None  # the driver's progress display stays here
+            ordered = [results[name][j.tag] for j in build.jobs]
+            progress.stage(f"{name}: writing the twin")
+            pending[executor.submit(run_in_folder, write_twin, dataclasses.replace(build, jobs=[]), ordered)] = (
+                "twin", name)
+
+        def done(what, value, error) -> None:
+            kind, item = what
+            if kind == "object":
+                name, job = item
+                results[name][job.tag] = value if value is not None else ObjectResult(job.key, False, error=error)
+                progress.finish(job.tag, results[name][job.tag])
+                write_twin_when_done(name)
+                return
+            outcomes[item] = _written(prepared.pop(item), value, error)
+            refill()
+
+        refill()
+        _drive(executor, pending, progress, done)
+
+
+def _written(build: PreparedBuild, value, error: str) -> CaptureOutcome:
+    """The outcome of a twin task: its files written into the build's folder (atomically)."""
+    if value is None:
+        where = str(build.config.capture)
+        return CaptureOutcome(build.config.capture, build.out, "failed",
+                              error=error if error.startswith(where) else f"{where}: {error}")
+    report, files = value
+    try:
+        with Staging(build.out, force=build.config.force) as staging:
+            write_files(staging.path, files)
+            staging.commit()
+    except OutputError as exc:  # the folder changed meanwhile: it is kept, the twin discarded
+        return CaptureOutcome(build.config.capture, build.out, "refused", error=str(exc))
+    except OSError as exc:
+        return CaptureOutcome(build.config.capture, build.out, "failed", error=f"{build.out}: {exc.strerror or exc}")
+    return CaptureOutcome(build.config.capture, build.out, "built", dataclasses.replace(report, out=build.out))
+
+
+class SerialExecutor:
+    """The executor interface (see LocalPool) running each job at once, here."""
+
+    def __init__(self):
+        self._events: list = []
+        self.events = self  # jobs put their progress here
+
+    def put(self, event) -> None:
+        self._events.append(event)
+
+    def submit(self, fn, *args):
+        handle: futures.Future = futures.Future()
+        try:
+            handle.set_result(fn(*args))
+        except Exception as exc:
+            handle.set_exception(exc)
+        return handle
+
+    def wait(self, handles: list, timeout: float) -> tuple[list, list]:
+        return list(handles), []
+
+    def get(self, handle):
+        return handle.result()
+
+    def drain(self):
+        events, self._events = self._events, []
+        yield from events
+
+    def cancel(self, handles: list) -> None: ...
+
+
+def twin_names(captures: list[Path]) -> list[str]:
+    """The folder name of each capture's twin: the capture folder's name, with its parent's name
+    before it when two captures share one (test/000001 of two datasets)."""
+    paths = [Path(os.path.abspath(c)) for c in captures]
+    names = [p.name for p in paths]
+    names = [f"{p.parent.name}_{p.name}" if names.count(p.name) > 1 else p.name for p in paths]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        same = [str(c) for c, n in zip(captures, names, strict=True) if n == repeated[0]]
+        raise CaptureError(f"{same[0]}, {same[1]}: both would be built into {repeated[0]}/ (a capture given twice?)")
+    return names
+
+
+def _check_apart(out: Path, captures: list[Path]) -> None:
+    """OutputError when a twin folder is, holds, or lies in any capture of the build."""
+    target = out.resolve()
+    for capture in captures:
+        root = Path(capture).resolve()
+        if target == root or root in target.parents or target in root.parents:
+            raise OutputError(f"{out}: is, holds or lies inside the capture {capture}; choose another --out")
+
+
+def is_current(out: Path, inputs: str) -> bool:
+    """Whether out holds a build exactly as written (see outdir.is_unchanged_build) from these inputs."""
+    if not is_unchanged_build(out):
+        return False
+    try:
+        return Report.load(out).inputs == inputs
+    except Real2SimError:
+        return False
+
+
+BUILD_ONLY_OPTIONS = ("capture", "out", "force", "workers", "strict", "cache_dir", "no_cache", "preview",
+                      "preview_host", "preview_port", "ray", "ray_address")
+"""BuildConfig fields that do not change the twin (left out of build_inputs)."""
+
+
+def build_inputs(config: BuildConfig) -> str:
+    """Digest of what a build of config reads: the capture's files, the options that shape the
+    twin, the reconstructor's weights, real2sim's version."""
+    from importlib import metadata
+
+    try:
+        version = metadata.version("real2sim")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        version = "source"
+    root = Path(config.capture)
+    files = sorted(f for f in root.rglob("*") if f.is_file())
+    options = {k: v for k, v in dataclasses.asdict(config).items() if k not in BUILD_ONLY_OPTIONS}
+    return digest(version, RECON_CACHE_VERSION, PART_RECON_VERSION, _weights_digest(config), repr(options),
+                  *[part for f in files for part in (f.relative_to(root).as_posix(), f.read_bytes())])
 
 
 def _built_objects(results: list[ObjectResult], capture: Capture, config: BuildConfig):

@@ -25,6 +25,7 @@ and the "· best hypothesis" rows show what an oracle choice among them would ha
 from __future__ import annotations
 
 import dataclasses
+import functools
 import shutil
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
@@ -47,7 +48,7 @@ from real2sim.geometry.pointmap import masked_points
 from real2sim.manifest import Manifest, Report
 
 if TYPE_CHECKING:
-    from real2sim.config import JointSource, ReconstructorName
+    from real2sim.config import JointSource, ReconConfig, ReconstructorName
 
 MAX_OCCLUSION = 0.7
 
@@ -85,25 +86,54 @@ class Built:
 def ensure_build(vs: ViewSet, out: Path, reconstructor: ReconstructorName, allow_build: bool, cache_dir: Path | None,
                  recon=None, joints: JointSource = "estimate") -> Built | str:
     """The build (built now if missing and allowed), or an error string."""
+    return build_view_sets({out: (vs, reconstructor, recon)}, allow_build, cache_dir, joints)[out]
+
+
+def build_view_sets(wanted: dict[Path, tuple[ViewSet, ReconstructorName, ReconConfig | None]], allow_build: bool,
+                    cache_dir: Path | None, joints: JointSource = "estimate", workers: int = 2, executor=None,
+                    progress=None) -> dict[Path, Built | str]:
+    """Build folder → its Built (or an error string) for each (view set, reconstructor, recon
+    options): existing builds are reused; the missing ones are built together, their objects
+    sharing `workers` processes (or the tasks of `executor`, a cluster.Cluster)."""
     from real2sim.config import BuildConfig, ReconConfig
     from real2sim.errors import Real2SimError
-    from real2sim.pipeline import build
+    from real2sim.pipeline import CaptureOutcome, build_prepared, prepare_build
 
-    manifest_path = out / "manifest.json"
-    if manifest_path.is_file() and allow_build and not _joints_match(Manifest.load(out), joints):
-        shutil.rmtree(out)  # built with the other --joints mode: build it again (the cache keeps it quick)
-    if not manifest_path.is_file():
+    found: dict[Path, Built | str] = {}
+    missing = []
+    for out in wanted:
+        if (out / "manifest.json").is_file() and allow_build and not _joints_match(Manifest.load(out), joints):
+            shutil.rmtree(out)  # built with the other --joints mode: build it again (the cache keeps it quick)
+        if (out / "manifest.json").is_file():
+            continue
         if not allow_build:
-            return f"{out}: no build"
+            found[out] = f"{out}: no build"
+            continue
+        missing.append(out)
+
+    def prepare(out: Path):
+        vs, reconstructor, recon = wanted[out]
         try:
             capture = load_capture(vs.scene, im_ids=list(vs.im_ids))
             config = BuildConfig(capture=vs.scene, out=out, reconstructor=reconstructor, format="mjcf",
                                  preview_image=False, cache_dir=cache_dir, recon=recon or ReconConfig(), joints=joints)
-            build(config, None, capture)
+            return prepare_build(config, progress, capture, tag_prefix=f"{out}/")  # (checks out)
         except Real2SimError as exc:
-            return str(exc)
-    failures = Report.load(out).failures if (out / "report.json").is_file() else {}
-    return Built(Manifest.load(out), failures)
+            return CaptureOutcome(vs.scene, out, "failed", error=str(exc))
+
+    outcomes: dict[str, CaptureOutcome] = {}
+    if any(wanted[out][1] == "recgen" for out in missing):  # torch hangs in forked children
+        workers = 1
+    build_prepared(((str(out), functools.partial(prepare, out)) for out in missing), outcomes, workers, progress,
+                   executor)
+    for name, outcome in outcomes.items():
+        if outcome.status != "built":
+            found[Path(name)] = outcome.error
+    for out in wanted:
+        if out not in found:
+            failures = Report.load(out).failures if (out / "report.json").is_file() else {}
+            found[out] = Built(Manifest.load(out), failures)
+    return found
 
 
 def _joints_match(manifest: Manifest, joints: JointSource) -> bool:
@@ -224,11 +254,13 @@ def _observed_points(capture, key: str, T_ref_cam: dict[int, np.ndarray]) -> dic
     return out
 
 
-def evaluate(config, progress=None) -> dict:
-    """Run the evaluation of config (an EvalConfig); writes results.json/csv, table.md, plots."""
+def evaluate(config, progress=None, executor=None) -> dict:
+    """Run the evaluation of config (an EvalConfig); writes results.json/csv, table.md, plots.
+    executor: a cluster.Cluster to build on (else config.workers local processes)."""
     from real2sim.eval import report
 
     run = _Evaluation(config, progress)
+    run.executor = executor
     run.build_all()
     samples: list[dict] = []
     diagnosis: list[dict] = []
@@ -251,6 +283,29 @@ def evaluate(config, progress=None) -> dict:
     results["joints"] = report.joint_summary(joints)
     report.write_all(results, Path(config.out), diagnosis, joints)
     return results
+
+
+class _BuildProgress:
+    """The builds' progress as eval shows it: objects built of all objects."""
+
+    queue = None
+
+    def __init__(self, run: _Evaluation):
+        self.run = run
+
+    def start(self, key: str, name: str) -> None:
+        self.run.total += 1
+        self.run.report_progress("building")
+
+    def finish(self, key: str, result) -> None:
+        self.run.done += 1
+        self.run.report_progress(f"built {key}")
+
+    def events(self, events) -> None:
+        for _ in events:
+            pass
+
+    def stage(self, text: str) -> None: ...
 
 
 def joint_rows(vs: ViewSet, built: Built, build_dir: Path) -> list[dict]:
@@ -313,6 +368,9 @@ class _Evaluation:
         self._loaded: dict[tuple[str, ViewSet, bool], Predictions] = {}
         self.done = self.total = 0
 
+    executor = None
+    """A cluster.Cluster to build on (--ray / --ray-address), else local processes."""
+
     def report_progress(self, what: str) -> None:
         if self.progress:
             self.progress(self.done, self.total, what)
@@ -327,16 +385,14 @@ class _Evaluation:
         single = sorted({vs for vs, v in self.plan if v == 1} | self.needed_single,
                         key=lambda s: (s.scene.name, s.im_ids))
         multi = [vs for vs, v in self.plan if v == 2]
-        self.total = (len(single) + len(multi)) * len(self.methods)
+        wanted = {self.build_dir(method, vs): (vs, method, self.config.recon if method == self.config.reconstructor
+                                               else None)
+                  for vs in single + multi for method in self.methods}
         self.report_progress("building")
-        for vs in single + multi:
-            for method in self.methods:
-                recon = self.config.recon if method == self.config.reconstructor else None
-                self.builds[(method, vs)] = ensure_build(vs, self.build_dir(method, vs), method,
-                                                         self.config.builds is None, self.config.cache_dir, recon,
-                                                         self.config.joints)
-                self.done += 1
-                self.report_progress(f"{method} {vs.scene.name}/{vs.tag}")
+        built = build_view_sets(wanted, self.config.builds is None, self.config.cache_dir, self.config.joints,
+                                self.config.workers, self.executor, _BuildProgress(self))
+        for out, (vs, method, _) in wanted.items():
+            self.builds[(method, vs)] = built[out]
 
     def predictions(self, method: str, vs: ViewSet, written: bool = False) -> Predictions:
         """The predictions of a build (loaded once; single-view ones serve the pose selection too)."""

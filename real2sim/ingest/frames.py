@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import re
 from pathlib import Path
 
 import numpy as np
@@ -59,8 +58,3 @@ def select_frames(where: Path, count: int, frames: tuple[int, ...], max_views: i
     if count <= max_views:
         return list(range(count))
     return sorted({int(round(i)) for i in np.linspace(0, count - 1, max_views)})
-
-
-def natural_key(name: str) -> list:
-    """Sort key: "frame_2" before "frame_10"."""
-    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", name)]

@@ -17,12 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-from real2sim.capture import read_capture_json, read_scene_camera, write_bop_scene
+from real2sim.capture import natural_key, read_capture_json, read_scene_camera, write_bop_scene
 from real2sim.config import ImportConfig, RegisterConfig, SegmentCommandConfig, SegmentConfig
 from real2sim.errors import CaptureError, OutputError
 from real2sim.geometry.pointmap import backproject
 from real2sim.geometry.sim3 import transform_points
-from real2sim.ingest.frames import RawCapture, RawView, natural_key
+from real2sim.ingest.frames import RawCapture, RawView
 from real2sim.ingest.register import Registration, register_views, support_frame, view_cloud
 from real2sim.ingest.segment import Segmentation, segment_view, standing_points
 from real2sim.ingest.sources import read_source

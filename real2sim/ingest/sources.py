@@ -26,6 +26,7 @@ from real2sim.capture import (
     check_rotation,
     json_number,
     json_numbers,
+    natural_key,
     read_bop_masks,
     read_depth,
     read_image,
@@ -34,7 +35,7 @@ from real2sim.capture import (
     read_view_images,
 )
 from real2sim.errors import CaptureError
-from real2sim.ingest.frames import RawCapture, RawView, natural_key, select_frames
+from real2sim.ingest.frames import RawCapture, RawView, select_frames
 from real2sim.ingest.realsense import RECORDING_SUFFIXES, read_recording
 
 COLOUR_FOLDERS = ("color", "colour", "rgb", "image", "images")

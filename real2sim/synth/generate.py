@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from real2sim.capture import write_bop_model, write_bop_scene
+from real2sim.cluster import run_in_folder, write_files
 from real2sim.errors import SpecError
 from real2sim.outdir import Staging
 from real2sim.processes import worker_pool
@@ -132,7 +133,7 @@ def write_models(models_dir: Path, instances: list[Instance]) -> dict[str, dict]
             for inst in instances}
 
 
-def _scene_job(spec: SynthSpec, root: Path, scene_id: int, seed: int) -> dict:
+def _scene_job(root: Path, spec: SynthSpec, scene_id: int, seed: int) -> dict:
     t = time.perf_counter()
     views, instances = render_scene(spec, scene_id, seed)
     render_s = time.perf_counter() - t
@@ -143,10 +144,12 @@ def _scene_job(spec: SynthSpec, root: Path, scene_id: int, seed: int) -> dict:
 
 
 def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: int = 1, overwrite: bool = False,
-             progress=None) -> dict:
+             progress=None, executor=None) -> dict:
     """Write `scenes` scenes (ids 1..scenes) as a BOP dataset at out, atomically.
 
     Args:
+        workers: scenes rendered in parallel (forked processes), unless `executor` (a
+            cluster.Cluster) renders each as a task. The dataset is the same either way.
         progress: optional callable(done_scenes, total_scenes, views_so_far).
 
     Returns:
@@ -161,22 +164,9 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
     if out.exists() and any(out.iterdir()) and not overwrite:
         raise SpecError(f"{out}: exists and is not empty (pass --overwrite to replace it)")
     t0 = time.perf_counter()
-    results = []
     with Staging(out, force=overwrite) as staging:  # atomic: the dataset appears complete or not at all
         tmp = staging.path
-        ids = list(range(1, scenes + 1))
-        if workers <= 1 or scenes == 1:
-            for scene_id in ids:
-                results.append(_scene_job(spec, tmp, scene_id, seed))
-                if progress:
-                    progress(len(results), scenes, sum(r["views"] for r in results))
-        else:
-            with worker_pool(workers) as pool:  # workers die with this process, killed on Ctrl-C
-                pending = [pool.submit(_scene_job, spec, tmp, scene_id, seed) for scene_id in ids]
-                for fut in futures.as_completed(pending):
-                    results.append(fut.result())
-                    if progress:
-                        progress(len(results), scenes, sum(r["views"] for r in results))
+        results = _render_scenes(spec, tmp, scenes, seed, workers, executor, progress)
         results.sort(key=lambda r: r["scene_id"])
         infos = {}
         for r in results:
@@ -190,7 +180,43 @@ def generate(spec: SynthSpec, out: Path, scenes: int, seed: int = 0, workers: in
         n_views = sum(r["views"] for r in results)
         summary = {"spec": dataclasses.asdict(spec), "seed": seed, "scenes": scenes, "views": n_views,
                    "objects": sum(r["objects"] for r in results), "seconds": elapsed,
-                   "views_per_second": n_views / elapsed, "workers": workers}
+                   "views_per_second": n_views / elapsed,
+                   "workers": "ray" if executor is not None else workers}
         (tmp / "synth.json").write_text(json.dumps(summary, indent=2))
         staging.commit()
     return summary
+
+
+def _render_scenes(spec: SynthSpec, tmp: Path, scenes: int, seed: int, workers: int, executor, progress) -> list[dict]:
+    """Scenes 1..scenes written under tmp (here, in forked workers, or as tasks of `executor`,
+    whose files are written here); each scene's summary."""
+    results: list[dict] = []
+    ids = list(range(1, scenes + 1))
+
+    def done(result: dict) -> None:
+        results.append(result)
+        if progress:
+            progress(len(results), scenes, sum(r["views"] for r in results))
+
+    if executor is not None:
+        spec_ref = executor.put(spec)
+        pending = [executor.submit(run_in_folder, _scene_job, spec_ref, scene_id, seed) for scene_id in ids]
+        try:
+            while pending:
+                finished, pending = executor.wait(pending, 0.5)
+                for handle in finished:
+                    result, files = executor.get(handle)
+                    write_files(tmp, files)  # the task wrote them on its node
+                    done(result)
+        except BaseException:
+            executor.cancel(pending)
+            raise
+    elif workers <= 1 or scenes == 1:
+        for scene_id in ids:
+            done(_scene_job(tmp, spec, scene_id, seed))
+    else:
+        with worker_pool(workers) as pool:  # workers die with this process, killed on Ctrl-C
+            pending = [pool.submit(_scene_job, tmp, spec, scene_id, seed) for scene_id in ids]
+            for fut in futures.as_completed(pending):
+                done(fut.result())
+    return results
