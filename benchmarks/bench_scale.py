@@ -94,6 +94,42 @@ def two_node_build(data: Path, out: Path, port: int) -> tuple[float, str]:
     return wall, nodes.group(0) if nodes else "(no node summary printed)"
 
 
+def ray_overheads(data: Path, tasks: int = 30) -> tuple[float, float, float]:
+    """(local cluster start-up [s], a no-op task's round trip [s], an object job's round trip [s]:
+    its observations to a worker and an ObjectResult-sized value back, nothing computed)."""
+    from real2sim.capture import load_capture
+    from real2sim.cluster import Cluster
+    from real2sim.config import BuildConfig
+    from real2sim.pipeline import object_jobs
+    from real2sim.support import estimate_support
+
+    capture_dir = sorted((data / "test").iterdir())[0]
+    config = BuildConfig(capture=capture_dir)
+    capture = load_capture(capture_dir)
+    jobs = object_jobs(capture, config, estimate_support(capture, config.support).T_world_capture, None)
+    t = time.perf_counter()
+    with Cluster(num_cpus=2) as cluster:
+        cluster.get(cluster.submit(_noop))  # the first worker started
+        start = time.perf_counter() - t
+        t = time.perf_counter()
+        for _ in range(tasks):
+            cluster.get(cluster.submit(_noop))
+        noop = (time.perf_counter() - t) / tasks
+        t = time.perf_counter()
+        for i in range(tasks):
+            cluster.get(cluster.submit(_echo_size, jobs[i % len(jobs)]))
+        job = (time.perf_counter() - t) / tasks
+    return start, noop, job
+
+
+def _noop() -> None:
+    return None
+
+
+def _echo_size(job) -> int:
+    return sum(o.rgb.nbytes + o.depth.nbytes for o in job.observations)
+
+
 def synth_rate(spec: Path, out: Path, scenes: int, *flags) -> tuple[float, float]:
     shutil.rmtree(out, ignore_errors=True)
     wall, _ = real2sim("synth", spec, "--out", out, "--scenes", scenes, "--seed", 0, *flags)
@@ -109,6 +145,7 @@ def main() -> None:
     parser.add_argument("--port", type=int, default=6399)
     parser.add_argument("--skip-two-node", action="store_true")
     parser.add_argument("--skip-synth", action="store_true")
+    parser.add_argument("--overheads-only", action="store_true", help="only the Ray task overheads (needs DATA)")
     args = parser.parse_args()
     out = args.out.resolve()
     if out.exists() and any(out.iterdir()) and not (out / MARK).exists():
@@ -118,10 +155,16 @@ def main() -> None:
 
     from benchmarks.third_party_meshes import prepare
 
-    prepare(REPO / "bench_out" / "third_party_meshes")
     data = out / "data"
-    shutil.rmtree(data, ignore_errors=True)
-    real2sim("synth", REPO / "scenes" / "third_party.yaml", "--out", data, "--scenes", args.captures, "--seed", 0)
+    if not args.overheads_only:
+        prepare(REPO / "bench_out" / "third_party_meshes")
+        shutil.rmtree(data, ignore_errors=True)
+        real2sim("synth", REPO / "scenes" / "third_party.yaml", "--out", data, "--scenes", args.captures, "--seed", 0)
+    start, noop, job = ray_overheads(data)
+    print(f"\nRay, local cluster of 2 CPUs: start-up (to the first task's result) {start:.1f} s; a task's round "
+          f"trip {1000 * noop:.1f} ms empty, {1000 * job:.1f} ms with an object's observations")
+    if args.overheads_only:
+        return
 
     walls = {"1 worker": build(data, out / "serial", "--workers", 1),
              "2 workers (local processes)": build(data, out / "pool", "--workers", 2),
@@ -136,7 +179,7 @@ def main() -> None:
         n, same, worst = same_twins(out / "serial" / "twins", out / folder / "twins")
         print(f"| {run} | {wall:.1f} | {walls['1 worker'] / wall:.2f}× | {same}/{n} (max pose Δ {worst:.1e}) |")
     overhead = (walls["2 workers (--ray, local cluster)"] - walls["2 workers (local processes)"]) / objects
-    print(f"\nRay scheduling overhead per object (start-up included): {overhead:.2f} s")
+    print(f"\nRay's extra wall time per object over the local processes (start-up included): {overhead:.2f} s")
 
     if not args.skip_two_node:
         wall, nodes = two_node_build(data, out / "two_node", args.port)

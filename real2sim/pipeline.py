@@ -43,6 +43,8 @@ class ObjectResult:
     error: str = ""
     obj: SceneObject | None = None
     timings: dict = dataclasses.field(default_factory=dict)
+    span: tuple[float, float] = (0.0, 0.0)
+    """When it started and ended [s since the epoch]: the capture's object stage is its objects' span."""
 
 
 def observations_for(capture: Capture, key: str, T_world_capture: np.ndarray) -> list[Observation]:
@@ -123,6 +125,13 @@ def build_object(key: str, info: ObjectInfo, observations: list[Observation], co
 
     events: a queue that gets (tag, stage) as each stage starts (tag: `key` unless given)."""
     tag = tag or key
+    started = time.time()
+    result = _build_object(key, info, observations, config, cache_root, events, recon_key, tag)
+    return dataclasses.replace(result, span=(started, time.time()))
+
+
+def _build_object(key: str, info: ObjectInfo, observations: list[Observation], config: BuildConfig,
+                  cache_root: str | None, events, recon_key: str | None, tag: str) -> ObjectResult:
     clock = StageClock(None if events is None else (lambda name: events.put((tag, name))))
     cache = Cache(Path(cache_root) if cache_root else None)
     try:
@@ -271,6 +280,10 @@ class ObjectJob:
         return build_object(self.key, self.info, self.observations, self.config, self.cache_root, events,
                             self.recon_key, self.tag)
 
+    def cached(self) -> bool:
+        """Whether the cache holds its reconstruction (then it takes milliseconds: run it here)."""
+        return Cache(Path(self.cache_root) if self.cache_root else None).contains("object", self.recon_key)
+
 
 def object_jobs(capture: Capture, config: BuildConfig, T_world_capture: np.ndarray, cache_root: str | None,
                 tag_prefix: str = "") -> list[ObjectJob]:
@@ -356,7 +369,7 @@ def run_objects(jobs: list[ObjectJob], progress, workers: int, executor=None) ->
     """Every job's result by tag: cached objects here (they take milliseconds), the rest on
     `executor` (a Ray cluster), else in `workers` forked processes, else here."""
     results: dict[str, ObjectResult] = {}
-    inline = [j for j in jobs if Cache(Path(j.cache_root) if j.cache_root else None).contains("object", j.recon_key)]
+    inline = [j for j in jobs if j.cached()]
     remote = [j for j in jobs if j not in inline]
     if executor is None:
         workers = max(1, min(workers, len(remote), os.cpu_count() or 1))
@@ -580,13 +593,12 @@ def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | Capt
     (cached ones here), and its twin is written by a worker as soon as they are done.
 
     Captures are prepared here a few at a time while the workers build the objects of earlier
-    ones: at most 2 × workers + 1 are held in memory, however many there are.
+    ones: at most 2 × workers + 1 are held in memory, however many there are (one, serially).
     """
     progress = progress or _NoProgress()
     todo = iter(builds)
     prepared: dict[str, PreparedBuild] = {}
     results: dict[str, dict[str, ObjectResult]] = {}
-    started: dict[str, float] = {}
     pending: dict = {}
     with contextlib.ExitStack() as stack:
         if executor is None:
@@ -594,7 +606,7 @@ def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | Capt
             executor = stack.enter_context(LocalPool(workers)) if workers > 1 else SerialExecutor()
         else:
             workers = int(executor.resources().get("CPU", 1))
-        window = 2 * workers + 1
+        window = 1 if isinstance(executor, SerialExecutor) else 2 * workers + 1  # serially: one after the other
 
         def refill() -> None:
             while len(prepared) < window:
@@ -606,11 +618,10 @@ def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | Capt
                 if isinstance(build, CaptureOutcome):
                     outcomes[name] = build
                     continue
-                prepared[name], results[name], started[name] = build, {}, time.time()
+                prepared[name], results[name] = build, {}
                 for job in build.jobs:
                     progress.start(job.tag, f"{name}/{job.info.name}")
-                    cache = Cache(Path(job.cache_root) if job.cache_root else None)
-                    if cache.contains("object", job.recon_key):  # milliseconds: here, not on a worker
+                    if job.cached():  # milliseconds: here, not on a worker
                         done(("object", (name, job)), job.run(progress.queue), "")
                     else:
                         pending[_submit_job(executor, job)] = ("object", (name, job))
@@ -621,7 +632,9 @@ def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | Capt
             build = prepared[name]
             if len(results[name]) < len(build.jobs):
                 return
-            build.clock.timings["objects"] = time.time() - started[name]
+            spans = [r.span for r in results[name].values()]
+            build.clock.timings["objects"] = max((e for _, e in spans), default=0.0) - min((b for b, _ in spans),
+                                                                                            default=0.0)
             build.clock.announce = None  # the driver's progress display stays here
             ordered = [results[name][j.tag] for j in build.jobs]
             progress.stage(f"{name}: writing the twin")
