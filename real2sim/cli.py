@@ -127,7 +127,8 @@ def build_main(config: BuildConfig, captures: tuple[Path, ...] = ()) -> int:
         with _sigterm_raises():
             return _build_main(config, captures or (config.capture,))
     except (KeyboardInterrupt, _Terminated) as exc:
-        print("error: build interrupted; its workers were stopped and nothing was written", file=sys.stderr)
+        print("error: build interrupted; its workers were stopped and nothing half-written was left (of many "
+              "captures, the twins already finished stay)", file=sys.stderr)
         return 130 if isinstance(exc, KeyboardInterrupt) else 143
 
 
@@ -157,7 +158,7 @@ def _build_main(config: BuildConfig, captures: tuple[Path, ...]) -> int:
         if many is not None and config.preview:
             raise Real2SimError("--preview builds one capture; preview a twin of this build afterwards")
         with contextlib.ExitStack() as stack:
-            executor = stack.enter_context(_cluster(config)) if config.ray or config.ray_address else None
+            executor = _cluster(config, stack)
             with RichProgress(console) as progress:  # build() checks --out, then the capture, before any work
                 if many is not None:
                     outcomes = build_many(config, many, Path(config.out or "out"), progress, executor)
@@ -184,11 +185,14 @@ def _build_main(config: BuildConfig, captures: tuple[Path, ...]) -> int:
     return code
 
 
-def _cluster(config: BuildConfig | SynthConfig | EvalConfig):
-    """The Ray cluster of --ray (local, --workers CPUs) or --ray-address."""
+def _cluster(config: BuildConfig | SynthConfig | EvalConfig, stack: contextlib.ExitStack):
+    """The Ray cluster of --ray (local, --workers CPUs) or --ray-address, connected until `stack`
+    closes; None without either."""
+    if not (config.ray or config.ray_address):
+        return None
     from real2sim.cluster import Cluster
 
-    return Cluster(config.ray_address, num_cpus=None if config.ray_address else config.workers)
+    return stack.enter_context(Cluster(config.ray_address, num_cpus=None if config.ray_address else config.workers))
 
 
 def _many_summary(console, outcomes, strict: bool) -> int:
@@ -249,7 +253,7 @@ def synth_main(config: SynthConfig) -> int:
     try:
         spec = load_spec(config.spec)
         with contextlib.ExitStack() as stack:
-            executor = stack.enter_context(_cluster(config)) if config.ray or config.ray_address else None
+            executor = _cluster(config, stack)
             with Progress(TextColumn("synth {task.fields[name]}"), BarColumn(), MofNCompleteColumn(),
                           TextColumn("scenes · {task.fields[views]} views"), TimeElapsedColumn(),
                           console=console) as bar:
@@ -291,7 +295,7 @@ def eval_main(config: EvalConfig) -> int:
         list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
         GroundTruthModels(config.dataset)  # bad input: before any display
         with contextlib.ExitStack() as stack:
-            executor = stack.enter_context(_cluster(config)) if config.ray or config.ray_address else None
+            executor = _cluster(config, stack)
             with Progress(TextColumn("eval"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[what]}"),
                           TimeElapsedColumn(), console=console) as bar:
                 task = bar.add_task("eval", total=None, what="")

@@ -13,11 +13,15 @@ import contextlib
 import copy
 import logging
 import os
+import shutil
+import signal
 import tempfile
+import threading
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from real2sim.errors import Real2SimError
+from real2sim.processes import pid_alive
 
 RETRIES = 3
 """Times a task is run again when its worker process or node dies (a Python exception is not retried)."""
@@ -43,16 +47,23 @@ class Cluster:
         """Node id → tasks it ran (of those whose value was taken with get)."""
 
     def __enter__(self) -> Cluster:
-        options = {"address": self.address} if self.address else {"num_cpus": self.num_cpus or os.cpu_count()}
+        # "local": a cluster of our own even where RAY_ADDRESS names another
+        options = ({"address": self.address} if self.address else
+                   {"address": "local", "num_cpus": self.num_cpus or os.cpu_count()})
+        sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own: the command's cleanup stays
         try:
             self.ray.init(**options, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False,
                           configure_logging=True)
+            from ray.util.queue import Queue
+
+            self.events = Queue()  # progress events: tasks put into it, the driver drains it
         except (ConnectionError, RuntimeError, ValueError) as exc:
+            self.ray.shutdown()
             where = f"--ray-address {self.address}" if self.address else "--ray"
             raise Real2SimError(f"{where}: cannot start or reach a Ray cluster ({exc})") from None
-        from ray.util.queue import Queue
-
-        self.events = Queue()  # progress events: tasks put into it, the driver drains it
+        finally:
+            if sigterm is not None and threading.current_thread() is threading.main_thread():
+                signal.signal(signal.SIGTERM, sigterm)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -113,13 +124,9 @@ class Cluster:
 
     def drain(self) -> Iterator:
         """The progress events tasks have put since the last call, without blocking."""
-        from ray.util.queue import Empty
-
-        while True:
-            try:
-                yield self.events.get_nowait()
-            except Empty:
-                return
+        waiting = self.events.qsize()
+        if waiting:
+            yield from self.events.get_nowait_batch(waiting)
 
 
 def _on_node(fn: Callable, *args) -> tuple[str, object]:
@@ -133,12 +140,24 @@ def _on_node(fn: Callable, *args) -> tuple[str, object]:
 def run_in_folder(fn: Callable, *args) -> tuple[object, dict[str, bytes]]:
     """(fn(folder, *args), the files fn wrote in folder by relative path): for tasks whose output
     files the driver writes."""
-    with tempfile.TemporaryDirectory(prefix="real2sim-task-") as tmp:
+    _remove_stale_task_folders()
+    with tempfile.TemporaryDirectory(prefix=f"{TASK_FOLDER}{os.getpid()}-") as tmp:
         folder = Path(tmp)
         value = fn(folder, *args)
         files = {p.relative_to(folder).as_posix(): p.read_bytes()
                  for p in sorted(folder.rglob("*")) if p.is_file()}
     return value, files
+
+
+TASK_FOLDER = "real2sim-task-"
+
+
+def _remove_stale_task_folders() -> None:
+    """Task folders of workers that were killed (Ctrl-C of a build cancels its tasks by force)."""
+    for folder in Path(tempfile.gettempdir()).glob(f"{TASK_FOLDER}*-*"):
+        pid = folder.name[len(TASK_FOLDER):].split("-")[0]
+        if pid.isdigit() and not pid_alive(int(pid)):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def write_files(folder: Path, files: dict[str, bytes]) -> None:

@@ -20,6 +20,7 @@ import numpy as np
 
 from real2sim.errors import OutputError
 from real2sim.manifest import GENERATOR
+from real2sim.processes import pid_alive
 
 BUILD_ENTRIES = frozenset({"scene.xml", "scene.usda", "objects", "assets", "manifest.json", "report.json",
                            "preview.png"})
@@ -122,16 +123,6 @@ def check_writable(folder: Path) -> None:
         raise OutputError(f"{existing}: cannot write there ({exc.strerror or exc})") from None
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def remove_stale(parent: Path) -> list[Path]:
     """Remove the staging folders of builds that died (killed mid-write) in parent; returns them."""
     removed: list[Path] = []
@@ -139,7 +130,7 @@ def remove_stale(parent: Path) -> list[Path]:
         return removed
     for path in parent.iterdir():
         match = _STAGING.fullmatch(path.name)
-        if not match or not path.is_dir() or path.is_symlink() or _pid_alive(int(match["pid"])):
+        if not match or not path.is_dir() or path.is_symlink() or pid_alive(int(match["pid"])):
             continue
         # A pid means something on this host only: a staging folder of another machine or container
         # sharing the disk is left alone (its marker names its host), and an unmarked one (a swapped-out

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import collections
 import concurrent.futures as futures
 import contextlib
 import dataclasses
@@ -19,7 +20,7 @@ import numpy as np
 
 from real2sim.assets.cache import Cache, default_cache_dir, digest
 from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
-from real2sim.cluster import Cluster, run_in_folder, write_files
+from real2sim.cluster import RETRIES, Cluster, run_in_folder, write_files
 from real2sim.config import BuildConfig
 from real2sim.errors import BuildError, CaptureError, OutputError, Real2SimError
 from real2sim.manifest import CameraRecord, Manifest, ObjectRecord, ObjectReport, Report
@@ -264,7 +265,7 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
             parent.mass = mass_properties(solid, density, parent.mass.friction)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(eq=False)
 class ObjectJob:
     """One object's reconstruction and assets (build_object's arguments); progress shows it as `tag`."""
 
@@ -302,37 +303,78 @@ def _run_job(job: ObjectJob, events=None) -> ObjectResult:
 
 class LocalPool:
     """Forked worker processes of this machine (they die with the build); the executor interface
-    that Ray's cluster.Cluster shares: submit, wait, get, events, drain, cancel."""
+    that Ray's cluster.Cluster shares: submit, wait, get, events, drain, cancel.
+
+    A worker that dies (a segfault in native code) breaks the whole process pool and every job in
+    it; the pool is started again and each of those jobs run again, up to cluster.RETRIES times,
+    as Ray does with a lost worker.
+    """
+
+    events = None
+    """What jobs are given to put progress into (pool workers use the queue they inherited)."""
 
     def __init__(self, workers: int):
         self.workers = workers
+        self._work: dict = {}  # handle → (fn, args, attempt)
+        self._moved: dict = {}  # handle of a job lost with a broken pool → the handle of its rerun
 
     def __enter__(self) -> LocalPool:
         self.queue = multiprocessing.get_context("fork").Queue()  # progress events; inherited by the workers
+        self._start()
+        return self
+
+    def _start(self) -> None:
         self._stack = contextlib.ExitStack()
         self.pool = self._stack.enter_context(worker_pool(self.workers, _init_worker, (self.queue,)))
-        return self
 
     def __exit__(self, *exc) -> None:
         self._stack.__exit__(*exc)  # an error inside kills the workers at once
         self.queue.close()
 
-    events = None
-    """What jobs are given to put progress into (pool workers use the queue they inherited)."""
-
     def submit(self, fn, *args):
-        return self.pool.submit(fn, *args)
+        return self._submit(fn, args, 1)
+
+    def _submit(self, fn, args: tuple, attempt: int):
+        try:
+            handle = self.pool.submit(fn, *args)
+        except futures.process.BrokenProcessPool:
+            self._rerun_lost()
+            handle = self.pool.submit(fn, *args)
+        self._work[handle] = (fn, args, attempt)
+        return handle
+
+    def _rerun_lost(self) -> None:
+        """Start a new pool and submit again every job the broken one lost."""
+        self._stack.__exit__(None, None, None)
+        self._start()
+        for handle, (fn, args, attempt) in list(self._work.items()):
+            if handle.done() and isinstance(handle.exception(), futures.process.BrokenProcessPool):
+                del self._work[handle]
+                if attempt <= RETRIES:
+                    self._moved[handle] = self._submit(fn, args, attempt + 1)
 
     def wait(self, handles: list, timeout: float) -> tuple[list, list]:
         done, pending = futures.wait(handles, timeout=timeout, return_when=futures.FIRST_COMPLETED)
         return list(done), list(pending)
 
     def get(self, handle):
-        """A finished job's value; a worker that died (a segfault in native code) raises BuildError."""
-        try:
-            return handle.result()
-        except futures.process.BrokenProcessPool as exc:
-            raise BuildError(f"worker crashed: {exc}") from None
+        """A finished job's value (waiting for its rerun if its worker died); BuildError when its
+        worker died on every try."""
+        while True:
+            if handle in self._moved:
+                handle = self._moved.pop(handle)
+                continue
+            try:
+                value = handle.result()
+            except futures.process.BrokenProcessPool as exc:
+                if handle in self._work:  # not yet submitted again
+                    self._rerun_lost()
+                    if handle in self._moved:
+                        continue
+                self._work.pop(handle, None)
+                raise BuildError(f"worker crashed ({RETRIES + 1} tries): {exc}") from None
+            self._work.pop(handle, None)
+            return value
 
     def drain(self):
         while not self.queue.empty():
@@ -451,6 +493,7 @@ class PreparedBuild:
     clock: StageClock
     jobs: list[ObjectJob]
     inputs: str
+    """build_inputs of a build of many captures (its report.json's `inputs`); "" for others."""
 
 
 def prepare_build(config: BuildConfig, progress, capture: Capture | None = None, tag_prefix: str = "",
@@ -469,7 +512,7 @@ def prepare_build(config: BuildConfig, progress, capture: Capture | None = None,
         support = estimate_support(capture, config.support)
     cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
     jobs = object_jobs(capture, config, support.T_world_capture, cache_root, tag_prefix)
-    return PreparedBuild(config, out, capture, support, cache_root, clock, jobs, inputs or build_inputs(config))
+    return PreparedBuild(config, out, capture, support, cache_root, clock, jobs, inputs or "")
 
 
 def build(config: BuildConfig, progress=None, capture: Capture | None = None, executor=None) -> Report:
@@ -575,8 +618,12 @@ def build_many(config: BuildConfig, captures: list[Path], out_root: Path, progre
             return CaptureOutcome(capture, out, "bad input", error=str(exc))
         except OutputError as exc:
             return CaptureOutcome(capture, out, "refused", error=str(exc))
-        except (Real2SimError, OSError) as exc:
+        except Real2SimError as exc:
             return CaptureOutcome(capture, out, "failed", error=str(exc))
+        except OSError as exc:
+            return CaptureOutcome(capture, out, "failed", error=f"{exc.filename or capture}: {exc.strerror or exc}")
+        except Exception as exc:  # a defect: named, and the other captures go on
+            return CaptureOutcome(capture, out, "failed", error=f"{capture}: {type(exc).__name__}: {exc}")
 
     outcomes: dict[str, CaptureOutcome] = {}
     workers = 1 if config.reconstructor == "recgen" else config.workers  # torch hangs in forked children
@@ -590,88 +637,143 @@ def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | Capt
                    outcomes: dict[str, CaptureOutcome], workers: int, progress=None, executor=None) -> None:
     """Build each (name, prepare) of builds into outcomes[name]: prepare() gives the PreparedBuild
     (or the CaptureOutcome of a capture that needs no build), its objects run on the workers
-    (cached ones here), and its twin is written by a worker as soon as they are done.
+    (cached ones here), and its twin is written by a worker as soon as they are done: a twin
+    ready to write goes before any object still waiting.
 
     Captures are prepared here a few at a time while the workers build the objects of earlier
-    ones: at most 2 × workers + 1 are held in memory, however many there are (one, serially).
+    ones: at most 2 × workers + 1 (and MAX_CAPTURES_HELD) are held in memory, however many there
+    are; serially, one.
     """
     progress = progress or _NoProgress()
-    todo = iter(builds)
-    prepared: dict[str, PreparedBuild] = {}
-    results: dict[str, dict[str, ObjectResult]] = {}
-    pending: dict = {}
     with contextlib.ExitStack() as stack:
         if executor is None:
             workers = max(1, min(workers, os.cpu_count() or 1))
             executor = stack.enter_context(LocalPool(workers)) if workers > 1 else SerialExecutor()
         else:
-            workers = int(executor.resources().get("CPU", 1))
-        window = 1 if isinstance(executor, SerialExecutor) else 2 * workers + 1  # serially: one after the other
+            workers = max(1, int(executor.resources().get("CPU", 1)))
+        _Scheduler(executor, workers, progress, outcomes, stack).run(iter(builds))
 
-        def refill() -> None:
-            while len(prepared) < window:
-                item = next(todo, None)
-                if item is None:
-                    return
-                name, prepare = item
-                build = prepare()
-                if isinstance(build, CaptureOutcome):
-                    outcomes[name] = build
-                    continue
-                prepared[name], results[name] = build, {}
-                for job in build.jobs:
-                    progress.start(job.tag, f"{name}/{job.info.name}")
-                    if job.cached():  # milliseconds: here, not on a worker
-                        done(("object", (name, job)), job.run(progress.queue), "")
-                    else:
-                        pending[_submit_job(executor, job)] = ("object", (name, job))
-                if not build.jobs:
-                    write_twin_when_done(name)  # fails at once: no object
 
-        def write_twin_when_done(name: str) -> None:
-            build = prepared[name]
-            if len(results[name]) < len(build.jobs):
+MAX_CAPTURES_HELD = 64
+"""Captures read and waiting for their twin at any time, whatever the cluster's size."""
+
+
+class _Scheduler:
+    """build_prepared's bookkeeping: which captures are held, which jobs wait, which run."""
+
+    def __init__(self, executor, workers: int, progress, outcomes: dict[str, CaptureOutcome],
+                 stack: contextlib.ExitStack):
+        self.executor, self.workers, self.progress, self.outcomes, self.stack = (executor, workers, progress,
+                                                                                 outcomes, stack)
+        serial = isinstance(executor, SerialExecutor)
+        self.window = 1 if serial else min(2 * workers + 1, MAX_CAPTURES_HELD)
+        self.prepared: dict[str, PreparedBuild] = {}
+        self.results: dict[str, dict[str, ObjectResult]] = {}
+        self.stagings: dict[str, Staging] = {}
+        self.twins: collections.deque[str] = collections.deque()
+        self.objects: collections.deque[tuple[str, ObjectJob]] = collections.deque()
+        self.pending: dict = {}
+
+    def run(self, todo) -> None:
+        self.todo = todo
+        try:
+            self.refill()
+            self.submit_ready()
+            _drive(self.executor, self.pending, self.progress, self.done)
+        except BaseException:  # Ctrl-C while preparing: what was submitted stops too
+            self.executor.cancel(list(self.pending))
+            raise
+        finally:
+            for staging in self.stagings.values():  # an interrupt: no half-written twin stays
+                staging.__exit__(None, None, None)
+
+    def refill(self) -> None:
+        """Prepare captures until `window` are held (cached objects are built right here)."""
+        while len(self.prepared) < self.window:
+            item = next(self.todo, None)
+            if item is None:
                 return
-            spans = [r.span for r in results[name].values()]
-            build.clock.timings["objects"] = max((e for _, e in spans), default=0.0) - min((b for b, _ in spans),
-                                                                                            default=0.0)
-            build.clock.announce = None  # the driver's progress display stays here
-            ordered = [results[name][j.tag] for j in build.jobs]
-            progress.stage(f"{name}: writing the twin")
-            pending[executor.submit(run_in_folder, write_twin, dataclasses.replace(build, jobs=[]), ordered)] = (
-                "twin", name)
+            name, prepare = item
+            build = prepare()
+            if isinstance(build, CaptureOutcome):
+                self.outcomes[name] = build
+                continue
+            self.prepared[name], self.results[name] = build, {}
+            for job in build.jobs:
+                self.progress.start(job.tag, f"{name}/{job.info.name}")
+                if job.cached():  # milliseconds: here, not on a worker
+                    self.object_done(name, job, job.run(self.progress.queue), "")
+                else:
+                    self.objects.append((name, job))
+            if not build.jobs:
+                self.twins.append(name)  # fails at once: no object
 
-        def done(what, value, error) -> None:
-            kind, item = what
-            if kind == "object":
-                name, job = item
-                results[name][job.tag] = value if value is not None else ObjectResult(job.key, False, error=error)
-                progress.finish(job.tag, results[name][job.tag])
-                write_twin_when_done(name)
-                return
-            outcomes[item] = _written(prepared.pop(item), value, error)
-            refill()
+    def submit_ready(self) -> None:
+        """Keep `workers` jobs running, a twin ready to write before any waiting object."""
+        while len(self.pending) < self.workers and (self.twins or self.objects):
+            if self.twins:
+                name = self.twins.popleft()
+                self.pending[self.submit_twin(name)] = ("twin", name)
+            else:
+                name, job = self.objects.popleft()
+                self.pending[_submit_job(self.executor, job)] = ("object", (name, job))
 
-        refill()
-        _drive(executor, pending, progress, done)
+    def submit_twin(self, name: str):
+        build = self.prepared[name]
+        results = self.results.pop(name)  # the driver lets them go: the twin task has them
+        spans = [r.span for r in results.values() if r.span != (0.0, 0.0)]
+        if spans:
+            build.clock.timings["objects"] = max(e for _, e in spans) - min(b for b, _ in spans)
+        build.clock.announce = None  # the driver's progress display stays here
+        ordered = [results[j.tag] for j in build.jobs]
+        lean = dataclasses.replace(build, jobs=[])
+        self.progress.stage(f"{name}: writing the twin")
+        if isinstance(self.executor, Cluster):  # written on its node, its files returned
+            return self.executor.submit(run_in_folder, write_twin, lean, ordered)
+        staging = self.stagings[name] = Staging(build.out, force=build.config.force)  # this machine: in place
+        return self.executor.submit(write_twin, staging.path, lean, ordered)
 
+    def object_done(self, name: str, job: ObjectJob, value, error: str) -> None:
+        result = value if value is not None else ObjectResult(job.key, False, error=error)
+        self.results[name][job.tag] = result
+        self.progress.finish(job.tag, result)
+        if len(self.results[name]) == len(self.prepared[name].jobs):
+            self.twins.append(name)
 
-def _written(build: PreparedBuild, value, error: str) -> CaptureOutcome:
-    """The outcome of a twin task: its files written into the build's folder (atomically)."""
-    if value is None:
-        where = str(build.config.capture)
-        return CaptureOutcome(build.config.capture, build.out, "failed",
-                              error=error if error.startswith(where) else f"{where}: {error}")
-    report, files = value
-    try:
-        with Staging(build.out, force=build.config.force) as staging:
-            write_files(staging.path, files)
+    def done(self, what, value, error) -> None:
+        kind, item = what
+        if kind == "object":
+            name, job = item
+            self.object_done(name, job, value, error)
+        else:
+            self.outcomes[item] = self.written(self.prepared.pop(item), self.stagings.pop(item, None), value, error)
+            self.refill()
+        self.submit_ready()
+
+    @staticmethod
+    def written(build: PreparedBuild, staging: Staging | None, value, error: str) -> CaptureOutcome:
+        """The outcome of a twin task: its folder put in place (atomically)."""
+        capture, out = build.config.capture, build.out
+        try:
+            if value is None:
+                where = str(capture)
+                return CaptureOutcome(capture, out, "failed", error=error if error.startswith(where)
+                                      else f"{where}: {error}")
+            if staging is None:  # from a cluster node: the report and the files it wrote
+                report, files = value
+                staging = Staging(out, force=build.config.force)
+                write_files(staging.path, files)
+            else:
+                report = value
             staging.commit()
-    except OutputError as exc:  # the folder changed meanwhile: it is kept, the twin discarded
-        return CaptureOutcome(build.config.capture, build.out, "refused", error=str(exc))
-    except OSError as exc:
-        return CaptureOutcome(build.config.capture, build.out, "failed", error=f"{build.out}: {exc.strerror or exc}")
-    return CaptureOutcome(build.config.capture, build.out, "built", dataclasses.replace(report, out=build.out))
+        except OutputError as exc:  # the folder changed meanwhile: it is kept, the twin discarded
+            return CaptureOutcome(capture, out, "refused", error=str(exc))
+        except OSError as exc:
+            return CaptureOutcome(capture, out, "failed", error=f"{out}: {exc.strerror or exc}")
+        finally:
+            if staging is not None:
+                staging.__exit__(None, None, None)
+        return CaptureOutcome(capture, out, "built", dataclasses.replace(report, out=out))
 
 
 class SerialExecutor:
@@ -706,16 +808,29 @@ class SerialExecutor:
 
 
 def twin_names(captures: list[Path]) -> list[str]:
-    """The folder name of each capture's twin: the capture folder's name, with its parent's name
-    before it when two captures share one (test/000001 of two datasets)."""
+    """The folder name of each capture's twin: the capture folder's name, with as many of its
+    parents' names before it as make it unique (ycbv/test/000048 and lmo/test/000048 →
+    ycbv_test_000048 and lmo_test_000048).
+
+    Raises:
+        CaptureError: a capture given twice.
+    """
     paths = [Path(os.path.abspath(c)) for c in captures]
-    names = [p.name for p in paths]
-    names = [f"{p.parent.name}_{p.name}" if names.count(p.name) > 1 else p.name for p in paths]
-    repeated = sorted({n for n in names if names.count(n) > 1})
-    if repeated:
-        same = [str(c) for c, n in zip(captures, names, strict=True) if n == repeated[0]]
-        raise CaptureError(f"{same[0]}, {same[1]}: both would be built into {repeated[0]}/ (a capture given twice?)")
-    return names
+    depth = [1] * len(paths)
+
+    def name(i: int) -> str:
+        return "_".join(paths[i].parts[-depth[i]:])
+
+    while True:
+        names = [name(i) for i in range(len(paths))]
+        clashing = [i for i, n in enumerate(names) if names.count(n) > 1]
+        if not clashing:
+            return names
+        for i in clashing:
+            if depth[i] >= len(paths[i].parts) - 1:
+                same = [str(captures[j]) for j in clashing if names[j] == names[i]]
+                raise CaptureError(f"{same[0]}, {same[1]}: the same capture given twice")
+            depth[i] += 1
 
 
 def _check_apart(out: Path, captures: list[Path]) -> None:
@@ -728,13 +843,15 @@ def _check_apart(out: Path, captures: list[Path]) -> None:
 
 
 def is_current(out: Path, inputs: str) -> bool:
-    """Whether out holds a build exactly as written (see outdir.is_unchanged_build) from these inputs."""
+    """Whether out holds a build exactly as written (see outdir.is_unchanged_build) from these
+    inputs, with every object built."""
     if not is_unchanged_build(out):
         return False
     try:
-        return Report.load(out).inputs == inputs
+        report = Report.load(out)
     except Real2SimError:
         return False
+    return report.inputs == inputs and not report.failed  # failed objects are tried again
 
 
 BUILD_ONLY_OPTIONS = ("capture", "out", "force", "workers", "strict", "cache_dir", "no_cache", "preview",
@@ -744,7 +861,12 @@ BUILD_ONLY_OPTIONS = ("capture", "out", "force", "workers", "strict", "cache_dir
 
 def build_inputs(config: BuildConfig) -> str:
     """Digest of what a build of config reads: the capture's files, the options that shape the
-    twin, the reconstructor's weights, real2sim's version."""
+    twin, the reconstructor's weights, real2sim's version and cache versions.
+
+    Raises:
+        OSError: a file of the capture cannot be read.
+    """
+    import hashlib
     from importlib import metadata
 
     try:
@@ -752,10 +874,15 @@ def build_inputs(config: BuildConfig) -> str:
     except metadata.PackageNotFoundError:  # run from a source tree that was never installed
         version = "source"
     root = Path(config.capture)
-    files = sorted(f for f in root.rglob("*") if f.is_file())
     options = {k: v for k, v in dataclasses.asdict(config).items() if k not in BUILD_ONLY_OPTIONS}
-    return digest(version, RECON_CACHE_VERSION, PART_RECON_VERSION, _weights_digest(config), repr(options),
-                  *[part for f in files for part in (f.relative_to(root).as_posix(), f.read_bytes())])
+    h = hashlib.sha256(digest(version, RECON_CACHE_VERSION, PART_RECON_VERSION, _weights_digest(config),
+                              repr(options)).encode())
+    for path in sorted(f for f in root.rglob("*") if f.is_file()):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        with open(path, "rb") as f:
+            while block := f.read(1 << 20):  # a file at a time, in blocks
+                h.update(block)
+    return h.hexdigest()
 
 
 def _built_objects(results: list[ObjectResult], capture: Capture, config: BuildConfig):

@@ -28,6 +28,17 @@ def die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether a process of this pid runs (another user's counts as running)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def init_pool_worker(parent_pid: int) -> None:
     """Initializer of build pool workers: die with the build; Ctrl-C is the build's to handle (it
     ends its workers itself), so a worker does not turn it into a half-finished object."""

@@ -17,9 +17,10 @@ PACKAGE = REPO / "real2sim"
 LAYERS = [
     ("errors", ["real2sim.errors"]),
     ("files", ["real2sim.jsonfile"]),
-    ("base", ["real2sim.geometry", "real2sim.processes", "real2sim.cluster", "real2sim.mujoco_setup",
+    ("base", ["real2sim.geometry", "real2sim.processes", "real2sim.mujoco_setup",
               "real2sim.records", "real2sim.manifest"]),
-    ("data and I/O", ["real2sim.capture", "real2sim.config", "real2sim.outdir", "real2sim.scene"]),
+    ("data and I/O", ["real2sim.capture", "real2sim.cluster", "real2sim.config", "real2sim.outdir",
+                      "real2sim.scene"]),
     ("stages", ["real2sim.support", "real2sim.recon", "real2sim.recgen", "real2sim.assets", "real2sim.articulation",
                 "real2sim.export", "real2sim.verify"]),
     ("registry", ["real2sim.recon.registry"]),

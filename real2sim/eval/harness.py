@@ -120,6 +120,8 @@ def build_view_sets(wanted: dict[Path, tuple[ViewSet, ReconstructorName, ReconCo
             return prepare_build(config, progress, capture, tag_prefix=f"{out}/")  # (checks out)
         except Real2SimError as exc:
             return CaptureOutcome(vs.scene, out, "failed", error=str(exc))
+        except Exception as exc:  # a defect or an unreadable file: this view set only
+            return CaptureOutcome(vs.scene, out, "failed", error=f"{vs.scene}: {type(exc).__name__}: {exc}")
 
     outcomes: dict[str, CaptureOutcome] = {}
     if any(wanted[out][1] == "recgen" for out in missing):  # torch hangs in forked children

@@ -167,24 +167,29 @@ class _Playback:
     def framesets(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(colour image (H, W, 3) uint8 RGB, depth (h, w) uint16 units) of each pair, in order."""
         held: dict[bool, tuple[float, np.ndarray]] = {}
-        waited, started = 0.0, False
+        waited, seen, paired = 0.0, {True: 0, False: 0}, 0
         while True:
             try:
                 is_depth, stamp, pixels = self.arrived.get(timeout=0.1)
             except queue.Empty:
                 waited += 0.1
                 stopped = self.playback.current_status() == self.rs.playback_status.stopped
-                if (stopped and (started or waited >= 1.0)) or waited >= PLAYBACK_PATIENCE:
-                    return  # (a playback not yet begun reads as stopped too)
+                if (stopped and (any(seen.values()) or waited >= 1.0)) or waited >= PLAYBACK_PATIENCE:
+                    break  # (a playback not yet begun reads as stopped too)
                 continue
-            waited, started = 0.0, True
+            waited = 0.0
+            seen[is_depth] += 1
             other = held.get(not is_depth)
             if other is not None and abs(other[0] - stamp) <= self.pairing_ms:
                 del held[not is_depth]
                 depth, colour = (pixels, other[1]) if is_depth else (other[1], pixels)
+                paired += 1
                 yield self._rgb(colour), depth
             else:
                 held[is_depth] = (stamp, pixels)  # a frame without its partner is let go by the next one
+        if not paired and seen[True] and seen[False]:
+            raise CaptureError(f"{self.path}: {seen[False]} colour and {seen[True]} depth frames, but no two within "
+                               f"{self.pairing_ms:.0f} ms of each other (streams recorded in different time domains?)")
 
     def _rgb(self, image: np.ndarray) -> np.ndarray:
         fmt, rs = self.colour_format, self.rs
