@@ -645,13 +645,21 @@ def build_prepared(builds: Iterable[tuple[str, Callable[[], PreparedBuild | Capt
     are; serially, one.
     """
     progress = progress or _NoProgress()
+    stagings: dict[str, Staging] = {}
     with contextlib.ExitStack() as stack:
+        # on an interrupt: the workers stopped first (the local pool's exit), then no staged twin stays
+        stack.callback(_remove_staged, stagings)
         if executor is None:
             workers = max(1, min(workers, os.cpu_count() or 1))
             executor = stack.enter_context(LocalPool(workers)) if workers > 1 else SerialExecutor()
         else:
             workers = max(1, int(executor.resources().get("CPU", 1)))
-        _Scheduler(executor, workers, progress, outcomes, stack).run(iter(builds))
+        _Scheduler(executor, workers, progress, outcomes, stagings).run(iter(builds))
+
+
+def _remove_staged(stagings: dict[str, Staging]) -> None:
+    for staging in stagings.values():
+        staging.__exit__(None, None, None)
 
 
 MAX_CAPTURES_HELD = 64
@@ -662,14 +670,13 @@ class _Scheduler:
     """build_prepared's bookkeeping: which captures are held, which jobs wait, which run."""
 
     def __init__(self, executor, workers: int, progress, outcomes: dict[str, CaptureOutcome],
-                 stack: contextlib.ExitStack):
-        self.executor, self.workers, self.progress, self.outcomes, self.stack = (executor, workers, progress,
-                                                                                 outcomes, stack)
+                 stagings: dict[str, Staging]):
+        self.executor, self.workers, self.progress, self.outcomes = executor, workers, progress, outcomes
+        self.stagings = stagings  # twin folders being written on this machine (build_prepared removes them)
         serial = isinstance(executor, SerialExecutor)
         self.window = 1 if serial else min(2 * workers + 1, MAX_CAPTURES_HELD)
         self.prepared: dict[str, PreparedBuild] = {}
         self.results: dict[str, dict[str, ObjectResult]] = {}
-        self.stagings: dict[str, Staging] = {}
         self.twins: collections.deque[str] = collections.deque()
         self.objects: collections.deque[tuple[str, ObjectJob]] = collections.deque()
         self.pending: dict = {}
@@ -683,9 +690,6 @@ class _Scheduler:
         except BaseException:  # Ctrl-C while preparing: what was submitted stops too
             self.executor.cancel(list(self.pending))
             raise
-        finally:
-            for staging in self.stagings.values():  # an interrupt: no half-written twin stays
-                staging.__exit__(None, None, None)
 
     def refill(self) -> None:
         """Prepare captures until `window` are held (cached objects are built right here)."""
