@@ -407,6 +407,12 @@ def _drive(executor, pending: dict, progress, on_done) -> None:
         raise
 
 
+def fork_safe_workers(workers: int, reconstructors: Iterable[str]) -> int:
+    """How many forked worker processes may build objects of these reconstructors: one for RecGen
+    (torch hangs in forked children once used; it uses every core anyway)."""
+    return 1 if "recgen" in reconstructors else workers
+
+
 def run_objects(jobs: list[ObjectJob], progress, workers: int, executor=None) -> dict[str, ObjectResult]:
     """Every job's result by tag: cached objects here (they take milliseconds), the rest on
     `executor` (a Ray cluster), else in `workers` forked processes, else here."""
@@ -414,9 +420,8 @@ def run_objects(jobs: list[ObjectJob], progress, workers: int, executor=None) ->
     inline = [j for j in jobs if j.cached()]
     remote = [j for j in jobs if j not in inline]
     if executor is None:
-        workers = max(1, min(workers, len(remote), os.cpu_count() or 1))
-        if any(j.config.reconstructor == "recgen" for j in jobs):  # torch hangs in forked children once used
-            workers = 1
+        workers = max(1, min(fork_safe_workers(workers, [j.config.reconstructor for j in jobs]), len(remote),
+                             os.cpu_count() or 1))
         if workers == 1:
             inline, remote = jobs, []
     for job in inline:
@@ -626,7 +631,7 @@ def build_many(config: BuildConfig, captures: list[Path], out_root: Path, progre
             return CaptureOutcome(capture, out, "failed", error=f"{capture}: {type(exc).__name__}: {exc}")
 
     outcomes: dict[str, CaptureOutcome] = {}
-    workers = 1 if config.reconstructor == "recgen" else config.workers  # torch hangs in forked children
+    workers = fork_safe_workers(config.workers, [config.reconstructor])
     build_prepared(((name, functools.partial(prepare, capture, name)) for capture, name in zip(captures, names,
                                                                                                 strict=True)),
                    outcomes, workers, progress, executor)

@@ -97,7 +97,7 @@ def build_view_sets(wanted: dict[Path, tuple[ViewSet, ReconstructorName, ReconCo
     sharing `workers` processes (or the tasks of `executor`, a cluster.Cluster)."""
     from real2sim.config import BuildConfig, ReconConfig
     from real2sim.errors import Real2SimError
-    from real2sim.pipeline import CaptureOutcome, build_prepared, prepare_build
+    from real2sim.pipeline import CaptureOutcome, build_prepared, fork_safe_workers, prepare_build
 
     found: dict[Path, Built | str] = {}
     missing = []
@@ -124,8 +124,7 @@ def build_view_sets(wanted: dict[Path, tuple[ViewSet, ReconstructorName, ReconCo
             return CaptureOutcome(vs.scene, out, "failed", error=f"{vs.scene}: {type(exc).__name__}: {exc}")
 
     outcomes: dict[str, CaptureOutcome] = {}
-    if any(wanted[out][1] == "recgen" for out in missing):  # torch hangs in forked children
-        workers = 1
+    workers = fork_safe_workers(workers, [wanted[out][1] for out in missing])
     build_prepared(((str(out), functools.partial(prepare, out)) for out in missing), outcomes, workers, progress,
                    executor)
     for name, outcome in outcomes.items():
