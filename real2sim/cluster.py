@@ -15,6 +15,7 @@ import logging
 import os
 import shutil
 import signal
+import socket
 import tempfile
 import threading
 from collections.abc import Callable, Iterator
@@ -50,6 +51,8 @@ class Cluster:
         # "local": a cluster of our own even where RAY_ADDRESS names another
         options = ({"address": self.address} if self.address else
                    {"address": "local", "num_cpus": self.num_cpus or os.cpu_count()})
+        if self.address:
+            _check_reachable(self.address)
         sigterm = signal.getsignal(signal.SIGTERM)  # ray.init installs its own: the command's cleanup stays
         try:
             self.ray.init(**options, include_dashboard=False, logging_level=logging.ERROR, log_to_driver=False,
@@ -127,6 +130,23 @@ class Cluster:
         waiting = self.events.qsize()
         if waiting:
             yield from self.events.get_nowait_batch(waiting)
+
+
+CONNECT_TIMEOUT = 5.0
+"""Seconds to reach a --ray-address before it is an error (Ray itself retries for minutes)."""
+
+
+def _check_reachable(address: str) -> None:
+    """Real2SimError unless HOST:PORT (or ray://HOST:PORT) accepts a connection; "auto" and other
+    forms are left to Ray."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not host or not port.isdigit():
+        return
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT).close()
+    except OSError as exc:
+        raise Real2SimError(f"--ray-address {address}: no Ray cluster answers there "
+                            f"({exc.strerror or exc}; start one with `ray start --head`)") from None
 
 
 def _on_node(fn: Callable, *args) -> tuple[str, object]:

@@ -196,3 +196,14 @@ def test_twin_folders_are_named_apart_by_as_many_parents_as_needed(tmp_path):
     assert twin_names(captures) == ["ycbv_test_000048", "lmo_test_000048", "000049"]
     with pytest.raises(CaptureError, match="the same capture given twice"):
         twin_names([captures[0], tmp_path / "ycbv" / "test" / "000048"])
+
+
+def test_a_ray_address_nobody_answers_is_one_line_at_once(tmp_path):
+    pytest.importorskip("ray")
+    capture = make_capture(tmp_path)
+    t = time.perf_counter()
+    proc = run_cli("build", capture, "--out", tmp_path / "out", "--ray-address", "127.0.0.1:1", cache=tmp_path / "c")
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines()[-1].startswith("error: --ray-address 127.0.0.1:1: no Ray cluster answers")
+    assert time.perf_counter() - t < 60  # Ray alone retries for minutes
+    assert not (tmp_path / "out").exists()
