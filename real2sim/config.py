@@ -82,7 +82,8 @@ class AssetConfig:
     target_faces: int = 6000
     """Visual mesh face budget."""
     texture_size: int = 512
-    """Baked texture side [px]."""
+    """Largest baked texture side [px]; each texture is sized to about one texel per pixel of the
+    closest view (a power of two, at least 64)."""
     collision_profile: Literal["default", "physx", "mjx"] = "default"
     """Collision budget for the target simulator: default (≤ 16 hulls of ≤ 64 vertices; box,
     cylinder and sphere as native geoms), physx (≤ 32 hulls of ≤ 255 vertices, PhysX's limit), mjx

@@ -35,6 +35,7 @@ from real2sim.support import Support
 # thinness weight; v6: watertight stitches slits
 RECON_CACHE_VERSION = "recon-v6"
 PART_RECON_VERSION = "part-v2"  # v2: parts seen flat are plates (objects keep their cache entries)
+TEXTURE_VERSION = "texture-v2"  # v2: sized by the object's pixel density (texture_size_for)
 
 
 @dataclasses.dataclass
@@ -96,7 +97,8 @@ def object_cache_key(observations: list[Observation], config: BuildConfig, part:
     weights (collision settings have their own cache: changing them redoes collision only)."""
     return digest(RECON_CACHE_VERSION, _obs_digest(observations), PART_RECON_VERSION if part else False,
                   config.reconstructor, _weights_digest(config),
-                  dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size)
+                  dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size,
+                  TEXTURE_VERSION)
 
 
 class StageClock:

@@ -105,6 +105,29 @@ def test_mass_properties_of_a_box():
 
 
 
+def test_texture_has_about_one_texel_per_image_pixel():
+    """A texture finer than the images adds baking time and no detail: its side follows the pixel
+    density of the closest view (a power of two, 64 ≤ side ≤ --assets.texture-size)."""
+    from real2sim.assets.texture import texture_size_for
+    from real2sim.recon.base import Observation
+    from real2sim.synth.render import look_at
+
+    box = trimesh.creation.box((0.08, 0.08, 0.08))  # 0.0384 m² of surface
+
+    def seen(focal: float, distance: float) -> Observation:
+        K = np.array([[focal, 0, 80], [0, focal, 60], [0, 0, 1]])
+        image = np.zeros((120, 160), bool)
+        return Observation(0, np.zeros((120, 160, 3), np.uint8), np.zeros((120, 160)), K,
+                           look_at(np.array([0.0, -distance, 0.0]), np.zeros(3)), image, image)
+
+    near_sharp, near, far = seen(600.0, 0.5), seen(150.0, 0.5), seen(150.0, 2.0)
+    assert texture_size_for(box, [near_sharp], 512) == 512  # 1200 px/m: a 332 px side, rounded up
+    assert texture_size_for(box, [near_sharp], 256) == 256
+    assert texture_size_for(box, [near], 512) == 128  # 300 px/m: 83 px
+    assert texture_size_for(box, [far], 512) == 64  # 75 px/m: 21 px, the floor
+    assert texture_size_for(box, [far, near], 512) == 128  # the closest view decides
+
+
 
 def test_unseen_surface_takes_the_generated_appearance():
     """bake_texture: texels no view sees come from `unseen_colour` (RecGen stage 2), looked up
@@ -133,5 +156,6 @@ def test_unseen_surface_takes_the_generated_appearance():
     generated = bake_texture(box, np.eye(4), [obs], 128, recon.appearance_at)
     copied = bake_texture(box, np.eye(4), [obs], 128)
     assert 0.1 < generated.seen_fraction < 0.9
+    assert generated.texture.shape == (128, 128, 3)  # f = 150 px at 0.48 m: 87 texels a side
     magenta = lambda tex: np.mean(np.all(np.abs(tex.astype(int) - [255, 0, 255]) < 30, axis=-1))  # noqa: E731
     assert magenta(generated.texture) > 0.1 and magenta(copied.texture) == 0.0

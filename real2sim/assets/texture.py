@@ -14,6 +14,29 @@ from real2sim.geometry.pointmap import project
 from real2sim.geometry.sim3 import transform_points
 from real2sim.records import Observation, TexturedMesh
 
+MIN_TEXTURE_SIZE = 64  # [px]
+ATLAS_FILL = 0.5  # fraction of an xatlas texture its charts cover (0.33 sphere … 0.82 box, measured)
+
+
+def texture_size_for(mesh_world: trimesh.Trimesh, observations: list[Observation], max_size: int) -> int:
+    """Texture side [px] giving about one texel per image pixel of the closest view.
+
+    The mesh's surface area [m²] at that view's pixel density (focal length / depth of the mesh's
+    centre [px/m]) over the atlas fill, rounded up to a power of two in [MIN_TEXTURE_SIZE, max_size].
+    A texture finer than the images adds baking time and no detail.
+    """
+    centre = np.asarray(mesh_world.bounding_box.centroid, dtype=float)[None]
+    density = 0.0
+    for obs in observations:
+        depth = transform_points(np.linalg.inv(obs.T_world_cam), centre)[0, 2]
+        if depth > 1e-3:
+            density = max(density, 0.5 * (obs.K[0, 0] + obs.K[1, 1]) / depth)
+    if density == 0.0:
+        return max_size
+    side = np.sqrt(float(mesh_world.area) * density**2 / ATLAS_FILL)
+    power_of_two = 2 ** int(np.ceil(np.log2(max(side, 1.0))))
+    return int(min(max(power_of_two, MIN_TEXTURE_SIZE), max_size))
+
 
 def _rasterise_uv(uvs: np.ndarray, uv_faces: np.ndarray, size: int) -> np.ndarray:
     """(size, size) int32 image of the face index covering each texel (-1 = none)."""
@@ -147,17 +170,18 @@ def _texture_image(ids: np.ndarray, rows: np.ndarray, cols: np.ndarray, colour: 
 
 
 def bake_texture(mesh_world: trimesh.Trimesh, T_body_world: np.ndarray, observations: list[Observation],
-                 size: int = 512, unseen_colour=None) -> TexturedMesh:
-    """Unwrap mesh_world and bake a texture from the observations.
+                 max_size: int = 512, unseen_colour=None) -> TexturedMesh:
+    """Unwrap mesh_world and bake a texture from the observations, sized by texture_size_for.
 
     Args:
         mesh_world: watertight mesh in the world frame.
         T_body_world: (4, 4) world → body transform applied to the returned vertices.
         observations: the object's views (world-frame extrinsics).
-        size: texture side [px].
+        max_size: largest texture side [px].
         unseen_colour: optional (N, 3) world points [m] → (N, 3) RGB 0–255 for texels no view
             sees (a generated appearance); by default they copy the nearest seen texel.
     """
+    size = texture_size_for(mesh_world, observations, max_size)
     vertices, vmapping, uv_faces, uvs = _unwrap(mesh_world, size)
     ids = _rasterise_uv(uvs, uv_faces, size)
     rows, cols, face, points = _place_texels(vertices, vmapping, uv_faces, uvs, ids, size)
