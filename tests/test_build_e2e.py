@@ -129,6 +129,39 @@ def test_usd_passes_validators_with_rigid_bodies(example_build):
     assert UsdGeom.GetStageUpAxis(stage) == "Z" and UsdGeom.GetStageMetersPerUnit(stage) == 1.0
     bodies = [p for p in stage.Traverse() if p.HasAPI(UsdPhysics.RigidBodyAPI)]
     assert len(bodies) == 3 and all(p.HasAPI(UsdPhysics.MassAPI) for p in bodies)
+    _assert_primitive_colliders_match_their_mesh_form(stage, out)
+
+
+def _assert_primitive_colliders_match_their_mesh_form(stage, out):
+    """The fitted box and can are USD's own Cube / Cylinder (PhysX collides them analytically), where
+    their mesh form (the hull file, body frame) says they are; the wood block stays a hull mesh."""
+    import trimesh
+    from pxr import UsdGeom, UsdPhysics
+
+    kinds = {}
+    for name in ("cracker_box", "soup_can", "wood_block"):
+        colliders = [p for p in stage.GetPrimAtPath(f"/World/Objects/{name}/collision").GetChildren()
+                     if p.HasAPI(UsdPhysics.CollisionAPI)]
+        kinds[name] = [p.GetTypeName() for p in colliders]
+        if kinds[name] != ["Cube"] and kinds[name] != ["Cylinder"]:
+            continue
+        body, geom = stage.GetPrimAtPath(f"/World/Objects/{name}"), colliders[0]
+        to_world = lambda prim: np.array(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(0))  # noqa: E731
+        body_from_geom = to_world(geom) @ np.linalg.inv(to_world(body))  # USD: row vectors
+        hull = trimesh.load(out / "assets" / name / f"{name}_collision_0.obj", force="mesh")
+        homogeneous = np.c_[hull.vertices, np.ones(len(hull.vertices))]
+        local = (homogeneous @ np.linalg.inv(body_from_geom))[:, :3]  # hull vertices in the gprim's frame
+        if kinds[name] == ["Cube"]:  # size 2: every corner at ±1 on every axis
+            np.testing.assert_allclose(np.abs(local), 1.0, atol=1e-4)
+        else:
+            cylinder = UsdGeom.Cylinder(geom)
+            radius, height = cylinder.GetRadiusAttr().Get(), cylinder.GetHeightAttr().Get()
+            assert cylinder.GetAxisAttr().Get() == "Z"
+            assert np.allclose(np.abs(local[:, 2]), height / 2, atol=1e-4)
+            assert np.all(np.hypot(local[:, 0], local[:, 1]) <= radius * 1.001)
+            assert np.hypot(local[:, 0], local[:, 1]).max() > 0.98 * radius
+    assert kinds["cracker_box"] == ["Cube"] and kinds["soup_can"] == ["Cylinder"]
+    assert kinds["wood_block"] and set(kinds["wood_block"]) == {"Mesh"}
 
 
 def test_second_build_hits_cache(example_build, tmp_path):

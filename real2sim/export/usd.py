@@ -1,4 +1,4 @@
-"""USD export: UsdPhysics rigid bodies, convex-hull colliders, mass, materials (metersPerUnit 1, Z up)."""
+"""USD export: UsdPhysics rigid bodies, primitive or convex-hull colliders, mass, materials (metersPerUnit 1, Z up)."""
 
 from __future__ import annotations
 
@@ -138,19 +138,59 @@ def _visual(stage, obj: SceneObject, root: str) -> None:
     UsdShade.MaterialBindingAPI.Apply(visual.GetPrim()).Bind(_visual_material(stage, obj, LOOKS))
 
 
+def _primitive_collider(stage, path: str, primitive: dict):
+    """A fitted box, cylinder or sphere as USD's own gprim (PhysX collides it analytically).
+
+    primitive: {"kind", "size" (MuJoCo sizes: half extents | radius, half height | radius) [m],
+    "T_body_geom" (4, 4)}.
+    """
+    from pxr import Gf, UsdGeom
+
+    kind, size = primitive["kind"], [float(v) for v in primitive["size"]]
+    if kind == "box":
+        geom = UsdGeom.Cube.Define(stage, path)
+        geom.CreateSizeAttr(2.0)
+        half = (1.0, 1.0, 1.0)
+    elif kind == "cylinder":
+        geom = UsdGeom.Cylinder.Define(stage, path)
+        geom.CreateRadiusAttr(size[0])
+        geom.CreateHeightAttr(2.0 * size[1])
+        geom.CreateAxisAttr(UsdGeom.Tokens.z)
+        half = (size[0], size[0], size[1])
+    elif kind == "sphere":
+        geom = UsdGeom.Sphere.Define(stage, path)
+        geom.CreateRadiusAttr(size[0])
+        half = (size[0],) * 3
+    else:
+        raise ValueError(f"unknown collision primitive {kind!r}")
+    geom.CreateExtentAttr([tuple(-v for v in half), half])
+    geom.AddTransformOp().Set(_matrix(np.asarray(primitive["T_body_geom"], float)))
+    if kind == "box":
+        geom.AddScaleOp().Set(Gf.Vec3f(*size))
+    return geom
+
+
 def _colliders(stage, obj: SceneObject, root: str) -> None:
-    """<root>/collision/hull_<i>: one convex-hull collider (guide purpose) per hull, with the object's
-    physics material (its friction)."""
+    """<root>/collision/: the fitted primitive (`primitive`: a Cube, Cylinder or Sphere) or one
+    convex-hull mesh collider per hull (`hull_<i>`), guide purpose, with the object's physics
+    material (its friction)."""
     from pxr import UsdGeom, UsdPhysics, UsdShade
 
     phys_mat = _physics_material(stage, f"{PHYSICS}/{obj.name}", obj.mass.friction)
     UsdGeom.Scope.Define(stage, f"{root}/collision")
-    for i, hull in enumerate(obj.hulls):
-        mesh = _mesh(stage, f"{root}/collision/hull_{i}", hull.vertices, hull.faces)
-        mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
-        UsdPhysics.CollisionAPI.Apply(mesh.GetPrim())
-        UsdPhysics.MeshCollisionAPI.Apply(mesh.GetPrim()).CreateApproximationAttr(UsdPhysics.Tokens.convexHull)
-        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(
+    primitive = obj.collision.get("primitive")
+    if primitive:
+        colliders = [_primitive_collider(stage, f"{root}/collision/primitive", primitive)]
+    else:
+        colliders = [_mesh(stage, f"{root}/collision/hull_{i}", hull.vertices, hull.faces)
+                     for i, hull in enumerate(obj.hulls)]
+    for geom in colliders:
+        geom.CreatePurposeAttr(UsdGeom.Tokens.guide)
+        UsdPhysics.CollisionAPI.Apply(geom.GetPrim())
+        if not primitive:
+            UsdPhysics.MeshCollisionAPI.Apply(geom.GetPrim()).CreateApproximationAttr(
+                UsdPhysics.Tokens.convexHull)
+        UsdShade.MaterialBindingAPI.Apply(geom.GetPrim()).Bind(
             phys_mat, UsdShade.Tokens.weakerThanDescendants, "physics"
         )
 
