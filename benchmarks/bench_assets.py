@@ -43,6 +43,7 @@ from real2sim.assets.collision import (
     profile_for,
     run_coacd_isolated,
 )
+from real2sim.assets.drop_test import ball_rest_position
 from real2sim.assets.watertight import make_watertight
 
 REPO = Path(__file__).resolve().parent.parent
@@ -57,6 +58,26 @@ def load(path: Path) -> trimesh.Trimesh:
     mesh.apply_translation(-mesh.bounds.mean(axis=0))
     mesh.apply_scale(SIZE / float(mesh.extents.max()))
     return mesh
+
+
+def ball_height(mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], primitive) -> float:
+    """Where a ball (radius 8% of the mesh's size) dropped onto the middle of the mesh's top comes to
+    rest, as a fraction of the mesh's height: ≥ 1 on top, below 1 inside a cavity it kept, nan when
+    it rolls off."""
+    radius = 0.08 * float(mesh.extents.max())
+    top = np.r_[mesh.bounds.mean(axis=0)[:2], mesh.bounds[1][2] + 2 * radius]
+    rest = ball_rest_position(hulls, primitive, top, radius)
+    if np.any(rest[:2] < mesh.bounds[0][:2]) or np.any(rest[:2] > mesh.bounds[1][:2]):
+        return float("nan")  # rolled off (a rounded top)
+    return float(rest[2] - radius - mesh.bounds[0][2]) / float(mesh.extents[2])
+
+
+def surface_height(mesh: trimesh.Trimesh) -> float:
+    """The height (fraction of the mesh's) of the first surface straight down through the middle of
+    its top: where the ball of ball_height should come to rest on the mesh itself."""
+    top = np.r_[mesh.bounds.mean(axis=0)[:2], mesh.bounds[1][2] + 1.0]
+    hits, _, _ = mesh.ray.intersects_location([top], [[0.0, 0.0, -1.0]])
+    return float(hits[:, 2].max() - mesh.bounds[0][2]) / float(mesh.extents[2]) if len(hits) else 0.0
 
 
 def baseline(mesh: trimesh.Trimesh) -> dict:
@@ -167,10 +188,12 @@ def main() -> None:
         result = decompose(mesh, profile, args.fidelity, 60.0, Cache(None))
         drop = result.drop_test
         t_collision = time.perf_counter() - t
+        ball_chosen, ball_mesh = ball_height(mesh, result.hulls, result.primitive), surface_height(mesh)
         row = {"mesh": path.stem, "faces": len(mesh.faces), "watertight_s": t_watertight, "collision_s": t_collision,
                "asset_s": t_watertight + t_collision, "method": result.method, "hulls": len(result.hulls),
                "max_v": result.max_vertices, "fidelity": result.fidelity, "drop_mm": drop["position_mm"],
-               "drop_deg": drop["rotation_deg"], "flagged": drop["flagged"], "message": result.message}
+               "drop_deg": drop["rotation_deg"], "flagged": drop["flagged"], "message": result.message,
+               "ball": ball_chosen, "ball_mesh": ball_mesh}
         if args.baseline:
             row.update(baseline(mesh))
         if python is not None:
@@ -178,7 +201,7 @@ def main() -> None:
         rows.append(row)
         print(f"{row['mesh']:12s} {t_watertight:12.2f} {t_collision:11.2f}  {row['method']:12s} {row['hulls']:5d} "
               f"{row['max_v']:6d}  {row['fidelity']:8.3f}  {row['drop_mm']:.2f} / {row['drop_deg']:.2f}"
-              f"{' FLAG' if row['flagged'] else ''}"
+              f"{' FLAG' if row['flagged'] else ''}  ball {ball_chosen:.2f} (mesh {ball_mesh:.2f})"
               + (f"   | 0.1: {row['base_s']:.1f} s, {row['base_hulls']} hulls, ≤ {row['base_max_v']} v, "
                  f"fid {row['base_fidelity']:.3f}" if args.baseline else "")
               + (f"   | obj2mjcf: {row['o2m_s']:.1f} s, {row['o2m_hulls']} hulls, ≤ {row['o2m_max_v']} v, "

@@ -14,7 +14,7 @@ from real2sim.assets.collision import (
     decompose,
     profile_for,
 )
-from real2sim.assets.drop_test import drop_test
+from real2sim.assets.drop_test import ball_rest_position, drop_test
 from real2sim.assets.watertight import make_watertight
 
 
@@ -98,31 +98,8 @@ def test_a_cup_keeps_its_cavity():
     cavity = np.array([[0.0, 0.0, 0.05]])  # inside the cup, above its floor
     assert not any(h.contains(cavity)[0] for h in result.hulls)
     assert result.fidelity > 0.7
-    ball = _ball_rest_position(result.hulls, drop_from=np.array([0.005, 0.0, 0.12]))
+    ball = ball_rest_position(result.hulls, None, drop_from=np.array([0.005, 0.0, 0.12]), radius=0.012)
     assert 0.01 < ball[2] < 0.04 and np.hypot(ball[0], ball[1]) < 0.03  # held inside, on its floor
-
-
-def _ball_rest_position(hulls: list[trimesh.Trimesh], drop_from: np.ndarray, radius: float = 0.012) -> np.ndarray:
-    """Where a 2.4 cm ball dropped from drop_from [m] rests after 1.5 s on the fixed hulls (MuJoCo)."""
-    import tempfile
-    from pathlib import Path
-
-    import mujoco
-
-    with tempfile.TemporaryDirectory() as tmp:
-        meshes, geoms = [], []
-        for i, hull in enumerate(hulls):
-            hull.export(Path(tmp) / f"hull_{i}.obj")
-            meshes.append(f'<mesh name="hull_{i}" file="hull_{i}.obj"/>')
-            geoms.append(f'<geom type="mesh" mesh="hull_{i}"/>')
-        xml = (f'<mujoco><compiler meshdir="{tmp}"/><option timestep="0.002"/><asset>{"".join(meshes)}</asset>'
-               f'<worldbody><geom type="plane" size="1 1 0.1"/>{"".join(geoms)}'
-               f'<body pos="{" ".join(map(str, drop_from))}"><freejoint/>'
-               f'<geom type="sphere" size="{radius}" mass="0.02"/></body></worldbody></mujoco>')
-        model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    mujoco.mj_step(model, data, nstep=750)
-    return data.qpos[:3].copy()
 
 
 def test_capped_hull_encloses_the_points_within_the_cap():

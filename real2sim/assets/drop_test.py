@@ -73,3 +73,24 @@ def drop_test(mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], primitive: Pr
     rotation_deg = float(np.degrees(2 * np.arccos(min(1.0, abs(float(a[3:] @ b[3:]))))))
     return {"position_mm": round(position_mm, 3), "rotation_deg": round(rotation_deg, 3),
             "flagged": not (position_mm <= MAX_POSITION_MM and rotation_deg <= MAX_ROTATION_DEG)}  # NaN flags
+
+
+def ball_rest_position(hulls: list[trimesh.Trimesh], primitive: Primitive | None, drop_from: np.ndarray,
+                       radius: float, seconds: float = 1.5) -> np.ndarray:
+    """(3,) where a ball of `radius` [m] dropped from drop_from [m] comes to rest on the fixed
+    collision geometry (body frame = world, a floor at z = 0): inside a bowl or cup when its
+    cavity survived the decomposition, on its rim when it did not."""
+    import mujoco
+
+    assets, geoms = _geoms(hulls, primitive, "h")
+    xml = f"""<mujoco><option timestep="0.002" integrator="implicitfast"/>
+<default><default class="collision"><geom condim="4" solref="0.004 1" friction="0.8 0.005 0.0001"/></default></default>
+<asset>{''.join(assets)}</asset>
+<worldbody><geom class="collision" type="plane" size="1 1 0.1"/>{''.join(geoms)}
+<body pos="{numbers_text(drop_from)}"><freejoint/>
+<geom class="collision" type="sphere" size="{radius}" density="500"/></body>
+</worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data, nstep=int(seconds / model.opt.timestep))
+    return data.qpos[:3].copy()
