@@ -91,6 +91,19 @@ def test_watertight_survives_a_mesh_stitching_cannot_close():
     assert out.is_volume
 
 
+def test_watertight_goes_on_when_decimation_opens_the_mesh(monkeypatch):
+    # open3d's decimation of robosuite's bottle came out open (132 faces); manifold3d ≥ 4 raises on
+    # an open mesh instead of setting a status, and that must not end the search for a closed one.
+    import real2sim.assets.watertight as watertight
+
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    opened = trimesh.Trimesh(sphere.vertices, sphere.faces[:-40], process=False)
+    assert watertight.to_manifold(opened) is None
+    monkeypatch.setattr(watertight, "decimate", lambda mesh, target: opened)
+    out = make_watertight(sphere, target_faces=2000)
+    assert out.is_volume and abs(out.volume - sphere.volume) / sphere.volume < 0.05
+
+
 def test_a_coarse_cad_mesh_is_not_smoothed():
     can = trimesh.creation.cylinder(radius=0.033, height=0.1, sections=64)
     out = make_watertight(can, target_faces=6000)

@@ -11,14 +11,19 @@ SMOOTH_MAX_EDGE = 0.03  # smooth only meshes whose mean edge is below this fract
 
 
 def to_manifold(mesh: trimesh.Trimesh):
+    """manifold3d.Manifold of mesh, or None when it is not a closed 2-manifold."""
     import manifold3d
 
-    m = manifold3d.Manifold(
-        manifold3d.Mesh(
-            vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
-            tri_verts=np.asarray(mesh.faces, dtype=np.uint32),
+    rejected = getattr(manifold3d, "ManifoldError", ())  # manifold3d ≥ 4 raises; older ones set status()
+    try:
+        m = manifold3d.Manifold(
+            manifold3d.Mesh(
+                vert_properties=np.asarray(mesh.vertices, dtype=np.float32),
+                tri_verts=np.asarray(mesh.faces, dtype=np.uint32),
+            )
         )
-    )
+    except rejected:
+        return None
     if m.status() != manifold3d.Error.NoError or m.is_empty():
         return None
     return m
