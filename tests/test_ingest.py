@@ -308,6 +308,30 @@ def test_segmentation_finds_each_object_on_the_table_and_nothing_else():
     assert seg.plane[:3] @ view["T_world_cam"][:3, :3].T @ [0, 0, 1] == pytest.approx(1.0, abs=1e-3)  # table up
 
 
+def test_what_an_object_in_front_hides_without_depth_joins_the_object_behind_it():
+    """A post in front of a red box splits it; the box's part beyond the post has no depth (a
+    RealSense occlusion shadow, as behind DexYCB's marker): its colour joins it to the box."""
+    from real2sim.synth.render import PosedObject
+
+    def standing(mesh, x, y, colour, i):
+        T = np.eye(4)
+        T[:3, 3] = [x, y, -mesh.bounds[0, 2]]
+        return PosedObject(i, f"thing{i}", mesh, T, np.array(colour))
+
+    box = standing(trimesh.creation.box((0.05, 0.12, 0.06)), -0.05, 0.0, (0.7, 0.1, 0.1), 1)
+    post = standing(trimesh.creation.box((0.02, 0.05, 0.16)), 0.06, -0.01, (0.1, 0.2, 0.8), 2)
+    view = _view([box, post], 0.0, distance=0.5, elevation_deg=20.0)
+    red, blue = (inst["mask_visib"] for inst in view["instances"])
+    hidden = red & (np.arange(W) < np.nonzero(blue.any(axis=0))[0].min())  # left of the post
+    assert hidden.sum() > 200 and (red & ~hidden).sum() > 200
+    depth = view["depth"].copy()
+    depth[hidden] = 0.0
+    seg = segment_view(view["rgb"], depth, K, SegmentConfig())
+    box_mask = max(seg.masks, key=lambda m: (m & red).sum())
+    assert (box_mask & hidden).sum() > 0.8 * hidden.sum()
+    assert _best_iou(red, seg.masks) > 0.9 and _best_iou(blue, seg.masks) > 0.9
+
+
 def test_a_view_without_a_support_or_without_objects_says_so(tmp_path):
     rng = np.random.default_rng(0)
     clutter = rng.uniform(0.4, 3.0, (H, W)).astype(np.float32)  # no plane anywhere
@@ -453,11 +477,12 @@ def test_build_of_a_capture_without_masks_says_how_to_get_them(tmp_path):
 @pytest.mark.skipif(not FIXTURE.is_dir(), reason="needs ../shared/fixtures/dexycb_tabletop")
 def test_dexycb_objects_found_without_their_masks():
     """The real RealSense frame with its masks ignored: three objects at IoU ≥ 0.8 against mask_visib;
-    the bowl (a third of it without depth, behind the marker) is found, not yet at 0.8."""
+    the bowl (a third of it without depth, behind the marker and the mustard) is found, not yet at
+    0.8 (0.568 before its part beyond the marker could join it by colour, 0.613 now)."""
     capture = load_capture(FIXTURE)
     view = capture.views[0]
     seg = segment_view(view.rgb, view.depth, view.K, SegmentConfig())
     ious = {capture.objects[k].name: _best_iou(m, seg.masks) for k, m in view.masks.items()}
     assert all(ious[n] >= 0.8 for n in ("mustard_bottle", "tuna_fish_can", "large_marker")), ious
-    assert ious["bowl"] >= 0.5, ious
+    assert ious["bowl"] >= 0.6, ious
     assert len(seg.masks) == 4  # not the person, the hand or the background

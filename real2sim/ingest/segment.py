@@ -324,6 +324,21 @@ def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray]) -> list[np.ndar
     return [mask & (~contested | (owner == i)) for i, mask in enumerate(grown)]
 
 
+def _touching_in_front(mask: np.ndarray, others: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of other objects nearer the camera than mask's median depth, in the
+    connected pieces of them that touch mask (its occluders)."""
+    import cv2
+
+    object_depth = depth[mask & (depth > 0)]
+    front = others & (depth > 0) & (depth < np.median(object_depth))
+    if not front.any():
+        return front
+    count, labels = cv2.connectedComponents(front.astype(np.uint8), connectivity=8)
+    rim = cv2.dilate(mask.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    touching = np.unique(labels[rim & front])
+    return np.isin(labels, touching[touching > 0])
+
+
 def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: np.ndarray,
             masks: list[np.ndarray]) -> list[np.ndarray]:
     """Each mask grown by colour over the pixels the depth could not decide (no depth, too near the
@@ -345,6 +360,8 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
     for mask in masks:
         ys, xs = np.nonzero(mask)
         pad = max(20, int(0.5 * max(np.ptp(ys), np.ptp(xs))))
+        # what an object in front hides lies beyond it: the box spans the occluders the mask touches
+        ys, xs = np.nonzero(mask | _touching_in_front(mask, others_all & ~mask, depth))
         y0, y1 = max(0, ys.min() - pad), min(mask.shape[0], ys.max() + pad + 1)
         x0, x1 = max(0, xs.min() - pad), min(mask.shape[1], xs.max() + pad + 1)
         box = (slice(y0, y1), slice(x0, x1))
@@ -354,8 +371,8 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         # an object in front hides part of this one: what lies next to it may be this object too
         in_front = others & (depth[box] > 0) & (depth[box] < np.median(object_depth))
         near = cv2.distanceTransform((~(own | in_front)).astype(np.uint8), cv2.DIST_L2, 3) < 0.5 * pad
-        background = ((support[box] | undecided[box]) & ~near | behind) & ~own & ~others
         candidates = undecided[box] & near & ~own & ~others & ~behind
+        background = ((support[box] | undecided[box]) & ~near | behind) & ~own & ~others
         if not background.any() or not candidates.any():
             refined.append(mask)
             continue
