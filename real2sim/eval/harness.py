@@ -367,6 +367,7 @@ class _Evaluation:
         self.needed_single = {ViewSet(vs.scene, (i,)) for vs, v in self.plan if v == 2 for i in vs.im_ids}
         self.builds: dict[tuple[str, ViewSet], Built | str] = {}
         self._loaded: dict[tuple[str, ViewSet, bool], Predictions] = {}
+        self.score_mesh = metrics.ScoreMemo()
         self.done = self.total = 0
 
     executor = None
@@ -413,7 +414,7 @@ class _Evaluation:
         """(samples, diagnosis rows) of one view set's scored GT instances, every method."""
         suffix = "" if n_views == 1 else " · 2 views"
         gt_meshes = [posed_gt(self.models, row) for row in scored]
-        samples = [_sample(vs, row, "oracle" + suffix, metrics.score(gt_mesh, gt_mesh, row["diameter"], seed=7))
+        samples = [_sample(vs, row, "oracle" + suffix, self.score_mesh(gt_mesh, gt_mesh, row["diameter"], seed=7))
                    for row, gt_mesh in zip(scored, gt_meshes)]
         diagnosis: list[dict] = []
         for method in self.methods:
@@ -427,11 +428,11 @@ class _Evaluation:
             built = self.builds[(method, vs)]
             if method == self.config.reconstructor and not isinstance(built, str) and self.config.diagnosis:
                 hyps = hypothesis_meshes(built.manifest, self.build_dir(method, vs), vs.im_ids[0])
-                rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, estimates)
+                rows_h, best = _diagnose(vs, scored, gt_meshes, hyps, estimates, self.score_mesh)
                 diagnosis += rows_h
                 samples += [_sample(vs, row, label + " · best hypothesis", s) for row, s in best]
             if n_views == 2:
-                samples += _pose_selection(vs, scored, gt_meshes, method, self.predictions)
+                samples += _pose_selection(vs, scored, gt_meshes, method, self.predictions, self.score_mesh)
         return samples, diagnosis
 
     def _method_samples(self, vs: ViewSet, method: str, label: str, written: bool, scored: list[dict],
@@ -444,12 +445,13 @@ class _Evaluation:
             if mesh is None:
                 out.append(_sample(vs, row, name, None, build_error or failures.get(row["key"], "not built")))
             else:
-                out.append(_sample(vs, row, name, metrics.score(gt_mesh, mesh, row["diameter"])))
+                out.append(_sample(vs, row, name, self.score_mesh(gt_mesh, mesh, row["diameter"])))
         return out
 
 
 def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], hyps: dict,
-              estimate_samples: list[dict]) -> tuple[list[dict], list[tuple[dict, metrics.Score | None]]]:
+              estimate_samples: list[dict], score_mesh: metrics.ScoreMemo
+              ) -> tuple[list[dict], list[tuple[dict, metrics.Score | None]]]:
     """Every kept hypothesis of every scored instance against its GT.
 
     Returns:
@@ -462,7 +464,7 @@ def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], h
         kept = hyps.get(row["key"], {})
         scores = {}
         for name, (entry, mesh) in kept.items():
-            s = metrics.score(gt_mesh, mesh, row["diameter"])
+            s = score_mesh(gt_mesh, mesh, row["diameter"])
             scores[name] = s
             out.append({"scene": vs.scene.name, "views": len(vs.im_ids), "im_ids": list(vs.im_ids), "key": row["key"],
                         "object": row["object"], "occlusion": round(row["occlusion"], 4), "hypothesis": name,
@@ -478,7 +480,7 @@ def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], h
 
 
 def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], method: str,
-                    predictions) -> list[dict]:
+                    predictions, score_mesh: metrics.ScoreMemo) -> list[dict]:
     """The paper's 2-view pose selection, between the two single-view reconstructions."""
     a, b = vs.im_ids
     capture = load_capture(vs.scene, im_ids=[a, b])  # extrinsics and the observed points
@@ -504,7 +506,7 @@ def _pose_selection(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trime
             out += [_sample(vs, row, label + v, None, err)
                     for v in ("first", "single-view align", "cross-view align", "oracle select")]
             continue
-        scores = {i: metrics.score(gt_mesh, m, d_gt) for i, m in available.items()}
+        scores = {i: score_mesh(gt_mesh, m, d_gt) for i, m in available.items()}
         points = _observed_points(capture, row["key"], T_a_from)
         single = {i: _alignment(m, points[i]) for i, m in available.items()}
         cross = {i: _alignment(m, np.vstack([points[a], points[b]])) for i, m in available.items()}

@@ -111,6 +111,30 @@ def score(mesh_gt: trimesh.Trimesh, mesh_pred: trimesh.Trimesh, d_gt: float | No
     return Score(addsb / d_gt, cd / d_gt, abs(d_pred - d_gt) / d_gt, d_gt, d_pred, one_way / d_gt)
 
 
+class ScoreMemo:
+    """`score` remembered by the meshes' content, for one evaluation: it scores the same prediction
+    under several names (a view's estimate is also its pair's "first" choice; a kept hypothesis is
+    often the estimate), and each score takes seconds (nearest neighbours of 50k points)."""
+
+    def __init__(self):
+        self._scores: dict[tuple, Score] = {}
+
+    def __call__(self, mesh_gt: trimesh.Trimesh, mesh_pred: trimesh.Trimesh, d_gt: float | None = None,
+                 seed: int = 0) -> Score:
+        key = (_content(mesh_gt), _content(mesh_pred), d_gt, seed)
+        if key not in self._scores:
+            self._scores[key] = score(mesh_gt, mesh_pred, d_gt, seed)
+        return self._scores[key]
+
+
+def _content(mesh: trimesh.Trimesh) -> str:
+    import hashlib
+
+    h = hashlib.sha1(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+    return h.hexdigest()
+
+
 FAILED = Score(add_sb=1.0, cd_norm=1.0, dre=1.0, diameter_gt=0.0, diameter_pred=0.0, adds_gt_to_pred=1.0)
 """What a sample that did not build scores: one diameter of error in every metric (and a miss)."""
 
