@@ -886,7 +886,8 @@ def build_inputs(config: BuildConfig) -> str:
         version = "source"
     root = Path(config.capture)
     options = {k: v for k, v in dataclasses.asdict(config).items() if k not in BUILD_ONLY_OPTIONS}
-    h = hashlib.sha256(digest(version, RECON_CACHE_VERSION, PART_RECON_VERSION, _weights_digest(config),
+    h = hashlib.sha256(digest(version, RECON_CACHE_VERSION, PART_RECON_VERSION, TEXTURE_VERSION,
+                              _weights_digest(config),
                               repr(options)).encode())
     for path in sorted(f for f in root.rglob("*") if f.is_file()):
         h.update(path.relative_to(root).as_posix().encode() + b"\0")

@@ -152,6 +152,8 @@ def _assert_primitive_colliders_match_their_mesh_form(stage, out):
         homogeneous = np.c_[hull.vertices, np.ones(len(hull.vertices))]
         local = (homogeneous @ np.linalg.inv(body_from_geom))[:, :3]  # hull vertices in the gprim's frame
         if kinds[name] == ["Cube"]:  # size 2: every corner at ±1 on every axis
+            assert UsdGeom.Cube(geom).GetSizeAttr().Get() == 2.0
+            assert [tuple(c) for c in UsdGeom.Cube(geom).GetExtentAttr().Get()] == [(-1, -1, -1), (1, 1, 1)]
             np.testing.assert_allclose(np.abs(local), 1.0, atol=1e-4)
         else:
             cylinder = UsdGeom.Cylinder(geom)

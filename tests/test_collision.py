@@ -99,7 +99,8 @@ def test_a_cup_keeps_its_cavity():
     assert not any(h.contains(cavity)[0] for h in result.hulls)
     assert result.fidelity > 0.7
     ball = ball_rest_position(result.hulls, None, drop_from=np.array([0.005, 0.0, 0.12]), radius=0.012)
-    assert 0.01 < ball[2] < 0.04 and np.hypot(ball[0], ball[1]) < 0.03  # held inside, on its floor
+    # on the floor (its top at z = 0.01: centre ≈ 0.022), not on the ground under it (0.012) nor the rim
+    assert 0.017 < ball[2] < 0.03 and np.hypot(ball[0], ball[1]) < 0.03
 
 
 def test_capped_hull_encloses_the_points_within_the_cap():
@@ -158,3 +159,28 @@ def test_every_profile_respects_its_budget(profile):
     result = decompose(_l_shape(), PROFILES[profile], 0.95, 60, Cache(None))
     assert len(result.hulls) <= PROFILES[profile].max_hulls
     assert result.max_vertices <= PROFILES[profile].max_vertices
+
+
+@pytest.mark.parametrize("kind,size", [("box", [0.02, 0.03, 0.05]), ("cylinder", [0.03, 0.04]), ("sphere", [0.025])])
+def test_usd_primitive_colliders_sit_where_the_mujoco_geom_does(kind, size):
+    """USD's Cube / Cylinder / Sphere collider of a fitted primitive (MuJoCo sizes, a turned and
+    shifted geom frame) covers the same points as MuJoCo's geom: its extent's corners, mapped by
+    USD's own transform, land on the geom's bounding box in the body frame."""
+    from pxr import Usd, UsdGeom
+
+    from real2sim.export.usd import _primitive_collider
+
+    T = np.eye(4)
+    T[:3, :3] = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    T[:3, 3] = [0.01, -0.02, 0.03]
+    stage = Usd.Stage.CreateInMemory()
+    geom = _primitive_collider(stage, "/collider", {"kind": kind, "size": size, "T_body_geom": T.tolist()})
+    half = size if kind == "box" else [size[0], size[0], size[-1]] if kind == "cylinder" else [size[0]] * 3
+    lo, hi = (np.array(c, float) for c in geom.GetExtentAttr().Get())
+    corners = np.array([[x, y, z, 1.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    in_body = (corners @ np.array(UsdGeom.Xformable(geom).ComputeLocalToWorldTransform(0)))[:, :3]  # row vectors
+    expected = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * half
+    np.testing.assert_allclose(in_body, expected @ T[:3, :3].T + T[:3, 3], atol=1e-6)
+    if kind == "cylinder":
+        assert UsdGeom.Cylinder(geom).GetAxisAttr().Get() == "Z"
+        assert UsdGeom.Cylinder(geom).GetHeightAttr().Get() == pytest.approx(2 * size[1])

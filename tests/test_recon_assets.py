@@ -166,7 +166,7 @@ def test_unseen_surface_takes_the_generated_appearance():
     far, near = recon.appearance_at(np.array([[0, 0.039, 0.04], [0, -0.039, 0.04]]))
     assert np.allclose(far, [255, 0, 255]) and np.allclose(near, [0, 0, 255])
 
-    generated = bake_texture(box, np.eye(4), [obs], 128, recon.appearance_at)
+    generated = bake_texture(box, np.eye(4), [obs], 512, recon.appearance_at)
     copied = bake_texture(box, np.eye(4), [obs], 128)
     assert 0.1 < generated.seen_fraction < 0.9
     assert generated.texture.shape == (128, 128, 3)  # f = 150 px at 0.48 m: 87 texels a side

@@ -19,7 +19,8 @@ ATLAS_FILL = 0.5  # fraction of an xatlas texture its charts cover (0.33 sphere 
 
 
 def texture_size_for(mesh_world: trimesh.Trimesh, observations: list[Observation], max_size: int) -> int:
-    """Texture side [px] giving about one texel per image pixel of the closest view.
+    """Texture side [px] giving at least one texel per image pixel of the view that sees the object
+    largest (the closest one, for equal focal lengths).
 
     The mesh's surface area [m²] at that view's pixel density (focal length / depth of the mesh's
     centre [px/m]) over the atlas fill, rounded up to a power of two in [MIN_TEXTURE_SIZE, max_size].

@@ -77,7 +77,7 @@ def icp(source: np.ndarray, target: np.ndarray, max_distance: float, iterations:
     return np.asarray(T)
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Score:
     """Metrics of one sample; normalised by the GT diameter (diameter in metres)."""
 

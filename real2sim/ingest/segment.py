@@ -330,6 +330,8 @@ def _touching_in_front(mask: np.ndarray, others: np.ndarray, depth: np.ndarray) 
     import cv2
 
     object_depth = depth[mask & (depth > 0)]
+    if not object_depth.size:
+        return np.zeros(mask.shape, bool)
     front = others & (depth > 0) & (depth < np.median(object_depth))
     if not front.any():
         return front
@@ -371,8 +373,8 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         # an object in front hides part of this one: what lies next to it may be this object too
         in_front = others & (depth[box] > 0) & (depth[box] < np.median(object_depth))
         near = cv2.distanceTransform((~(own | in_front)).astype(np.uint8), cv2.DIST_L2, 3) < 0.5 * pad
-        candidates = undecided[box] & near & ~own & ~others & ~behind
         background = ((support[box] | undecided[box]) & ~near | behind) & ~own & ~others
+        candidates = undecided[box] & near & ~own & ~others & ~behind
         if not background.any() or not candidates.any():
             refined.append(mask)
             continue
