@@ -28,26 +28,32 @@ def _geoms(hulls: list[trimesh.Trimesh], primitive: Primitive | None, prefix: st
     return assets, [f'<geom class="collision" type="mesh" mesh="{prefix}{i}"/>' for i in range(len(hulls))]
 
 
-def _settle(hulls, primitive, mass: MassProperties, R_world_body: np.ndarray, z0: float, seconds: float) -> np.ndarray:
-    """(7,) final free-joint pose [x y z qw qx qy qz] of the body dropped from height z0 [m]."""
+def _simulate(assets: list[str], worldbody: str, seconds: float):
+    """MjData after `seconds` of a scene of these mesh assets and worldbody (the collision class:
+    condim 4, stiff contact, friction 0.8)."""
     import mujoco
 
-    I = mass.inertia
-    full = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
-    assets, geoms = _geoms(hulls, primitive, "h")
     xml = f"""<mujoco><option timestep="0.002" integrator="implicitfast"/>
 <default><default class="collision"><geom condim="4" solref="0.004 1" friction="0.8 0.005 0.0001"/></default></default>
 <asset>{''.join(assets)}</asset>
-<worldbody><geom type="plane" size="1 1 0.1" friction="0.8 0.005 0.0001"/>
+<worldbody>{worldbody}</worldbody></mujoco>"""
+    model = mujoco.MjModel.from_xml_string(xml)
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data, nstep=int(seconds / model.opt.timestep))
+    return data
+
+
+def _settle(hulls, primitive, mass: MassProperties, R_world_body: np.ndarray, z0: float, seconds: float) -> np.ndarray:
+    """(7,) final free-joint pose [x y z qw qx qy qz] of the body dropped from height z0 [m]."""
+    I = mass.inertia
+    full = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+    assets, geoms = _geoms(hulls, primitive, "h")
+    worldbody = f"""<geom type="plane" size="1 1 0.1" friction="0.8 0.005 0.0001"/>
 <body pos="0 0 {z0:.9g}" quat="{numbers_text(matrix_to_quat_wxyz(R_world_body))}"><freejoint/>
 <inertial pos="{numbers_text(mass.com)}" mass="{mass.mass:.9g}" fullinertia="{numbers_text(full)}"/>
 {''.join(geoms)}
-</body></worldbody></mujoco>"""
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    for _ in range(int(seconds / model.opt.timestep)):
-        mujoco.mj_step(model, data)
-    return data.qpos[:7].copy()
+</body>"""
+    return _simulate(assets, worldbody, seconds).qpos[:7].copy()
 
 
 def drop_test(mesh: trimesh.Trimesh, hulls: list[trimesh.Trimesh], primitive: Primitive | None,
@@ -80,17 +86,8 @@ def ball_rest_position(hulls: list[trimesh.Trimesh], primitive: Primitive | None
     """(3,) where a ball of `radius` [m] dropped from drop_from [m] comes to rest on the fixed
     collision geometry (body frame = world, a floor at z = 0): inside a bowl or cup when its
     cavity survived the decomposition, on its rim when it did not."""
-    import mujoco
-
     assets, geoms = _geoms(hulls, primitive, "h")
-    xml = f"""<mujoco><option timestep="0.002" integrator="implicitfast"/>
-<default><default class="collision"><geom condim="4" solref="0.004 1" friction="0.8 0.005 0.0001"/></default></default>
-<asset>{''.join(assets)}</asset>
-<worldbody><geom class="collision" type="plane" size="1 1 0.1"/>{''.join(geoms)}
+    worldbody = f"""<geom class="collision" type="plane" size="1 1 0.1"/>{''.join(geoms)}
 <body pos="{numbers_text(drop_from)}"><freejoint/>
-<geom class="collision" type="sphere" size="{radius}" density="500"/></body>
-</worldbody></mujoco>"""
-    model = mujoco.MjModel.from_xml_string(xml)
-    data = mujoco.MjData(model)
-    mujoco.mj_step(model, data, nstep=int(seconds / model.opt.timestep))
-    return data.qpos[:3].copy()
+<geom class="collision" type="sphere" size="{radius}" density="500"/></body>"""
+    return _simulate(assets, worldbody, seconds).qpos[:3].copy()
