@@ -778,7 +778,8 @@ def write_bop_scene(
         scene_dir: target folder (created).
         views: per view a dict with im_id, rgb (H, W, 3) uint8, depth (H, W) [m], K (3, 3),
             T_world_cam (4, 4) or None, and instances: list of dicts with obj_id, mask_visib and
-            mask (amodal) (H, W) bool, T_cam_obj (4, 4, metres; None or absent: no pose is written).
+            mask (amodal) (H, W) bool, optionally px_count_all (the amodal pixels the image border cuts
+            off included), T_cam_obj (4, 4, metres; None or absent: no pose is written).
         objects: obj_id → capture.json fields (name, density, parent, ...).
         depth_scale: PNG value × depth_scale = millimetres.
     """
@@ -852,7 +853,7 @@ def _write_instance(scene_dir: Path, im_id: int, gt_idx: int, inst: dict, depth)
     amodal = np.asarray(inst["mask"], dtype=bool)
     Image.fromarray(amodal.astype(np.uint8) * 255).save(
         scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
-    n_all = int(amodal.sum())
+    n_all = max(int(inst.get("px_count_all", 0)), int(amodal.sum()))  # beyond the image border too (BOP)
     gt_info = {"bbox_obj": _bbox(amodal), "bbox_visib": visible["bbox_visib"], "px_count_all": n_all,
                "px_count_valid": visible["px_count_valid"], "px_count_visib": n_vis,
                "visib_fract": float(n_vis / n_all) if n_all else 0.0}

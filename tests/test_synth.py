@@ -290,3 +290,24 @@ def test_bad_spec_one_line_exit_2(tmp_path, capsys):
     bad.write_text("main: {families: [box, teapot]}\n")
     with pytest.raises(SpecError, match="unknown family 'teapot'"):
         load_spec(bad)
+
+
+def test_an_object_the_image_border_cuts_counts_as_occluded():
+    """BOP's px_count_all counts the whole silhouette, the part beyond the image border included: a
+    plate half out of the frame is about half occluded, not 0% (the eval's occlusion bins use it)."""
+    from real2sim.synth.render import PosedObject, look_at, render_view
+
+    K = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+    T_world_cam = look_at(np.array([0.0, 0.0, 1.0]), np.array([0.0, 0.0, 0.0]), up=(0.0, 1.0, 0.0))
+    half_width_m = 80 / 200.0  # the image's left and right edges at 1 m depth
+    placed = {}
+    for name, x in (("inside", 0.0), ("cut", half_width_m)):
+        T = np.eye(4)
+        T[:3, 3] = [x, 0.0, 0.002]  # a thin plate: its silhouette is the same square wherever it lies
+        box = PosedObject(1, "plate", trimesh.creation.box((0.1, 0.1, 0.002)), T, colour=np.array([0.8, 0.2, 0.2]))
+        view = render_view([box], 2.0, K, T_world_cam, 160, 120)
+        placed[name] = view["instances"][0]
+    inside, cut = placed["inside"], placed["cut"]
+    assert inside["px_count_all"] == inside["mask"].sum()
+    assert abs(cut["px_count_all"] / inside["px_count_all"] - 1.0) < 0.05  # the whole silhouette
+    assert abs(cut["mask"].sum() / cut["px_count_all"] - 0.5) < 0.05  # half of it in the image

@@ -96,7 +96,12 @@ def look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarr
 def _camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H·W, 6) origins + directions; directions have unit z in the camera frame, so t = depth."""
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
-    dirs_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1).reshape(-1, 3)
+    return _pixel_rays(K, T_world_cam, u.reshape(-1), v.reshape(-1))
+
+
+def _pixel_rays(K: np.ndarray, T_world_cam: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(N, 6) rays through pixels (u, v) (N,) [px], inside the image or beyond its border."""
+    dirs_cam = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
     dirs = dirs_cam @ T_world_cam[:3, :3].T
     origins = np.broadcast_to(T_world_cam[:3, 3], dirs.shape)
     return np.concatenate([origins, dirs], axis=1).astype(np.float32)
@@ -175,25 +180,48 @@ def _shade(scene: _Scene, albedo, normals, points, hit, view_dirs, lighting: Lig
 
 
 def _amodal_mask(mesh_world: trimesh.Trimesh, rays: np.ndarray, K, T_world_cam, width, height,
-                 cache: dict) -> np.ndarray:
-    """The object's full silhouette, ray cast on its own over its projected bounding box."""
+                 cache: dict) -> tuple[np.ndarray, int]:
+    """The object's full silhouette, ray cast on its own over its projected bounding box.
+
+    Returns:
+        the (H, W) mask inside the image, and the silhouette's pixel count including the part beyond
+        the image border (as BOP's px_count_all: an object the frame cuts is that much occluded;
+        counted within one image size around the image, as BOP renders a 3× larger image).
+    """
     T_cam_world = np.linalg.inv(T_world_cam)
     v_cam = mesh_world.vertices @ T_cam_world[:3, :3].T + T_cam_world[:3, 3]
     mask = np.zeros(height * width, bool)
     if (v_cam[:, 2] <= 1e-6).any():
         u0, v0, u1, v1 = 0, 0, width, height
+        outer = (u0, v0, u1, v1)
     else:
         uv = v_cam[:, :2] / v_cam[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
-        u0, v0 = np.maximum(np.floor(uv.min(axis=0)).astype(int) - 1, 0)
-        u1, v1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int) + 2, [width, height])
-    if u0 >= u1 or v0 >= v1:
-        return mask.reshape(height, width)
-    idx = (np.arange(v0, v1)[:, None] * width + np.arange(u0, u1)[None]).reshape(-1)
+        lo = np.floor(uv.min(axis=0)).astype(int) - 1
+        hi = np.ceil(uv.max(axis=0)).astype(int) + 2
+        u0, v0 = np.maximum(lo, 0)
+        u1, v1 = np.minimum(hi, [width, height])
+        outer = (*np.maximum(lo, [-width, -height]), *np.minimum(hi, [2 * width, 2 * height]))
     if "scene" not in cache:
         cache["scene"] = _Scene([mesh_world])
-    alone = cache["scene"].cast(rays[idx])
-    mask[idx] = np.isfinite(alone["t_hit"])
-    return mask.reshape(height, width)
+    if u0 < u1 and v0 < v1:
+        idx = (np.arange(v0, v1)[:, None] * width + np.arange(u0, u1)[None]).reshape(-1)
+        mask[idx] = np.isfinite(cache["scene"].cast(rays[idx])["t_hit"])
+    n_all = int(mask.sum()) + _beyond_border(cache["scene"], K, T_world_cam, width, height, outer)
+    return mask.reshape(height, width), n_all
+
+
+def _beyond_border(scene: _Scene, K, T_world_cam, width: int, height: int, box: tuple) -> int:
+    """Silhouette pixels of the object alone in `scene` within box (u0, v0, u1, v1) but outside the image."""
+    u0, v0, u1, v1 = (int(b) for b in box)
+    if u0 >= 0 and v0 >= 0 and u1 <= width and v1 <= height:
+        return 0
+    grid_u, grid_v = np.meshgrid(np.arange(u0, u1, dtype=np.float64), np.arange(v0, v1, dtype=np.float64))
+    u, v = grid_u.reshape(-1), grid_v.reshape(-1)
+    outside = (u < 0) | (u >= width) | (v < 0) | (v >= height)
+    if not outside.any():
+        return 0
+    hits = scene.cast(_pixel_rays(K, T_world_cam, u[outside], v[outside]))
+    return int(np.isfinite(hits["t_hit"]).sum())
 
 
 def render_view(objects: list[PosedObject], support: Support | float, K: np.ndarray, T_world_cam: np.ndarray,
@@ -211,7 +239,8 @@ def render_view(objects: list[PosedObject], support: Support | float, K: np.ndar
 
     Returns:
         dict with rgb (H, W, 3) uint8, depth (H, W) float32 [m], depth_clean (exact), K, T_world_cam,
-        instances: [{obj_id, mask_visib, mask (amodal), T_cam_obj (4, 4) metres}].
+        instances: [{obj_id, mask_visib, mask (amodal, in the image), px_count_all (its pixels, the
+            part the image border cuts off included), T_cam_obj (4, 4) metres}].
     """
     rng = rng or np.random.default_rng(0)
     lighting = lighting or Lighting()
@@ -246,10 +275,12 @@ def render_view(objects: list[PosedObject], support: Support | float, K: np.ndar
     instances = []
     T_cam_world = np.linalg.inv(T_world_cam)
     for i, (obj, m) in enumerate(zip(objects, world)):
+        amodal, px_count_all = _amodal_mask(m, rays, K, T_world_cam, width, height, cache.setdefault(("alone", i), {}))
         instances.append({
             "obj_id": obj.obj_id,
             "mask_visib": (hit & (gid == i + 1)).reshape(height, width),
-            "mask": _amodal_mask(m, rays, K, T_world_cam, width, height, cache.setdefault(("alone", i), {})),
+            "mask": amodal,
+            "px_count_all": px_count_all,
             "T_cam_obj": T_cam_world @ obj.T_world_obj,
         })
     return {"rgb": rgb, "depth": np.asarray(depth, np.float32), "depth_clean": clean, "K": K,
