@@ -90,6 +90,11 @@ def _summary(console, report: Report, strict: bool) -> int:
         table.add_row(name, status, "-" if o.drift is None else f"{1000 * o.drift:.1f}",
                       "-" if o.rotation_deg is None else f"{o.rotation_deg:.2f}", f"{sum(o.timings.values()):.1f}")
     console.print(table)
+    for name, o in report.objects.items():
+        if o.built and o.cut_off_views:
+            views = ", ".join(str(v) for v in o.cut_off_views)
+            console.print(f"[yellow]{name}: the image border cuts it off (view {views}): its extent beyond the "
+                          "frame is a guess; a view that sees all of it fixes that")
     if report.warnings:
         console.print(f"[yellow]MuJoCo warnings: {report.warnings}")
     if report.usd_validation:

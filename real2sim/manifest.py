@@ -375,6 +375,9 @@ class ObjectReport:
     joint_sweep: dict | None = None
     """A jointed part's sweep through its range: worst_penetration [m] into its parent, root_drift
     [m], root_rotation_deg [deg], collision_free, root_stable."""
+    cut_off_views: list[int] | None = None
+    """The views it was seen in, when the image border cuts its mask off in every one of them: its
+    extent beyond the frame is completed, not seen. None: some view sees all of it."""
 
     def to_json(self) -> dict:
         out = {"key": self.key, "built": self.built, "timings": self.timings}
@@ -398,6 +401,7 @@ class ObjectReport:
             welded_to=None if welded_to is None else f.text("welded_to"),
             collision=f.kind("collision", (dict, type(None)), None),
             joint_sweep=f.kind("joint_sweep", (dict, type(None)), None),
+            cut_off_views=f.kind("cut_off_views", (list, type(None)), None),
         )
 
 

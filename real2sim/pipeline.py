@@ -23,6 +23,7 @@ from real2sim.capture import Capture, ObjectInfo, load_capture, sanitize_name
 from real2sim.cluster import RETRIES, Cluster, run_in_folder, write_files
 from real2sim.config import BuildConfig
 from real2sim.errors import BuildError, CaptureError, OutputError, Real2SimError
+from real2sim.geometry.pointmap import touches_image_border
 from real2sim.manifest import CameraRecord, Manifest, ObjectRecord, ObjectReport, Report
 from real2sim.mujoco_setup import load_mujoco
 from real2sim.outdir import Staging, check_output, file_digests, is_unchanged_build, write_json
@@ -203,6 +204,7 @@ def _simulation_object(key: str, info: ObjectInfo, observations: list[Observatio
         collision={**collision.summary(), "profile": profile.name},
         collision_candidates={"cached": collision.cached, "tried": collision.candidates},
         texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations],
+        cut_off_views=[o.im_id for o in observations if touches_image_border(o.mask)],
         joint_hint=info.joint,
         observed_points=int(len(recon.points_world)),
         observed=np.asarray(recon.points_world)[:: max(1, -(-len(recon.points_world) // 4000))].copy(),
@@ -1097,6 +1099,8 @@ def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, s
                 fields["joint_sweep"] = dataclasses.asdict(stability.joints[obj.name])
         if r.obj is not None:
             fields["collision"] = {**r.obj.collision, **r.obj.collision_candidates}
+            if r.obj.cut_off_views and len(r.obj.cut_off_views) == len(r.obj.views):  # no view sees all of it
+                fields["cut_off_views"] = list(r.obj.cut_off_views)
         name = obj.name if obj is not None else capture.objects[r.key].safe_name
         per_object[name] = ObjectReport(key=r.key, built=obj is not None, timings=r.timings,
                                         error=failures.get(r.key), **fields)

@@ -402,3 +402,27 @@ def test_estimated_joints_on_a_synthetic_cabinet(articulated_root, articulated_b
         assert errors["type_correct"], (part["name"], errors)
         assert errors["axis_deg"] < (5 if part["joint"]["type"] == "hinge" else 45), (part["name"], errors)
         assert report["objects"][part["name"]]["joint_sweep"]["collision_free"]
+
+
+def test_an_object_the_image_border_cuts_is_reported(tmp_path):
+    """A capture cropped through the can (intrinsics shifted with it, so the geometry is exact): the
+    build says that the can's extent beyond the frame is a guess, and says nothing of the box."""
+    from PIL import Image
+
+    scene = make_capture(tmp_path)
+    can = np.array(Image.open(scene / "mask_visib" / "000000_000001.png")) > 0
+    cols = np.nonzero(can.any(axis=0))[0]
+    right = int(cols.min() + cols.max()) // 2  # the crop's right edge runs through the can
+    for folder in ("rgb", "depth", "mask", "mask_visib"):
+        for path in (scene / folder).glob("*.png"):
+            image = Image.open(path)
+            image.crop((0, 0, right, image.height)).save(path)
+    cameras = json.loads((scene / "scene_camera.json").read_text())  # cx is unchanged: the crop starts at column 0
+    assert cameras["0"]["cam_K"][2] < right
+    out = tmp_path / "out"
+    proc = run_cli("build", scene, "--out", out, "--no-cache")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads((out / "report.json").read_text())
+    assert report["objects"]["can"]["cut_off_views"] == [0]
+    assert "cut_off_views" not in report["objects"]["box"]
+    assert "can: the image border cuts it off (view 0)" in " ".join(proc.stderr.split())  # the summary

@@ -52,6 +52,13 @@ def erode_mask(mask: np.ndarray, size: int = 3) -> np.ndarray:
     return cv2.erode(mask.astype(np.uint8), kernel).astype(bool)
 
 
+def touches_image_border(mask: np.ndarray, margin_px: int = 1) -> bool:
+    """Whether the (H, W) mask reaches within margin_px of the image border: the frame cuts the object
+    off there, and what lies beyond it nobody saw."""
+    m = margin_px
+    return bool(mask[:m].any() or mask[-m:].any() or mask[:, :m].any() or mask[:, -m:].any())
+
+
 def masked_points(depth: np.ndarray, K: np.ndarray, mask: np.ndarray,
                   erosion: int = 3) -> tuple[np.ndarray, np.ndarray]:
     """Object points P_obj = M·P (after mask erosion).

@@ -272,19 +272,22 @@ def render_view(objects: list[PosedObject], support: Support | float, K: np.ndar
     elif noise != "none":
         depth = depth_noise_models.apply(noise, depth, K, rng, normals=normals.reshape(height, width, 3),
                                          view_dirs=rays[:, 3:].reshape(height, width, 3))
+    visible = [(hit & (gid == i + 1)).reshape(height, width) for i in range(len(objects))]
+    return {"rgb": rgb, "depth": np.asarray(depth, np.float32), "depth_clean": clean, "K": K,
+            "T_world_cam": T_world_cam, "instances": _instances(objects, world, visible, rays, K, T_world_cam, cache)}
+
+
+def _instances(objects: list[PosedObject], world: list[trimesh.Trimesh], visible: list[np.ndarray], rays, K,
+               T_world_cam, cache: dict) -> list[dict]:
+    """render_view's instances: each object's visible and amodal masks, amodal pixel count and pose."""
+    height, width = visible[0].shape if visible else (0, 0)
     instances = []
     T_cam_world = np.linalg.inv(T_world_cam)
     for i, (obj, m) in enumerate(zip(objects, world)):
         amodal, px_count_all = _amodal_mask(m, rays, K, T_world_cam, width, height, cache.setdefault(("alone", i), {}))
-        instances.append({
-            "obj_id": obj.obj_id,
-            "mask_visib": (hit & (gid == i + 1)).reshape(height, width),
-            "mask": amodal,
-            "px_count_all": px_count_all,
-            "T_cam_obj": T_cam_world @ obj.T_world_obj,
-        })
-    return {"rgb": rgb, "depth": np.asarray(depth, np.float32), "depth_clean": clean, "K": K,
-            "T_world_cam": T_world_cam, "instances": instances}
+        instances.append({"obj_id": obj.obj_id, "mask_visib": visible[i], "mask": amodal,
+                          "px_count_all": px_count_all, "T_cam_obj": T_cam_world @ obj.T_world_obj})
+    return instances
 
 
 def _stereo_depth(scene, rays, hits, albedo, normals, K, T_world_cam, width, height, rng, max_depth):
