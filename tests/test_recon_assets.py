@@ -172,3 +172,26 @@ def test_unseen_surface_takes_the_generated_appearance():
     assert generated.texture.shape == (128, 128, 3)  # f = 150 px at 0.48 m: 87 texels a side
     magenta = lambda tex: np.mean(np.all(np.abs(tex.astype(int) - [255, 0, 255]) < 30, axis=-1))  # noqa: E731
     assert magenta(generated.texture) > 0.1 and magenta(copied.texture) == 0.0
+
+
+
+def test_a_completion_floating_above_the_support_is_scored_where_it_will_rest():
+    """The build lowers every object onto the support, so a completion that stops short of it (the
+    visible upper half of a ball, nothing below) is scored as it will rest: it no longer fits what
+    was seen, and loses to the whole ball although both fit the points where they were made."""
+    from real2sim.recon.hypotheses import hull_sdf
+
+    radius = 0.04
+    rng = np.random.default_rng(0)
+    up = rng.normal(size=(3000, 3))
+    up[:, 2] = np.abs(up[:, 2])
+    seen = up / np.linalg.norm(up, axis=1, keepdims=True) * radius + [0.0, 0.0, radius]  # upper half
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=radius).vertices + [0.0, 0.0, radius]
+    reconstructor = GeometricReconstructor(ReconConfig())
+    scores = {}
+    for name, cloud in (("whole", ball), ("floating", seen)):
+        sdf, bounds = hull_sdf(cloud)
+        [(hypothesis, mesh)] = reconstructor._score(name, sdf, bounds, seen, np.array([0.0, 1.0]), 2 * radius, None)
+        scores[name] = hypothesis
+    assert scores["floating"].score > scores["whole"].score + 0.25 * radius
+    assert scores["floating"].alignment > 0.25 * radius  # its fit after the drop of one radius

@@ -6,7 +6,8 @@ Per object: the masked, eroded, outlier-free pointmaps of every view are fused i
 about planes placed where free space allows, solids of revolution about upright or lying axes,
 fitted primitives (box, cylinder, superquadric), and the vote of the best three. Each is carved
 by what the object cannot occupy (observed free space, neighbours' visible bodies), meshed by
-marching cubes, and scored by the paper's trimmed alignment score plus a free-space-violation
+marching cubes, and scored by the paper's trimmed alignment score (also where the build will rest
+it: a completion that stops short of the support is lowered onto it) plus a free-space-violation
 term, a thin-shell prior and a per-hypothesis prior calibrated on third-party shapes.
 """
 
@@ -203,16 +204,17 @@ class GeometricReconstructor(Reconstructor):
         candidates = self._candidates(support, view_dir, free_space)
         candidates, fallback = part_candidates(candidates, points, view_dir) if part else (candidates, {})
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
+        rests = not part  # a part hangs on its parent: nothing lowers it onto the support
         for name, (sdf, bounds) in candidates.items():
-            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
+            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests)
         for name, (sdf, bounds) in fallback.items() if not scored else ():  # the plate did not mesh
-            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space)
+            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests)
         if not scored:
             raise ReconstructionError("every completion hypothesis failed")
         if cfg.fuse_top >= 3 and len(scored) >= 3:
             top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
             fused_sdf, fused_bounds = median_sdf([{**fallback, **candidates}[n] for n in top])
-            scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space)
+            scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space, rests)
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
@@ -220,8 +222,10 @@ class GeometricReconstructor(Reconstructor):
         return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points,
                               {h.name: m for h, m in scored})
 
-    def _score(self, name, sdf, bounds, points, view_dir, size, free_space) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
-        """The hypothesis meshed, carved and scored ([] when nothing of it survives)."""
+    def _score(self, name, sdf, bounds, points, view_dir, size, free_space,
+               rests: bool = True) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
+        """The hypothesis meshed, carved and scored ([] when nothing of it survives); with rests, also
+        where the build will rest it on the support."""
         cfg = self.config
         try:
             mesh, violation = mesh_sdf(sdf, bounds, cfg.grid_cells, free_space)
@@ -230,6 +234,9 @@ class GeometricReconstructor(Reconstructor):
         if len(mesh.faces) < 8 or mesh.volume <= 0:
             return []
         align = alignment_score(points, mesh, cfg.trim)
+        gap = float(mesh.bounds[0][2]) if rests else 0.0  # the build lowers the object this far, onto the support
+        if gap > 0:  # scored where it will rest too; never better there (a drop fits any noisy top's hull)
+            align = max(align, alignment_score(points + np.array([0.0, 0.0, gap]), mesh, cfg.trim))
         thin = thinness(mesh.vertices, view_dir)
         score = align + (cfg.free_space_weight * violation + cfg.completeness_weight * thin
                          + PRIOR.get(name, 0.0)) * size

@@ -17,6 +17,9 @@ PRIOR = {"mirror": -0.01, "revolve_lying": -0.0075, "mirror_free": -0.005, "cyli
 score's weights calibrated on third-party shapes (`benchmarks/bench_completion.py` on
 `scenes/third_party.yaml`, seed 1; the reported set is seed 0)."""
 
+GROUNDED_SHRINK = 0.5
+"""A grounded mirror's footprint: the completion's floor projection drawn halfway to its centroid."""
+
 MAX_MIRROR_VIOLATION = 0.04
 """Fraction of mirrored points allowed in observed free space (noise, mask edges)."""
 
@@ -24,6 +27,16 @@ MAX_MIRROR_VIOLATION = 0.04
 def with_floor(points: np.ndarray) -> np.ndarray:
     """points (N, 3) and their projections onto the support (2N, 3): the extrusion to z = 0."""
     floor = points.copy()
+    floor[:, 2] = 0.0
+    return np.concatenate([points, floor])
+
+
+def with_footprint(points: np.ndarray, shrink: float = 0.5) -> np.ndarray:
+    """points (N, 3) and a footprint on the support under them (2N, 3): their projections to z = 0
+    drawn towards their centroid by `shrink` (1: the extrusion; smaller: a round or tapered base)."""
+    floor = points.copy()
+    centre = points[:, :2].mean(axis=0)
+    floor[:, :2] = centre + shrink * (points[:, :2] - centre)
     floor[:, 2] = 0.0
     return np.concatenate([points, floor])
 
@@ -244,9 +257,11 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
         cands["extrusion"] = extrusion
     mirrors = mirror_candidates(points, view_dir, free_space)
     for name, completed in mirrors.items():
-        # the far plane only with its footprint on the support (floating, it overgrows flat objects)
+        # the far plane only with its footprint on the support (floating, it overgrows flat objects);
+        # the others extruded to the support, floating, or on a narrower footprint (a round base)
         variants = ((("", with_floor(completed)),) if name == "mirror_far"
-                    else (("", with_floor(completed)), ("_free", completed)))
+                    else (("", with_floor(completed)), ("_free", completed),
+                          ("_grounded", with_footprint(completed, GROUNDED_SHRINK))))
         for suffix, cloud in variants:
             sdf = hull_sdf(cloud)
             if sdf:
