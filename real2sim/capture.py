@@ -853,7 +853,7 @@ def _write_instance(scene_dir: Path, im_id: int, gt_idx: int, inst: dict, depth)
     amodal = np.asarray(inst["mask"], dtype=bool)
     Image.fromarray(amodal.astype(np.uint8) * 255).save(
         scene_dir / "mask" / f"{im_id:06d}_{gt_idx:06d}.png", compress_level=PNG_LEVEL)
-    n_all = max(int(inst.get("px_count_all", 0)), int(amodal.sum()))  # beyond the image border too (BOP)
+    n_all = max(int(inst.get("px_count_all") or 0), int(amodal.sum()))  # beyond the image border too (BOP)
     gt_info = {"bbox_obj": _bbox(amodal), "bbox_visib": visible["bbox_visib"], "px_count_all": n_all,
                "px_count_valid": visible["px_count_valid"], "px_count_visib": n_vis,
                "visib_fract": float(n_vis / n_all) if n_all else 0.0}

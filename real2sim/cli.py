@@ -92,8 +92,8 @@ def _summary(console, report: Report, strict: bool) -> int:
     console.print(table)
     for name, o in report.objects.items():
         if o.built and o.cut_off_views:
-            views = ", ".join(str(v) for v in o.cut_off_views)
-            console.print(f"[yellow]{name}: the image border cuts it off (view {views}): its extent beyond the "
+            views = ("view " if len(o.cut_off_views) == 1 else "views ") + ", ".join(str(v) for v in o.cut_off_views)
+            console.print(f"[yellow]{name}: the image border cuts it off ({views}): its extent beyond the "
                           "frame is a guess; a view that sees all of it fixes that")
     if report.warnings:
         console.print(f"[yellow]MuJoCo warnings: {report.warnings}")

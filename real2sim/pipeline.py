@@ -33,7 +33,7 @@ from real2sim.scene import CameraView, Scene, SceneObject
 from real2sim.support import Support
 
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
-# thinness weight; v6: watertight stitches slits; v7: scored where it will rest, grounded mirrors
+# thinness weight; v6: watertight stitches slits; v7: scored where it will rest, tapered mirrors
 RECON_CACHE_VERSION = "recon-v7"
 PART_RECON_VERSION = "part-v2"  # v2: parts seen flat are plates (objects keep their cache entries)
 TEXTURE_VERSION = "texture-v2"  # v2: sized by the object's pixel density (texture_size_for)
@@ -204,7 +204,7 @@ def _simulation_object(key: str, info: ObjectInfo, observations: list[Observatio
         collision={**collision.summary(), "profile": profile.name},
         collision_candidates={"cached": collision.cached, "tried": collision.candidates},
         texture_seen_fraction=textured.seen_fraction, views=[o.im_id for o in observations],
-        cut_off_views=[o.im_id for o in observations if touches_image_border(o.mask)],
+        border_views=[o.im_id for o in observations if touches_image_border(o.mask)],
         joint_hint=info.joint,
         observed_points=int(len(recon.points_world)),
         observed=np.asarray(recon.points_world)[:: max(1, -(-len(recon.points_world) // 4000))].copy(),
@@ -1099,8 +1099,8 @@ def _report(capture: Capture, results: list[ObjectResult], failures: dict[str, s
                 fields["joint_sweep"] = dataclasses.asdict(stability.joints[obj.name])
         if r.obj is not None:
             fields["collision"] = {**r.obj.collision, **r.obj.collision_candidates}
-            if r.obj.cut_off_views and len(r.obj.cut_off_views) == len(r.obj.views):  # no view sees all of it
-                fields["cut_off_views"] = list(r.obj.cut_off_views)
+            if r.obj.border_views and len(r.obj.border_views) == len(r.obj.views):  # no view sees all of it
+                fields["cut_off_views"] = list(r.obj.border_views)
         name = obj.name if obj is not None else capture.objects[r.key].safe_name
         per_object[name] = ObjectReport(key=r.key, built=obj is not None, timings=r.timings,
                                         error=failures.get(r.key), **fields)

@@ -48,7 +48,7 @@ class SceneObject:
         collision: CollisionResult.summary() with its profile; collision_candidates: {"cached",
             "tried"} (report.json only).
         texture_seen_fraction: fraction of texels coloured from a view.
-        views: the image ids it was seen in; cut_off_views: those whose border cuts its mask off.
+        views: the image ids it was seen in; border_views: those whose border cuts its mask off.
         joint_hint: the capture's joint description of a part ("auto", "fixed", a dict or None);
             joint: the joint it moves on (parent body frame), None for a root or a welded part.
         observed_points: how many fused observed points the reconstruction used; observed: up to
@@ -74,7 +74,7 @@ class SceneObject:
     collision_candidates: dict = dataclasses.field(default_factory=dict)
     texture_seen_fraction: float = 0.0
     views: list[int] = dataclasses.field(default_factory=list)
-    cut_off_views: list[int] = dataclasses.field(default_factory=list)
+    border_views: list[int] = dataclasses.field(default_factory=list)
     joint_hint: dict | str | None = None
     joint: Joint | None = None
     observed_points: int = 0

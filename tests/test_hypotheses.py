@@ -7,7 +7,7 @@ from scipy.spatial import ConvexHull
 
 from real2sim.geometry.pointmap import silhouette_points
 from real2sim.recon.base import Observation
-from real2sim.recon.hypotheses import hull_sdf, lying_axis, nearest_mirror
+from real2sim.recon.hypotheses import candidate_sdfs, hull_sdf, lying_axis, nearest_mirror
 from real2sim.recon.select import FreeSpace
 
 
@@ -116,3 +116,21 @@ def test_free_space_counts_a_neighbours_body_as_taken():
     assert margin[0] > 0  # in front of the neighbour: seen through
     assert margin[1] > 0 and margin[2] > 0  # just behind its surface: its own body
     assert margin[3] <= 0  # far behind it: unknown, may be this object
+
+
+def test_tapered_mirror_stands_on_a_footprint_narrower_than_the_extrusion():
+    """`mirror_tapered` reaches the support on a footprint half as wide as the mirror's floor
+    projection (a round base), where `mirror` extrudes all of it down: a ball seen from above."""
+    radius = 0.04
+    rng = np.random.default_rng(0)
+    up = rng.normal(size=(4000, 3))
+    up[:, 2] = np.abs(up[:, 2])
+    upper_half = up / np.linalg.norm(up, axis=1, keepdims=True) * radius + [0.0, 0.0, radius]
+    cands = candidate_sdfs(upper_half, np.array([0.0, 1.0]), SlabFreeSpace(front=-radius))
+    assert {"mirror", "mirror_free", "mirror_tapered"} <= set(cands)
+    under_the_side = np.array([[0.8 * radius, 0.0, 0.001]])  # on the support, under the ball's widest circle
+    under_the_centre = np.array([[0.0, 0.0, 0.001]])
+    mirror, tapered, free = (cands[name][0] for name in ("mirror", "mirror_tapered", "mirror_free"))
+    assert mirror(under_the_side)[0] < 0 < tapered(under_the_side)[0]
+    assert tapered(under_the_centre)[0] < 0  # it does stand on the support
+    assert free(under_the_centre)[0] > 0  # the floating one does not

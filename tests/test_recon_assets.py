@@ -7,7 +7,7 @@ from real2sim.capture import load_capture
 from real2sim.config import ReconConfig, SupportConfig
 from real2sim.pipeline import observations_for
 from real2sim.recon.geometric import GeometricReconstructor, NaiveHullReconstructor
-from real2sim.recon.hypotheses import fit_circle
+from real2sim.recon.hypotheses import fit_circle, hull_sdf
 from real2sim.recon.select import alignment_score
 from real2sim.support import estimate_support
 
@@ -174,13 +174,10 @@ def test_unseen_surface_takes_the_generated_appearance():
     assert magenta(generated.texture) > 0.1 and magenta(copied.texture) == 0.0
 
 
-
 def test_a_completion_floating_above_the_support_is_scored_where_it_will_rest():
     """The build lowers every object onto the support, so a completion that stops short of it (the
     visible upper half of a ball, nothing below) is scored as it will rest: it no longer fits what
     was seen, and loses to the whole ball although both fit the points where they were made."""
-    from real2sim.recon.hypotheses import hull_sdf
-
     radius = 0.04
     rng = np.random.default_rng(0)
     up = rng.normal(size=(3000, 3))
@@ -189,9 +186,11 @@ def test_a_completion_floating_above_the_support_is_scored_where_it_will_rest():
     ball = trimesh.creation.icosphere(subdivisions=4, radius=radius).vertices + [0.0, 0.0, radius]
     reconstructor = GeometricReconstructor(ReconConfig())
     scores = {}
-    for name, cloud in (("whole", ball), ("floating", seen)):
+    for name, cloud, rests in (("whole", ball, True), ("floating", seen, True), ("part", seen, False)):
         sdf, bounds = hull_sdf(cloud)
-        [(hypothesis, mesh)] = reconstructor._score(name, sdf, bounds, seen, np.array([0.0, 1.0]), 2 * radius, None)
+        [(hypothesis, mesh)] = reconstructor._score(name, sdf, bounds, seen, np.array([0.0, 1.0]), 2 * radius, None,
+                                                    rests=rests)
         scores[name] = hypothesis
     assert scores["floating"].score > scores["whole"].score + 0.25 * radius
     assert scores["floating"].alignment > 0.25 * radius  # its fit after the drop of one radius
+    assert scores["part"].alignment < 0.05 * radius  # a part hangs where it was seen: nothing lowers it

@@ -292,7 +292,7 @@ def test_bad_spec_one_line_exit_2(tmp_path, capsys):
         load_spec(bad)
 
 
-def test_an_object_the_image_border_cuts_counts_as_occluded():
+def test_an_object_the_image_border_cuts_counts_as_occluded(tmp_path):
     """BOP's px_count_all counts the whole silhouette, the part beyond the image border included: a
     plate half out of the frame is about half occluded, not 0% (the eval's occlusion bins use it)."""
     from real2sim.synth.render import PosedObject, look_at, render_view
@@ -307,7 +307,14 @@ def test_an_object_the_image_border_cuts_counts_as_occluded():
         box = PosedObject(1, "plate", trimesh.creation.box((0.1, 0.1, 0.002)), T, colour=np.array([0.8, 0.2, 0.2]))
         view = render_view([box], 2.0, K, T_world_cam, 160, 120)
         placed[name] = view["instances"][0]
+        placed[name + "_view"] = view
     inside, cut = placed["inside"], placed["cut"]
     assert inside["px_count_all"] == inside["mask"].sum()
     assert abs(cut["px_count_all"] / inside["px_count_all"] - 1.0) < 0.05  # the whole silhouette
     assert abs(cut["mask"].sum() / cut["px_count_all"] - 0.5) < 0.05  # half of it in the image
+    from real2sim.capture import write_bop_scene
+
+    view = {**placed["cut_view"], "im_id": 0}
+    write_bop_scene(tmp_path / "scene", [view], {1: {"name": "plate"}})
+    info = json.loads((tmp_path / "scene" / "scene_gt_info.json").read_text())["0"][0]
+    assert info["px_count_all"] == cut["px_count_all"] and abs(info["visib_fract"] - 0.5) < 0.05

@@ -55,7 +55,7 @@ def erode_mask(mask: np.ndarray, size: int = 3) -> np.ndarray:
 def touches_image_border(mask: np.ndarray, margin_px: int = 1) -> bool:
     """Whether the (H, W) mask reaches within margin_px of the image border: the frame cuts the object
     off there, and what lies beyond it nobody saw."""
-    m = margin_px
+    m = max(1, int(margin_px))
     return bool(mask[:m].any() or mask[-m:].any() or mask[:, :m].any() or mask[:, -m:].any())
 
 

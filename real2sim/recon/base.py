@@ -20,7 +20,8 @@ class Hypothesis:
     name: str
     score: float
     alignment: float
-    """Trimmed mean of observed-point → mesh distances [m]."""
+    """Trimmed mean of observed-point → mesh distances [m]; for an object (not a part) the worse of
+    that and the same where the build will rest it (lowered onto the support)."""
     free_space_violation: float
     """Fraction of the uncarved candidate's surface seen through in some view."""
     thinness: float

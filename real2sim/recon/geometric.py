@@ -29,7 +29,7 @@ from real2sim.geometry.pointmap import (
 from real2sim.geometry.sim3 import Sim3, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
 from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, footprint_rectangle, hull_sdf
-from real2sim.recon.select import FreeSpace, alignment_score, thinness
+from real2sim.recon.select import FreeSpace, alignment_score, surface_samples, thinness, trimmed_distance
 
 MIN_POINTS = 30
 
@@ -206,15 +206,15 @@ class GeometricReconstructor(Reconstructor):
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
         rests = not part  # a part hangs on its parent: nothing lowers it onto the support
         for name, (sdf, bounds) in candidates.items():
-            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests)
+            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests=rests)
         for name, (sdf, bounds) in fallback.items() if not scored else ():  # the plate did not mesh
-            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests)
+            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests=rests)
         if not scored:
             raise ReconstructionError("every completion hypothesis failed")
         if cfg.fuse_top >= 3 and len(scored) >= 3:
             top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
             fused_sdf, fused_bounds = median_sdf([{**fallback, **candidates}[n] for n in top])
-            scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space, rests)
+            scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space, rests=rests)
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
@@ -222,8 +222,8 @@ class GeometricReconstructor(Reconstructor):
         return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points,
                               {h.name: m for h, m in scored})
 
-    def _score(self, name, sdf, bounds, points, view_dir, size, free_space,
-               rests: bool = True) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
+    def _score(self, name, sdf, bounds, points, view_dir, size, free_space, *,
+               rests: bool) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
         """The hypothesis meshed, carved and scored ([] when nothing of it survives); with rests, also
         where the build will rest it on the support."""
         cfg = self.config
@@ -233,10 +233,12 @@ class GeometricReconstructor(Reconstructor):
             return []
         if len(mesh.faces) < 8 or mesh.volume <= 0:
             return []
-        align = alignment_score(points, mesh, cfg.trim)
+        surface = surface_samples(mesh)
+        align = trimmed_distance(points, surface, cfg.trim)
         gap = float(mesh.bounds[0][2]) if rests else 0.0  # the build lowers the object this far, onto the support
-        if gap > 0:  # scored where it will rest too; never better there (a drop fits any noisy top's hull)
-            align = max(align, alignment_score(points + np.array([0.0, 0.0, gap]), mesh, cfg.trim))
+        if gap > 0:  # the worse of the two fits: the rested one alone rewards any drop, as the hull of a
+            # noisy top lies above its points
+            align = max(align, trimmed_distance(points + np.array([0.0, 0.0, gap]), surface, cfg.trim))
         thin = thinness(mesh.vertices, view_dir)
         score = align + (cfg.free_space_weight * violation + cfg.completeness_weight * thin
                          + PRIOR.get(name, 0.0)) * size

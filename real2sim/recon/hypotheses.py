@@ -17,8 +17,8 @@ PRIOR = {"mirror": -0.01, "revolve_lying": -0.0075, "mirror_free": -0.005, "cyli
 score's weights calibrated on third-party shapes (`benchmarks/bench_completion.py` on
 `scenes/third_party.yaml`, seed 1; the reported set is seed 0)."""
 
-GROUNDED_SHRINK = 0.5
-"""A grounded mirror's footprint: the completion's floor projection drawn halfway to its centroid."""
+TAPERED_SHRINK = 0.5
+"""A tapered mirror's footprint: the completion's floor projection drawn halfway to its centroid."""
 
 MAX_MIRROR_VIOLATION = 0.04
 """Fraction of mirrored points allowed in observed free space (noise, mask edges)."""
@@ -31,7 +31,7 @@ def with_floor(points: np.ndarray) -> np.ndarray:
     return np.concatenate([points, floor])
 
 
-def with_footprint(points: np.ndarray, shrink: float = 0.5) -> np.ndarray:
+def with_footprint(points: np.ndarray, shrink: float) -> np.ndarray:
     """points (N, 3) and a footprint on the support under them (2N, 3): their projections to z = 0
     drawn towards their centroid by `shrink` (1: the extrusion; smaller: a round or tapered base)."""
     floor = points.copy()
@@ -261,7 +261,7 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
         # the others extruded to the support, floating, or on a narrower footprint (a round base)
         variants = ((("", with_floor(completed)),) if name == "mirror_far"
                     else (("", with_floor(completed)), ("_free", completed),
-                          ("_grounded", with_footprint(completed, GROUNDED_SHRINK))))
+                          ("_tapered", with_footprint(completed, TAPERED_SHRINK))))
         for suffix, cloud in variants:
             sdf = hull_sdf(cloud)
             if sdf:

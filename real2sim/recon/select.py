@@ -20,10 +20,13 @@ def alignment_score(points: np.ndarray, mesh: trimesh.Trimesh, trim: float = 0.1
     Returns:
         distance [m].
     """
+    return trimmed_distance(points, surface_samples(mesh, samples), trim)
+
+
+def surface_samples(mesh: trimesh.Trimesh, samples: int = 20000) -> np.ndarray:
+    """(M, 3) evenly spread points of the mesh's surface (its vertices when it has too few faces)."""
     surface, _ = trimesh.sample.sample_surface_even(mesh, samples, seed=0) if len(mesh.faces) else (mesh.vertices, None)
-    if len(surface) < 10:
-        surface = mesh.vertices
-    return trimmed_distance(points, surface, trim)
+    return mesh.vertices if len(surface) < 10 else surface
 
 
 def trimmed_distance(points: np.ndarray, surface: np.ndarray, trim: float) -> float:

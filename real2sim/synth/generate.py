@@ -63,6 +63,8 @@ def intrinsics(spec: SynthSpec) -> np.ndarray:
 
 
 def _visible_fraction(view: dict, obj_ids: set[int]) -> float:
+    """Visible over amodal pixels inside the image (not px_count_all: the views chosen stay those of
+    earlier versions, so a seed's images do not change)."""
     vis = sum(int(i["mask_visib"].sum()) for i in view["instances"] if i["obj_id"] in obj_ids)
     amodal = sum(int(i["mask"].sum()) for i in view["instances"] if i["obj_id"] in obj_ids)
     return vis / amodal if amodal else 0.0

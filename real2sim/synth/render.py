@@ -193,7 +193,7 @@ def _amodal_mask(mesh_world: trimesh.Trimesh, rays: np.ndarray, K, T_world_cam, 
     mask = np.zeros(height * width, bool)
     if (v_cam[:, 2] <= 1e-6).any():
         u0, v0, u1, v1 = 0, 0, width, height
-        outer = (u0, v0, u1, v1)
+        outer = (-width, -height, 2 * width, 2 * height)  # it reaches behind the camera: past the frame too
     else:
         uv = v_cam[:, :2] / v_cam[:, 2:] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
         lo = np.floor(uv.min(axis=0)).astype(int) - 1
