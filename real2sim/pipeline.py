@@ -92,14 +92,16 @@ def _weights_digest(config: BuildConfig) -> str:
     return _files_content_digest(tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files))
 
 
-def object_cache_key(observations: list[Observation], config: BuildConfig, part: bool = False) -> str:
-    """Cache key of an object's reconstruction + texture: its observations, whether it is a part, the
-    reconstruction config, the visual mesh's face budget and texture size, and the reconstructor's
-    weights (collision settings have their own cache: changing them redoes collision only)."""
+def object_cache_key(observations: list[Observation], config: BuildConfig, part: bool = False,
+                     static: bool = False) -> str:
+    """Cache key of an object's reconstruction + texture: its observations, whether it is a part or
+    static, the reconstruction config, the visual mesh's face budget and texture size, and the
+    reconstructor's weights (collision settings have their own cache: changing them redoes collision only)."""
+    placement = ("static",) if static and not part else ()  # a resting object's key is as it was
     return digest(RECON_CACHE_VERSION, _obs_digest(observations), PART_RECON_VERSION if part else False,
                   config.reconstructor, _weights_digest(config),
                   dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size,
-                  TEXTURE_VERSION)
+                  TEXTURE_VERSION, *placement)
 
 
 class StageClock:
@@ -139,9 +141,10 @@ def _build_object(key: str, info: ObjectInfo, observations: list[Observation], c
     clock = StageClock(None if events is None else (lambda name: events.put((tag, name))))
     cache = Cache(Path(cache_root) if cache_root else None)
     try:
-        recon, textured = _reconstruct_and_texture(observations, config, cache, info.parent is not None,
-                                                   recon_key or object_cache_key(observations, config,
-                                                                                 info.parent is not None), clock)
+        part = info.parent is not None
+        recon, textured = _reconstruct_and_texture(
+            observations, config, cache, (part, info.static),
+            recon_key or object_cache_key(observations, config, part, info.static), clock)
         obj = _simulation_object(key, info, observations, recon, textured, config, cache, clock)
         if events is not None:
             events.put((tag, "done"))
@@ -153,9 +156,10 @@ def _build_object(key: str, info: ObjectInfo, observations: list[Observation], c
         return ObjectResult(key, False, error=f"{type(exc).__name__}: {exc} ({tb})", timings=clock.timings)
 
 
-def _reconstruct_and_texture(observations: list[Observation], config: BuildConfig, cache: Cache, part: bool,
-                             recon_key: str, clock: StageClock):
-    """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them."""
+def _reconstruct_and_texture(observations: list[Observation], config: BuildConfig, cache: Cache,
+                             placement: tuple[bool, bool], recon_key: str, clock: StageClock):
+    """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them; placement:
+    (whether it is a part, whether it is static)."""
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import make_watertight
     from real2sim.recon.registry import get_reconstructor
@@ -164,7 +168,9 @@ def _reconstruct_and_texture(observations: list[Observation], config: BuildConfi
         cached = cache.get("object", recon_key)
         if cached is not None:
             return cached
-        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations, part=part)
+        part, static = placement
+        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations, part=part,
+                                                                                  static=static)
     with clock.stage("watertight"):
         world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
     with clock.stage("texture"):
@@ -295,7 +301,8 @@ def object_jobs(capture: Capture, config: BuildConfig, T_world_capture: np.ndarr
     jobs = []
     for key, info in capture.objects.items():
         obs = observations_for(capture, key, T_world_capture)
-        jobs.append(ObjectJob(tag_prefix + key, key, info, obs, object_cache_key(obs, config, info.parent is not None),
+        jobs.append(ObjectJob(tag_prefix + key, key, info, obs, object_cache_key(obs, config, info.parent is not None,
+                                                                          info.static),
                               config, cache_root))
     return jobs
 

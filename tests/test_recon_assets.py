@@ -194,3 +194,28 @@ def test_a_completion_floating_above_the_support_is_scored_where_it_will_rest():
     assert scores["floating"].score > scores["whole"].score + 0.25 * radius
     assert scores["floating"].alignment > 0.25 * radius  # its fit after the drop of one radius
     assert scores["part"].alignment < 0.05 * radius  # a part hangs where it was seen: nothing lowers it
+
+
+def test_a_static_object_is_scored_where_it_was_seen(tiny_capture, monkeypatch):
+    """The build never lowers a static object (a shelf on a wall), so none of its hypotheses is fitted
+    as if it would rest on the support; its cached reconstruction is kept apart from a resting one's."""
+    from real2sim.config import BuildConfig
+    from real2sim.pipeline import object_cache_key
+
+    cap = load_capture(tiny_capture)
+    support = estimate_support(cap, SupportConfig())
+    obs = observations_for(cap, "1", support.T_world_capture)
+    rest_flags: dict[bool, set[bool]] = {}
+    score = GeometricReconstructor._score
+
+    def recording(self, *args, rests):
+        rest_flags.setdefault(static, set()).add(rests)
+        return score(self, *args, rests=rests)
+
+    monkeypatch.setattr(GeometricReconstructor, "_score", recording)
+    for static in (False, True):
+        GeometricReconstructor(ReconConfig()).reconstruct(obs, static=static)
+    assert rest_flags == {False: {True}, True: {False}}
+    config = BuildConfig(capture=tiny_capture)
+    assert object_cache_key(obs, config, static=True) != object_cache_key(obs, config)
+    assert object_cache_key(obs, config, part=True, static=True) == object_cache_key(obs, config, part=True)

@@ -134,7 +134,8 @@ class RecGenReconstructor(Reconstructor):
         else:
             self.model, self.normaliser = _loaded_checkpoint(str(path), stat.st_mtime_ns, stat.st_size)
 
-    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:
+    def reconstruct(self, observations: list[Observation], part: bool = False,
+                    static: bool = False) -> Reconstruction:
         from real2sim.recon.geometric import camera_poses
         from real2sim.recon.register import Scorer
         from real2sim.recon.select import FreeSpace

@@ -87,7 +87,9 @@ class Reconstructor:
 
     name = "base"
 
-    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:  # pragma: no cover
+    def reconstruct(self, observations: list[Observation], part: bool = False,
+                    static: bool = False) -> Reconstruction:  # pragma: no cover
         """The object seen in `observations`; `part`: it is a part of another object (a door, a
-        drawer), held by its parent rather than resting on the support."""
+        drawer), held by its parent rather than resting on the support; `static`: it stays where it
+        was seen (a shelf on a wall), the build does not rest it on the support either."""
         raise NotImplementedError

@@ -194,7 +194,8 @@ class GeometricReconstructor(Reconstructor):
     def __init__(self, config: ReconConfig):
         self.config = config
 
-    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:
+    def reconstruct(self, observations: list[Observation], part: bool = False,
+                    static: bool = False) -> Reconstruction:
         cfg = self.config
         points, guessed, view_dir = fuse_points(observations, cfg.erosion, cfg.silhouette_rim)
         support = np.concatenate([points, guessed])
@@ -204,7 +205,7 @@ class GeometricReconstructor(Reconstructor):
         candidates = self._candidates(support, view_dir, free_space)
         candidates, fallback = part_candidates(candidates, points, view_dir) if part else (candidates, {})
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
-        rests = not part  # a part hangs on its parent: nothing lowers it onto the support
+        rests = not (part or static)  # a part hangs on its parent, a static object stays: nothing lowers them
         for name, (sdf, bounds) in candidates.items():
             scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests=rests)
         for name, (sdf, bounds) in fallback.items() if not scored else ():  # the plate did not mesh
@@ -253,7 +254,8 @@ class NaiveHullReconstructor(GeometricReconstructor):
 
     name = "naive"
 
-    def reconstruct(self, observations: list[Observation], part: bool = False) -> Reconstruction:
+    def reconstruct(self, observations: list[Observation], part: bool = False,
+                    static: bool = False) -> Reconstruction:
         points, _, _ = fuse_points(observations, self.config.erosion)
         try:
             mesh = trimesh.convex.convex_hull(points)
