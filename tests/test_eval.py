@@ -68,6 +68,31 @@ def test_bins_and_summary():
     assert s["add_sb"] == pytest.approx((0.04 + 0.08 + 1.0) / 3)
 
 
+def test_the_table_says_where_the_reconstructor_is_behind_the_naive_hull():
+    """Issue 18's goal is 'ahead of the naive hull in every occlusion bin and on every metric': the
+    table names each (bin, metric) where it is not, for the estimate and the twin as written alike."""
+    from types import SimpleNamespace
+
+    from real2sim.eval.report import assemble, by_bin_table, markdown_table
+
+    def sample(method, bin_, add_sb, dre):
+        return {"method": method, "bin": bin_, "object": "mug", "add_sb": add_sb, "cd_norm": add_sb, "dre": dre}
+
+    samples = [sample("geometric", "0-3%", 0.03, 0.01), sample("naive", "0-3%", 0.06, 0.01),
+               sample("geometric", "40-70%", 0.08, 0.01), sample("naive", "40-70%", 0.04, 0.2),
+               sample("geometric · as written", "0-3%", 0.03, 0.01), sample("naive · as written", "0-3%", 0.06, 0.01)]
+    results = assemble(SimpleNamespace(reconstructor="geometric", dataset="set", views=[1]), samples,
+                       {"occluded_70_or_more": 0, "out_of_image": 0})
+    table = markdown_table(results)
+    behind = table.split("- geometric against naive: ")[1].splitlines()[0]
+    assert behind.startswith("behind in 5 of 15") and "40-70% ADD-SB@0.05 0.0% vs 100.0%" in behind
+    assert "all CD_norm 0.055 vs 0.050" in behind  # the means too
+    assert "0-3%" not in behind and "DRE" not in behind  # level or ahead there
+    assert "- geometric · as written against naive · as written: ahead or level in all 10 (samples, metric) cells" \
+        in table
+    assert "| naive | 40-70% | 1 | 0.040 | 0.040 | 100.0% | 100.0% | 0.0% |" in by_bin_table(results)
+
+
 def test_eval_end_to_end_on_synthetic_data(tmp_path):
     from real2sim.synth.generate import generate
     from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec

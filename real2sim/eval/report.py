@@ -67,10 +67,66 @@ def markdown_table(results: dict, title: str | None = None) -> str:
     for method, bins in results["bins"].items():
         cells = [f"{_fmt(b['add_sb@0.1'], '@')} ({b['n']})" for b in bins.values()]
         lines.append(f"| {method} | " + " | ".join(cells) + " |")
+    lines += versus_baseline_lines(results)
     ex = results["excluded"]
     lines += ["", f"Excluded instances: {ex['occluded_70_or_more']} occluded ≥ 70%, "
               f"{ex['out_of_image']} outside the image. "
               "A failed build scores 1.0 (one diameter) in CD_norm, ADD-SB and DRE and misses every threshold."]
+    return "\n".join(lines) + "\n"
+
+
+LOWER_IS_BETTER = ("cd_norm", "add_sb")
+LABELS = {"cd_norm": "CD_norm", "add_sb": "ADD-SB", "add_sb@0.1": "ADD-SB@0.1", "add_sb@0.05": "ADD-SB@0.05",
+          "dre@0.05": "DRE@0.05"}
+
+
+def behind_baseline(results: dict, method: str, baseline: str) -> tuple[int, list[str]]:
+    """Where `method` scores worse than `baseline`, over all samples and occlusion bin by bin, metric by
+    metric (bins that either leaves empty are skipped). Returns (cells compared, the cells where it is
+    behind)."""
+    compared, behind = 0, []
+    rows = {"all": results["summary"][method], **results["bins"][method]}
+    for name, row in rows.items():
+        other = results["summary"][baseline] if name == "all" else results["bins"][baseline][name]
+        if not row["n"] or not other["n"]:
+            continue
+        for column in COLUMNS:
+            mine, theirs = row[column], other[column]
+            compared += 1
+            worse = mine > theirs if column in LOWER_IS_BETTER else mine < theirs
+            if worse:
+                behind.append(f"{name} {LABELS[column]} {_fmt(mine, column)} vs {_fmt(theirs, column)}")
+    return compared, behind
+
+
+def versus_baseline_lines(results: dict, baseline: str = "naive") -> list[str]:
+    """One line per method that has a `baseline` counterpart with the same views and scoring (the
+    estimate, as written, 2 views fused): is it ahead of or level with it in every bin and metric?"""
+    lines = []
+    for method in results["bins"]:
+        head, *rest = method.split(" · ")
+        counterpart = " · ".join([baseline, *rest])
+        if head in (baseline, "oracle") or counterpart not in results["bins"]:
+            continue
+        compared, behind = behind_baseline(results, method, counterpart)
+        verdict = ("ahead or level in all " if not behind else f"behind in {len(behind)} of ") + \
+            f"{compared} (samples, metric) cells" + (": " + "; ".join(behind) if behind else "")
+        lines.append(f"- {method} against {counterpart}: {verdict}")
+    if not lines:
+        return []
+    return ["", "Against the naive hull, over all samples and by occlusion bin, metric by metric:", "", *lines]
+
+
+def by_bin_table(results: dict) -> str:
+    """Every metric of every method in every occlusion bin that holds a sample (for table.md)."""
+    lines = ["", "Every metric by occlusion bin:", "",
+             "| method | occlusion | n | CD_norm ↓ | ADD-SB ↓ | ADD-SB@0.1 ↑ | ADD-SB@0.05 ↑ | DRE@0.05 ↑ |",
+             "|" + "---|" * 8]
+    for method, bins in results["bins"].items():
+        for name, row in bins.items():
+            if row["n"]:
+                lines.append(f"| {method} | {name} | {row['n']} | " + " | ".join(_fmt(row[c], c) for c in COLUMNS)
+                             + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -263,6 +319,7 @@ def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None,
             for row in joints:
                 writer.writerow({**row, "im_ids": " ".join(map(str, row["im_ids"]))})
     table = markdown_table(results, f"{Path(results['dataset']).name}: {results['reconstructor']}")
-    (out / "table.md").write_text(table + joint_table(results) + diagnosis_table(results.get("diagnosis", {})))
+    (out / "table.md").write_text(table + by_bin_table(results) + joint_table(results)
+                                  + diagnosis_table(results.get("diagnosis", {})))
     plot_bins(results, out / "occlusion_bins.png")
     plot_objects(results, out / "per_object.png")
