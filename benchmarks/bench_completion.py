@@ -86,6 +86,7 @@ def run_view(job) -> list[dict]:
             s = metrics.score(gt_mesh, rested(mesh, lift).apply_transform(T_cam_world), d, samples=SAMPLES)
             rows.append({**base, "hypothesis": hyp.name, "selected": hyp.name == rec.selected, "failed": False,
                          "score": hyp.score, "alignment": hyp.alignment, "violation": hyp.free_space_violation,
+                         "outline": hyp.outline_violation,
                          "thinness": hyp.thinness, "volume": hyp.volume, "size": size, **s.as_dict()})
         s = metrics.score(gt_mesh, rested(rec.world_mesh(), lift).apply_transform(T_cam_world), d, samples=SAMPLES)
         rows.append({**base, "hypothesis": "(chosen)", "selected": True, "failed": False, "chosen": rec.selected,
@@ -114,7 +115,9 @@ def main() -> None:
         name, value = item.split("=", 1)
         default = (getattr(ReconConfig(), name) if name in fields
                    else sys.exit(f"--set: unknown ReconConfig field {name}"))
-        if isinstance(default, bool):
+        if default is None:  # an optional number
+            overrides[name] = None if value.lower() == "none" else float(value)
+        elif isinstance(default, bool):
             overrides[name] = value.lower() in ("1", "true", "yes")
         elif isinstance(default, (int, float)):
             overrides[name] = type(default)(value)

@@ -42,8 +42,14 @@ class ReconConfig:
     """Voxel cells along the longest side of an object's working volume."""
     free_space_tolerance: float = 0.008
     """A completed point counts as seen-through only this far in front of the measured depth [m]."""
+    silhouette_tolerance: float | None = 0.004
+    """Past the object's outline (2 px beyond its mask, on no other object) a completed point counts
+    as seen-through this far in front of the background's raw depth [m], where elsewhere
+    `free_space_tolerance` holds; None: as elsewhere (geometric only)."""
     free_space_weight: float = 0.1
     """Weight of the free-space-violation fraction (× object size) in the hypothesis score."""
+    silhouette_weight: float = 0.4
+    """Weight of the fraction seen through only past the outline (× object size; geometric only)."""
     completeness_weight: float = 0.04
     """Weight of the thin-shape penalty (× object size) in the hypothesis score."""
     trim: float = 0.1

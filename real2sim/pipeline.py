@@ -34,7 +34,7 @@ from real2sim.support import Support
 
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
 # thinness weight; v6: watertight stitches slits; v7: scored where it will rest, tapered mirrors
-RECON_CACHE_VERSION = "recon-v7"
+RECON_CACHE_VERSION = "recon-v8"
 PART_RECON_VERSION = "part-v2"  # v2: parts seen flat are plates (objects keep their cache entries)
 TEXTURE_VERSION = "texture-v2"  # v2: sized by the object's pixel density (texture_size_for)
 

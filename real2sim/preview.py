@@ -102,12 +102,13 @@ def object_details(obj: ObjectRecord, report: Report | None, visual: trimesh.Tri
         f"| rotation (°) | {_number(stab and stab.rotation_deg):.2f} |",
         *_joint_rows(obj, stab),
         "",
-        "| hypothesis | score | alignment (mm) | free-space |", "|---|---|---|---|",
+        "| hypothesis | score | alignment (mm) | free-space | past outline |", "|---|---|---|---|---|",
     ]
     for h in obj.hypotheses:
         mark = " ✓" if h["name"] == obj.selected_hypothesis else ""
         lines.append(f"| {h['name']}{mark} | {_number(h.get('score')):.4f} | "
-                     f"{1000 * _number(h.get('alignment')):.2f} | {_number(h.get('free_space_violation')):.3f} |")
+                     f"{1000 * _number(h.get('alignment')):.2f} | {_number(h.get('free_space_violation')):.3f} | "
+                     f"{_number(h.get('outline_violation')):.3f} |")
     return "\n".join(lines)
 
 

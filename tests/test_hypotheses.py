@@ -118,6 +118,67 @@ def test_free_space_counts_a_neighbours_body_as_taken():
     assert margin[3] <= 0  # far behind it: unknown, may be this object
 
 
+def test_past_the_outline_the_background_depth_counts_without_the_surface_tolerance():
+    """A completion that pokes a few millimetres past the object's outline in front of the table (the
+    extrusion under a ball's belly) was hidden by the 8 mm tolerance meant for the object's own
+    surface; past the outline the camera saw the background, so a smaller tolerance holds there."""
+    h, w = 60, 80
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    depth = np.full((h, w), 1.0, np.float32)  # the table, 1 m away
+    mask = np.zeros((h, w), bool)
+    mask[20:40, 20:40] = True  # the object, its front at 0.9 m
+    depth[mask] = 0.9
+    obs = Observation(0, np.zeros((h, w, 3), np.uint8), depth, K, np.eye(4), mask, np.zeros((h, w), bool))
+
+    def at(u, v, z):  # the camera-frame point (= world here) seen at pixel (u, v), depth z
+        return [(u - 40) / 100.0 * z, (v - 30) / 100.0 * z, z]
+
+    points = np.array([at(10, 30, 0.996), at(30, 30, 0.896), at(41, 30, 0.996)])
+    loose = FreeSpace([obs], tolerance=0.008).margin(points)
+    strict = FreeSpace([obs], tolerance=0.008, silhouette_tolerance=0.002).margin(points)
+    assert (loose < 0).all()  # 4 mm in front of what was measured: within the tolerance everywhere
+    assert strict[0] > 0  # 4 mm in front of the table, past the outline: seen through
+    assert strict[1] < 0  # on the object's own surface: the surface tolerance still holds
+    assert strict[2] < 0  # within 2 px of the outline: mask edges are not trusted to the pixel
+
+
+def test_a_completion_growing_past_the_outline_is_carved_and_counted():
+    """A slab a few millimetres in front of the background, beside the object's silhouette (the
+    extrusion under a ball's belly, seen from the side), is carved away and counted as
+    `outline` violation, not as ordinary free space; a completion inside the silhouette is neither."""
+    from real2sim.recon.geometric import mesh_sdf
+
+    h, w = 60, 80
+    K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
+    depth = np.full((h, w), 1.0, np.float32)  # the background, 1 m away (camera frame = world here)
+    mask = np.zeros((h, w), bool)
+    mask[20:40, 20:40] = True
+    depth[mask] = 0.9
+    obs = Observation(0, np.zeros((h, w, 3), np.uint8), depth, K, np.eye(4), mask, np.zeros((h, w), bool))
+    free_space = FreeSpace([obs], tolerance=0.008, silhouette_tolerance=0.004)
+
+    def frustum_box(u0, u1, v0, v1, z0, z1):  # the solid seen through pixels [u0, u1) x [v0, v1) between depths
+        corners = [((u - 40) / 100.0 * z, (v - 30) / 100.0 * z, z)
+                   for u in (u0, u1) for v in (v0, v1) for z in (z0, z1)]
+        return hull_sdf(np.array(corners))
+
+    body_sdf, body_bounds = frustum_box(21, 39, 21, 39, 0.9, 0.995)  # its back hidden behind its front
+    slab_sdf, slab_bounds = frustum_box(39, 55, 21, 39, 0.9935, 0.9955)  # 4.5-6.5 mm in front of the background
+
+    def body_and_slab(x):
+        return np.minimum(body_sdf(x), slab_sdf(x))
+
+    both_bounds = (np.minimum(body_bounds[0], slab_bounds[0]), np.maximum(body_bounds[1], slab_bounds[1]))
+    body, body_violation, body_outline = mesh_sdf(body_sdf, body_bounds, 40, free_space)
+    carved, violation, outline = mesh_sdf(body_and_slab, both_bounds, 40, free_space)
+    assert body_violation == 0.0 and body_outline == 0.0
+    assert violation < 0.01  # within the 8 mm that holds on the object's own surface
+    assert outline > 0.02
+    assert carved.bounds[1][0] < body.bounds[1][0] + 0.03  # the slab is gone past the 2 px margin
+    kept, _, loose = mesh_sdf(body_and_slab, both_bounds, 40, FreeSpace([obs], tolerance=0.008))
+    assert loose == 0.0 and kept.bounds[1][0] > body.bounds[1][0] + 0.1  # without it the slab stays
+
+
 def test_tapered_mirror_stands_on_a_footprint_narrower_than_the_extrusion():
     """`mirror_tapered` reaches the support on a footprint half as wide as the mirror's floor
     projection (a round base), where `mirror` extrudes all of it down: a ball seen from above."""

@@ -470,6 +470,7 @@ def _diagnose(vs: ViewSet, rows: list[dict], gt_meshes: list[trimesh.Trimesh], h
                         "object": row["object"], "occlusion": round(row["occlusion"], 4), "hypothesis": name,
                         "selected": bool(entry.get("selected")), "score": entry.get("score"),
                         "alignment": entry.get("alignment"), "free_space_violation": entry.get("free_space_violation"),
+                        "outline_violation": entry.get("outline_violation"),
                         "add_sb": s.add_sb, "cd_norm": s.cd_norm, "dre": s.dre})
         if scores:
             best.append((row, min(scores.values(), key=lambda s: s.add_sb)))

@@ -302,7 +302,7 @@ def write_all(results: dict, out: Path, diagnosis: list[dict] | None = None,
     (out / "hypotheses.csv").unlink(missing_ok=True)  # never one left from an earlier run
     if diagnosis:
         hyp_fields = ["scene", "views", "im_ids", "key", "object", "occlusion", "hypothesis", "selected", "score",
-                      "alignment", "free_space_violation", "add_sb", "cd_norm", "dre"]
+                      "alignment", "free_space_violation", "outline_violation", "add_sb", "cd_norm", "dre"]
         with open(out / "hypotheses.csv", "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=hyp_fields, extrasaction="ignore")
             writer.writeheader()

@@ -28,6 +28,9 @@ class Hypothesis:
     """0 when the candidate is as deep as it is wide along the viewing direction, up to 1 when flat."""
     volume: float
     """Volume after carving [m^3]."""
+    outline_violation: float = 0.0
+    """Fraction of the uncarved candidate seen through only past the object's outline, where the
+    background's raw depth counts with `silhouette_tolerance` (it grows past the silhouette)."""
 
     def to_json(self) -> dict:
         return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}

@@ -79,11 +79,12 @@ def fuse_points(observations: list[Observation], erosion: int,
 # ------------------------------------------------------------------------------ meshing
 
 
-def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[trimesh.Trimesh, float]:
+def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[trimesh.Trimesh, float, float]:
     """Marching cubes of sdf on a grid over bounds, carved by free space, clipped at z = 0.
 
     Returns:
-        the largest closed component, and the fraction of the uncarved solid lying in free space.
+        the largest closed component, the fraction of the uncarved solid lying in free space, and the
+        fraction seen through only past the object's outline (`FreeSpace.silhouette_tolerance`).
     """
     from skimage.measure import marching_cubes
 
@@ -97,10 +98,12 @@ def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[tri
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     values = np.maximum(sdf(grid), -grid[:, 2])
     inside = values < 0
-    violation = 0.0
+    violation = outline = 0.0
     if free_space is not None and inside.any():
         margin = free_space.margin(grid[inside])
-        violation = float(np.mean(margin > 0))
+        seen_through = free_space.margin(grid[inside], outline=False) > 0
+        violation = float(np.mean(seen_through))
+        outline = float(np.mean((margin > 0) & ~seen_through))
         carved = values.copy()
         carved[inside] = np.maximum(values[inside], margin)
         values = carved
@@ -115,7 +118,7 @@ def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[tri
         mesh = max(parts, key=lambda m: len(m.faces))
     if mesh.volume < 0:
         mesh.invert()
-    return mesh, violation
+    return mesh, violation, outline
 
 
 def median_sdf(candidates: list) -> tuple:
@@ -201,7 +204,7 @@ class GeometricReconstructor(Reconstructor):
         support = np.concatenate([points, guessed])
         size = float(np.linalg.norm(np.percentile(support, 98, axis=0) - np.percentile(support, 2, axis=0)))
         size = max(size, 0.01)
-        free_space = FreeSpace(observations, cfg.free_space_tolerance)
+        free_space = FreeSpace(observations, cfg.free_space_tolerance, silhouette_tolerance=cfg.silhouette_tolerance)
         candidates = self._candidates(support, view_dir, free_space)
         candidates, fallback = part_candidates(candidates, points, view_dir) if part else (candidates, {})
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
@@ -229,7 +232,7 @@ class GeometricReconstructor(Reconstructor):
         where the build will rest it on the support."""
         cfg = self.config
         try:
-            mesh, violation = mesh_sdf(sdf, bounds, cfg.grid_cells, free_space)
+            mesh, violation, outline = mesh_sdf(sdf, bounds, cfg.grid_cells, free_space)
         except ReconstructionError:
             return []
         if len(mesh.faces) < 8 or mesh.volume <= 0:
@@ -241,9 +244,9 @@ class GeometricReconstructor(Reconstructor):
             # noisy top lies above its points
             align = max(align, trimmed_distance(points + np.array([0.0, 0.0, gap]), surface, cfg.trim))
         thin = thinness(mesh.vertices, view_dir)
-        score = align + (cfg.free_space_weight * violation + cfg.completeness_weight * thin
-                         + PRIOR.get(name, 0.0)) * size
-        return [(Hypothesis(name, float(score), align, violation, thin, float(mesh.volume)), mesh)]
+        score = align + (cfg.free_space_weight * violation + cfg.silhouette_weight * outline
+                         + cfg.completeness_weight * thin + PRIOR.get(name, 0.0)) * size
+        return [(Hypothesis(name, float(score), align, violation, thin, float(mesh.volume), outline), mesh)]
 
     def _candidates(self, points, view_dir, free_space):
         return candidate_sdfs(points, view_dir, free_space)

@@ -44,28 +44,42 @@ class FreeSpace:
     """What this object cannot occupy, from all views: a world point is free when some camera
     measured a surface farther away along its ray (by more than a tolerance), and taken when it
     lies just behind the measured surface of another labelled object (a `neighbour_shell` deep
-    layer: that object's own body, not this one's)."""
+    layer: that object's own body, not this one's).
+
+    Inside and near the object's silhouette the depth is trusted only after a minimum filter and
+    with `tolerance` (depth noise of the object's own surface, mixed pixels at its edges). Past the
+    silhouette (`silhouette_px` beyond the mask, on no other object) a camera saw the background:
+    there the raw depth counts, with `silhouette_tolerance`, so a completion that grows past the
+    outline by less than the tolerance (an extrusion under the belly of a ball) is seen through too.
+    None turns that off."""
 
     def __init__(self, observations: list[Observation], tolerance: float, edge_px: int = 5,
-                 neighbour_shell: float = 0.01):
+                 neighbour_shell: float = 0.01, silhouette_tolerance: float | None = None,
+                 silhouette_px: int = 2):
         import cv2
 
         self.tolerance = tolerance
         self.neighbour_shell = neighbour_shell
+        self.silhouette_tolerance = silhouette_tolerance
         self.views = []
         kernel = np.ones((edge_px, edge_px), np.uint8)
+        grow = np.ones((2 * silhouette_px + 1,) * 2, np.uint8)
         for obs in observations:
             # A minimum filter: near depth edges and holes (0) free space is not trusted.
             near_depth = cv2.erode(obs.depth.astype(np.float32), kernel)
             neighbour = cv2.erode(obs.occluders.astype(np.uint8), kernel).astype(bool)
-            self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth, neighbour))
+            background = np.zeros(obs.depth.shape, bool)
+            if silhouette_tolerance is not None:  # beyond the grown mask, on no labelled object
+                background = ~cv2.dilate((obs.mask | obs.occluders).astype(np.uint8), grow).astype(bool)
+            self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth, obs.depth, neighbour, background))
 
-    def margin(self, points_world: np.ndarray) -> np.ndarray:
+    def margin(self, points_world: np.ndarray, outline: bool = True) -> np.ndarray:
         """(N,) how far each point lies in front of the measured surface, minus the tolerance [m];
         positive = this object cannot be there (seen through, or just behind a neighbour's visible
-        surface: then the tolerance), -1 where no view knows."""
+        surface: then the tolerance), -1 where no view knows. outline=False: as if no
+        silhouette_tolerance were set."""
         out = np.full(len(points_world), -1.0)
-        for T_cam_world, K, depth, neighbour in self.views:
+        for T_cam_world, K, depth, raw_depth, neighbour, background in self.views:
             cam = transform_points(T_cam_world, points_world)
             uv, z = project(cam, K)
             h, w = depth.shape
@@ -74,8 +88,14 @@ class FreeSpace:
             inside = (z > 0.01) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
             measured = np.zeros(len(points_world))
             measured[inside] = depth[v[inside], u[inside]]
+            tolerance = np.full(len(points_world), self.tolerance)
+            if self.silhouette_tolerance is not None and outline:
+                past_outline = inside.copy()
+                past_outline[inside] = background[v[inside], u[inside]]
+                measured[past_outline] = raw_depth[v[past_outline], u[past_outline]]
+                tolerance[past_outline] = self.silhouette_tolerance
             known = inside & (measured > 0)
-            m = np.where(known, measured - z - self.tolerance, -1.0)
+            m = np.where(known, measured - z - tolerance, -1.0)
             taken = known.copy()
             taken[inside] &= neighbour[v[inside], u[inside]]
             taken &= (z >= measured - self.tolerance) & (z <= measured + self.neighbour_shell)
