@@ -109,13 +109,13 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--csv", type=Path, default=None)
     args = parser.parse_args()
-    fields = {f.name for f in dataclasses.fields(ReconConfig)}
+    fields = {f.name: str(f.type) for f in dataclasses.fields(ReconConfig)}
     overrides = {}
     for item in args.set:
         name, value = item.split("=", 1)
         default = (getattr(ReconConfig(), name) if name in fields
                    else sys.exit(f"--set: unknown ReconConfig field {name}"))
-        if default is None:  # an optional number
+        if fields[name] == "float | None":  # an optional number
             overrides[name] = None if value.lower() == "none" else float(value)
         elif isinstance(default, bool):
             overrides[name] = value.lower() in ("1", "true", "yes")

@@ -33,7 +33,8 @@ from real2sim.scene import CameraView, Scene, SceneObject
 from real2sim.support import Support
 
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
-# thinness weight; v6: watertight stitches slits; v7: scored where it will rest, tapered mirrors
+# thinness weight; v6: watertight stitches slits; v7: scored where it will rest, tapered mirrors; v8: free
+# space past the outline (silhouette_tolerance, outline_violation); static objects keyed apart
 RECON_CACHE_VERSION = "recon-v8"
 PART_RECON_VERSION = "part-v2"  # v2: parts seen flat are plates (objects keep their cache entries)
 TEXTURE_VERSION = "texture-v2"  # v2: sized by the object's pixel density (texture_size_for)
@@ -97,7 +98,7 @@ def object_cache_key(observations: list[Observation], config: BuildConfig, part:
     """Cache key of an object's reconstruction + texture: its observations, whether it is a part or
     static, the reconstruction config, the visual mesh's face budget and texture size, and the
     reconstructor's weights (collision settings have their own cache: changing them redoes collision only)."""
-    placement = ("static",) if static and not part else ()  # a resting object's key is as it was
+    placement = ("static",) if static and not part else ()  # a part's static flag changes nothing
     return digest(RECON_CACHE_VERSION, _obs_digest(observations), PART_RECON_VERSION if part else False,
                   config.reconstructor, _weights_digest(config),
                   dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size,

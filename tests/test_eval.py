@@ -88,8 +88,8 @@ def test_the_table_says_where_the_reconstructor_is_behind_the_naive_hull():
     assert behind.startswith("behind in 5 of 15") and "40-70% ADD-SB@0.05 0.0% vs 100.0%" in behind
     assert "all CD_norm 0.055 vs 0.050" in behind  # the means too
     assert "0-3%" not in behind and "DRE" not in behind  # level or ahead there
-    assert "- geometric · as written against naive · as written: ahead or level in all 10 (samples, metric) cells" \
-        in table
+    assert ("- geometric · as written against naive · as written: ahead or level in all 10 (bin, metric) cells, "
+            "all samples included") in table
     assert "| naive | 40-70% | 1 | 0.040 | 0.040 | 100.0% | 100.0% | 0.0% |" in by_bin_table(results)
 
 

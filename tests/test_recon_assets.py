@@ -205,16 +205,19 @@ def test_a_static_object_is_scored_where_it_was_seen(tiny_capture, monkeypatch):
     cap = load_capture(tiny_capture)
     support = estimate_support(cap, SupportConfig())
     obs = observations_for(cap, "1", support.T_world_capture)
-    rest_flags: dict[bool, set[bool]] = {}
+    scored_as_resting: list[bool] = []
     score = GeometricReconstructor._score
 
     def recording(self, *args, rests):
-        rest_flags.setdefault(static, set()).add(rests)
+        scored_as_resting.append(rests)
         return score(self, *args, rests=rests)
 
     monkeypatch.setattr(GeometricReconstructor, "_score", recording)
+    rest_flags = {}
     for static in (False, True):
+        scored_as_resting.clear()
         GeometricReconstructor(ReconConfig()).reconstruct(obs, static=static)
+        rest_flags[static] = set(scored_as_resting)
     assert rest_flags == {False: {True}, True: {False}}
     config = BuildConfig(capture=tiny_capture)
     assert object_cache_key(obs, config, static=True) != object_cache_key(obs, config)

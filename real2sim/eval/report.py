@@ -17,6 +17,9 @@ PAPER_REFERENCE = {  # the paper's figures on HB, 1 view (README "Scoring recons
                            "dre@0.05": 0.346},
 }
 COLUMNS = ("cd_norm", "add_sb", "add_sb@0.1", "add_sb@0.05", "dre@0.05")
+LOWER_IS_BETTER = ("cd_norm", "add_sb")
+LABELS = {"cd_norm": "CD_norm", "add_sb": "ADD-SB", "add_sb@0.1": "ADD-SB@0.1", "add_sb@0.05": "ADD-SB@0.05",
+          "dre@0.05": "DRE@0.05"}
 PAPER_PARTS = {"RecGen (paper, ArtVIP parts, 1 view)": {"cd_norm": 0.026, "add_sb": 0.034, "add_sb@0.1": 0.964,
                                                         "add_sb@0.05": 0.840, "dre@0.05": 0.244}}
 
@@ -75,11 +78,6 @@ def markdown_table(results: dict, title: str | None = None) -> str:
     return "\n".join(lines) + "\n"
 
 
-LOWER_IS_BETTER = ("cd_norm", "add_sb")
-LABELS = {"cd_norm": "CD_norm", "add_sb": "ADD-SB", "add_sb@0.1": "ADD-SB@0.1", "add_sb@0.05": "ADD-SB@0.05",
-          "dre@0.05": "DRE@0.05"}
-
-
 def behind_baseline(results: dict, method: str, baseline: str) -> tuple[int, list[str]]:
     """Where `method` scores worse than `baseline`, over all samples and occlusion bin by bin, metric by
     metric (bins that either leaves empty are skipped). Returns (cells compared, the cells where it is
@@ -93,6 +91,8 @@ def behind_baseline(results: dict, method: str, baseline: str) -> tuple[int, lis
         for column in COLUMNS:
             mine, theirs = row[column], other[column]
             compared += 1
+            if _fmt(mine, column) == _fmt(theirs, column):  # level as printed
+                continue
             worse = mine > theirs if column in LOWER_IS_BETTER else mine < theirs
             if worse:
                 behind.append(f"{name} {LABELS[column]} {_fmt(mine, column)} vs {_fmt(theirs, column)}")
@@ -101,7 +101,8 @@ def behind_baseline(results: dict, method: str, baseline: str) -> tuple[int, lis
 
 def versus_baseline_lines(results: dict, baseline: str = "naive") -> list[str]:
     """One line per method that has a `baseline` counterpart with the same views and scoring (the
-    estimate, as written, 2 views fused): is it ahead of or level with it in every bin and metric?"""
+    estimate, as written, 2 views fused, each 2-view pose selection): is it ahead of or level with
+    it over all samples and in every bin, on every metric?"""
     lines = []
     for method in results["bins"]:
         head, *rest = method.split(" · ")
@@ -110,11 +111,11 @@ def versus_baseline_lines(results: dict, baseline: str = "naive") -> list[str]:
             continue
         compared, behind = behind_baseline(results, method, counterpart)
         verdict = ("ahead or level in all " if not behind else f"behind in {len(behind)} of ") + \
-            f"{compared} (samples, metric) cells" + (": " + "; ".join(behind) if behind else "")
+            f"{compared} (bin, metric) cells, all samples included" + (": " + "; ".join(behind) if behind else "")
         lines.append(f"- {method} against {counterpart}: {verdict}")
     if not lines:
         return []
-    return ["", "Against the naive hull, over all samples and by occlusion bin, metric by metric:", "", *lines]
+    return ["", f"Against {baseline}, over all samples and by occlusion bin, metric by metric:", "", *lines]
 
 
 def by_bin_table(results: dict) -> str:

@@ -23,14 +23,16 @@ class Hypothesis:
     """Trimmed mean of observed-point → mesh distances [m]; for an object (not a part) the worse of
     that and the same where the build will rest it (lowered onto the support)."""
     free_space_violation: float
-    """Fraction of the uncarved candidate's surface seen through in some view."""
+    """Fraction of the uncarved candidate's volume (grid cells) seen through in some view, by the
+    ordinary tolerance (the part seen through only past the outline is `outline_violation`)."""
     thinness: float
     """0 when the candidate is as deep as it is wide along the viewing direction, up to 1 when flat."""
     volume: float
     """Volume after carving [m^3]."""
     outline_violation: float = 0.0
-    """Fraction of the uncarved candidate seen through only past the object's outline, where the
-    background's raw depth counts with `silhouette_tolerance` (it grows past the silhouette)."""
+    """Fraction of the uncarved candidate's volume seen through only past the object's outline, where
+    the background's raw depth counts with `silhouette_tolerance` (it grows past the silhouette);
+    0 where the reconstructor does not test it (naive, RecGen)."""
 
     def to_json(self) -> dict:
         return {k: (round(v, 6) if isinstance(v, float) else v) for k, v in dataclasses.asdict(self).items()}

@@ -100,8 +100,8 @@ def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[tri
     inside = values < 0
     violation = outline = 0.0
     if free_space is not None and inside.any():
-        margin = free_space.margin(grid[inside])
-        seen_through = free_space.margin(grid[inside], outline=False) > 0
+        margin, ordinary = free_space.margins(grid[inside])
+        seen_through = ordinary > 0
         violation = float(np.mean(seen_through))
         outline = float(np.mean((margin > 0) & ~seen_through))
         carved = values.copy()

@@ -49,9 +49,10 @@ class FreeSpace:
     Inside and near the object's silhouette the depth is trusted only after a minimum filter and
     with `tolerance` (depth noise of the object's own surface, mixed pixels at its edges). Past the
     silhouette (`silhouette_px` beyond the mask, on no other object) a camera saw the background:
-    there the raw depth counts, with `silhouette_tolerance`, so a completion that grows past the
-    outline by less than the tolerance (an extrusion under the belly of a ball) is seen through too.
-    None turns that off."""
+    there the raw depth counts, with `silhouette_tolerance`, so a completed point that lies more than
+    that but less than `tolerance` in front of the background (an extrusion under the belly of a
+    ball) is seen through too. None turns that off. The mirror planes of `hypotheses.nearest_mirror`
+    are tested the same way."""
 
     def __init__(self, observations: list[Observation], tolerance: float, edge_px: int = 5,
                  neighbour_shell: float = 0.01, silhouette_tolerance: float | None = None,
@@ -78,7 +79,13 @@ class FreeSpace:
         positive = this object cannot be there (seen through, or just behind a neighbour's visible
         surface: then the tolerance), -1 where no view knows. outline=False: as if no
         silhouette_tolerance were set."""
-        out = np.full(len(points_world), -1.0)
+        with_outline, without = self.margins(points_world)
+        return with_outline if outline else without
+
+    def margins(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """`margin` with and without the outline rule, in one pass over the views."""
+        with_outline = np.full(len(points_world), -1.0)
+        without = np.full(len(points_world), -1.0)
         for T_cam_world, K, depth, raw_depth, neighbour, background in self.views:
             cam = transform_points(T_cam_world, points_world)
             uv, z = project(cam, K)
@@ -88,27 +95,20 @@ class FreeSpace:
             inside = (z > 0.01) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
             measured = np.zeros(len(points_world))
             measured[inside] = depth[v[inside], u[inside]]
-            tolerance = np.full(len(points_world), self.tolerance)
-            if self.silhouette_tolerance is not None and outline:
-                past_outline = inside.copy()
-                past_outline[inside] = background[v[inside], u[inside]]
-                measured[past_outline] = raw_depth[v[past_outline], u[past_outline]]
-                tolerance[past_outline] = self.silhouette_tolerance
             known = inside & (measured > 0)
-            m = np.where(known, measured - z - tolerance, -1.0)
+            m = np.where(known, measured - z - self.tolerance, -1.0)
             taken = known.copy()
             taken[inside] &= neighbour[v[inside], u[inside]]
             taken &= (z >= measured - self.tolerance) & (z <= measured + self.neighbour_shell)
             m[taken] = self.tolerance
-            out = np.maximum(out, m)
-        return out
-
-    def violation_fraction(self, mesh: trimesh.Trimesh, samples: int = 4000) -> float:
-        """Fraction of surface samples of the mesh that lie in observed free space."""
-        if len(mesh.faces) == 0:
-            return 1.0
-        pts, _ = trimesh.sample.sample_surface(mesh, samples, seed=0)
-        return float(np.mean(self.margin(pts) > 0))
+            without = np.maximum(without, m)
+            if self.silhouette_tolerance is not None:
+                past_outline = inside.copy()
+                past_outline[inside] = background[v[inside], u[inside]]
+                raw = raw_depth[v[past_outline], u[past_outline]]
+                m[past_outline] = np.where(raw > 0, raw - z[past_outline] - self.silhouette_tolerance, -1.0)
+            with_outline = np.maximum(with_outline, m)
+        return with_outline, without
 
 
 def thinness(mesh_vertices: np.ndarray, view_dir_xy: np.ndarray) -> float:
