@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--meshes", type=Path, default=REPO / "bench_out" / "third_party_meshes")
     parser.add_argument("--resolutions", type=int, nargs="+", default=[16, 32, 64])
     args = parser.parse_args(argv)
-    paths = sorted(p for p in args.meshes.iterdir() if p.suffix in (".ply", ".obj", ".stl")) if args.meshes.is_dir() else []
+    found = args.meshes.iterdir() if args.meshes.is_dir() else ()
+    paths = sorted(p for p in found if p.suffix in (".ply", ".obj", ".stl"))
     if not paths:
         print(f"error: no meshes in {args.meshes} (run benchmarks/third_party_meshes.py)", file=sys.stderr)
         return 1
