@@ -142,10 +142,9 @@ def _build_object(key: str, info: ObjectInfo, observations: list[Observation], c
     clock = StageClock(None if events is None else (lambda name: events.put((tag, name))))
     cache = Cache(Path(cache_root) if cache_root else None)
     try:
-        part = info.parent is not None
         recon, textured = _reconstruct_and_texture(
-            observations, config, cache, (part, info.static),
-            recon_key or object_cache_key(observations, config, part, info.static), clock)
+            observations, config, cache, info,
+            recon_key or object_cache_key(observations, config, info.parent is not None, info.static), clock)
         obj = _simulation_object(key, info, observations, recon, textured, config, cache, clock)
         if events is not None:
             events.put((tag, "done"))
@@ -158,9 +157,8 @@ def _build_object(key: str, info: ObjectInfo, observations: list[Observation], c
 
 
 def _reconstruct_and_texture(observations: list[Observation], config: BuildConfig, cache: Cache,
-                             placement: tuple[bool, bool], recon_key: str, clock: StageClock):
-    """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them; placement:
-    (whether it is a part, whether it is static)."""
+                             info: ObjectInfo, recon_key: str, clock: StageClock):
+    """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them."""
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import make_watertight
     from real2sim.recon.registry import get_reconstructor
@@ -169,9 +167,8 @@ def _reconstruct_and_texture(observations: list[Observation], config: BuildConfi
         cached = cache.get("object", recon_key)
         if cached is not None:
             return cached
-        part, static = placement
-        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(observations, part=part,
-                                                                                  static=static)
+        recon = get_reconstructor(config.reconstructor, config.recon).reconstruct(
+            observations, part=info.parent is not None, static=info.static)
     with clock.stage("watertight"):
         world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
     with clock.stage("texture"):

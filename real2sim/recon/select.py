@@ -74,16 +74,14 @@ class FreeSpace:
                 background = ~cv2.dilate((obs.mask | obs.occluders).astype(np.uint8), grow).astype(bool)
             self.views.append((np.linalg.inv(obs.T_world_cam), obs.K, near_depth, obs.depth, neighbour, background))
 
-    def margin(self, points_world: np.ndarray, outline: bool = True) -> np.ndarray:
+    def margin(self, points_world: np.ndarray) -> np.ndarray:
         """(N,) how far each point lies in front of the measured surface, minus the tolerance [m];
         positive = this object cannot be there (seen through, or just behind a neighbour's visible
-        surface: then the tolerance), -1 where no view knows. outline=False: as if no
-        silhouette_tolerance were set."""
-        with_outline, without = self.margins(points_world)
-        return with_outline if outline else without
+        surface: then the tolerance), -1 where no view knows."""
+        return self.margins(points_world)[0]
 
     def margins(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """`margin` with and without the outline rule, in one pass over the views."""
+        """`margin`, and the same as if no silhouette_tolerance were set, in one pass over the views."""
         with_outline = np.full(len(points_world), -1.0)
         without = np.full(len(points_world), -1.0)
         for T_cam_world, K, depth, raw_depth, neighbour, background in self.views:
