@@ -195,3 +195,33 @@ def test_tapered_mirror_stands_on_a_footprint_narrower_than_the_extrusion():
     assert mirror(under_the_side)[0] < 0 < tapered(under_the_side)[0]
     assert tapered(under_the_centre)[0] < 0  # it does stand on the support
     assert free(under_the_centre)[0] > 0  # the floating one does not
+
+
+def test_a_cavity_seen_from_above_is_carved_down_to_its_floor():
+    """A completion filled over a cup's opening is carved back to within `carve_tolerance` of the
+    floor the camera saw, not left `tolerance` (8 mm) above it: the inside of a bowl stays open."""
+    from real2sim.recon.geometric import mesh_sdf
+
+    h, w = 60, 80
+    K = np.array([[1000.0, 0, 40], [0, 1000.0, 30], [0, 0, 1]])
+    depth = np.full((h, w), 1.0, np.float32)  # the table, 1 m below the camera (camera frame = world)
+    mask = np.zeros((h, w), bool)
+    mask[15:45, 25:55] = True  # the cup's rim at 0.9 m ...
+    depth[mask] = 0.9
+    depth[20:40, 30:50] = 0.92  # ... and its floor, seen through the opening, 2 cm deeper
+    obs = Observation(0, np.zeros((h, w, 3), np.uint8), depth, K, np.eye(4), mask, np.zeros((h, w), bool))
+    corners = np.array([((u - 40) / 1000.0 * z, (v - 30) / 1000.0 * z, z)
+                        for u in (25, 55) for v in (15, 45) for z in (0.9, 0.93)])
+    solid, bounds = hull_sdf(corners)  # the cup completed as a filled block
+
+    def depth_of_surface_over_the_floor(carve_tolerance):
+        free_space = FreeSpace([obs], tolerance=0.008, carve_tolerance=carve_tolerance)
+        mesh, violation, _ = mesh_sdf(lambda x: np.maximum(solid(x), 0.85 - x[:, 2]), bounds, 48, free_space)
+        hits, _, _ = mesh.ray.intersects_location([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
+        return float(hits[:, 2].min()), violation
+
+    carved, violation = depth_of_surface_over_the_floor(0.002)
+    loose, same_violation = depth_of_surface_over_the_floor(None)
+    assert abs(carved - 0.918) < 0.0015, carved  # 2 mm above the floor, the grid's step aside
+    assert abs(loose - 0.912) < 0.0015, loose
+    assert violation == same_violation > 0  # the score's count does not change with the carving

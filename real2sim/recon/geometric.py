@@ -100,12 +100,12 @@ def mesh_sdf(sdf, bounds, cells: int, free_space: FreeSpace | None) -> tuple[tri
     inside = values < 0
     violation = outline = 0.0
     if free_space is not None and inside.any():
-        margin, ordinary = free_space.margins(grid[inside])
+        margin, ordinary, carve = free_space.margins(grid[inside])
         seen_through = ordinary > 0
         violation = float(np.mean(seen_through))
         outline = float(np.mean((margin > 0) & ~seen_through))
         carved = values.copy()
-        carved[inside] = np.maximum(values[inside], margin)
+        carved[inside] = np.maximum(values[inside], carve)
         values = carved
     volume = values.reshape(shape)
     volume[[0, -1], :, :] = volume[:, [0, -1], :] = volume[:, :, [0, -1]] = step  # closed surface
@@ -204,7 +204,8 @@ class GeometricReconstructor(Reconstructor):
         support = np.concatenate([points, guessed])
         size = float(np.linalg.norm(np.percentile(support, 98, axis=0) - np.percentile(support, 2, axis=0)))
         size = max(size, 0.01)
-        free_space = FreeSpace(observations, cfg.free_space_tolerance, silhouette_tolerance=cfg.silhouette_tolerance)
+        free_space = FreeSpace(observations, cfg.free_space_tolerance, silhouette_tolerance=cfg.silhouette_tolerance,
+                               carve_tolerance=cfg.carve_tolerance)
         candidates = self._candidates(support, view_dir, free_space)
         candidates, fallback = part_candidates(candidates, points, view_dir) if part else (candidates, {})
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []

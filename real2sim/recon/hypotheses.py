@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-PRIOR = {"mirror": -0.01, "revolve_lying": -0.0075, "mirror_free": -0.005, "cylinder": 0.0025, "superquadric": 0.0025}
+PRIOR = {"mirror": -0.01, "revolve_lying": -0.0075, "extrusion": -0.003, "cylinder": 0.0025, "superquadric": 0.0025}
 """Per-hypothesis offset of the selection score (× object size; lower is preferred), with the
 score's weights calibrated on third-party shapes (`benchmarks/bench_completion.py` on
 `scenes/third_party.yaml`, seed 1; the reported set is seed 0)."""

@@ -52,16 +52,21 @@ class FreeSpace:
     there the raw depth counts, with `silhouette_tolerance`, so a completed point that lies more than
     that but less than `tolerance` in front of the background (an extrusion under the belly of a
     ball) is seen through too. None turns that off. The mirror planes of `hypotheses.nearest_mirror`
-    are tested the same way."""
+    are tested the same way.
+
+    Carving (`margins`' third array) trusts the measured depth to `carve_tolerance`: a completion is
+    cut back to within that distance of the seen surface (the inside of a bowl seen from above),
+    while counting a hypothesis's violation keeps the looser `tolerance`."""
 
     def __init__(self, observations: list[Observation], tolerance: float, edge_px: int = 5,
                  neighbour_shell: float = 0.01, silhouette_tolerance: float | None = None,
-                 silhouette_px: int = 2):
+                 silhouette_px: int = 2, carve_tolerance: float | None = None):
         import cv2
 
         self.tolerance = tolerance
         self.neighbour_shell = neighbour_shell
         self.silhouette_tolerance = silhouette_tolerance
+        self.carve_tolerance = tolerance if carve_tolerance is None else carve_tolerance
         self.views = []
         kernel = np.ones((edge_px, edge_px), np.uint8)
         grow = np.ones((2 * silhouette_px + 1,) * 2, np.uint8)
@@ -80,10 +85,12 @@ class FreeSpace:
         surface: then the tolerance), -1 where no view knows."""
         return self.margins(points_world)[0]
 
-    def margins(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """`margin`, and the same as if no silhouette_tolerance were set, in one pass over the views."""
+    def margins(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(N,) arrays: `margin`; the same as if no silhouette_tolerance were set; and the carving
+        margin (`margin` with `carve_tolerance` in place of `tolerance`) [m], in one pass over the views."""
         with_outline = np.full(len(points_world), -1.0)
         without = np.full(len(points_world), -1.0)
+        carve = np.full(len(points_world), -1.0)
         for T_cam_world, K, depth, raw_depth, neighbour, background in self.views:
             cam = transform_points(T_cam_world, points_world)
             uv, z = project(cam, K)
@@ -95,18 +102,22 @@ class FreeSpace:
             measured[inside] = depth[v[inside], u[inside]]
             known = inside & (measured > 0)
             m = np.where(known, measured - z - self.tolerance, -1.0)
+            c = np.where(known, measured - z - self.carve_tolerance, -1.0)
             taken = known.copy()
             taken[inside] &= neighbour[v[inside], u[inside]]
             taken &= (z >= measured - self.tolerance) & (z <= measured + self.neighbour_shell)
             m[taken] = self.tolerance
+            c[taken] = self.tolerance
             without = np.maximum(without, m)
             if self.silhouette_tolerance is not None:
                 past_outline = inside.copy()
                 past_outline[inside] = background[v[inside], u[inside]]
                 raw = raw_depth[v[past_outline], u[past_outline]]
                 m[past_outline] = np.where(raw > 0, raw - z[past_outline] - self.silhouette_tolerance, -1.0)
+                c[past_outline] = m[past_outline]
             with_outline = np.maximum(with_outline, m)
-        return with_outline, without
+            carve = np.maximum(carve, c)
+        return with_outline, without, carve
 
 
 def thinness(mesh_vertices: np.ndarray, view_dir_xy: np.ndarray) -> float:
