@@ -47,9 +47,9 @@ class ReconConfig:
     as seen-through this far in front of the background's raw depth [m], where elsewhere
     `free_space_tolerance` holds; None: as elsewhere (geometric only)."""
     carve_tolerance: float | None = 0.002
-    """Geometric: a completion is carved away this far in front of the measured depth [m] (the
-    inside of a bowl or a mug stays open down to its seen surface), while violations still count from
-    `free_space_tolerance`; None: carve at `free_space_tolerance` too."""
+    """Geometric, objects: a completion is carved away this far in front of the measured depth [m]
+    (the inside of a bowl or a mug stays open down to its seen surface), while violations still count
+    from `free_space_tolerance`; None: carve at `free_space_tolerance` too, as parts do."""
     free_space_weight: float = 0.1
     """Weight of the free-space-violation fraction (× object size) in the hypothesis score."""
     silhouette_weight: float = 0.4

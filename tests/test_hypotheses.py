@@ -216,7 +216,7 @@ def test_a_cavity_seen_from_above_is_carved_down_to_its_floor():
 
     def depth_of_surface_over_the_floor(carve_tolerance):
         free_space = FreeSpace([obs], tolerance=0.008, carve_tolerance=carve_tolerance)
-        mesh, violation, _ = mesh_sdf(lambda x: np.maximum(solid(x), 0.85 - x[:, 2]), bounds, 48, free_space)
+        mesh, violation, _ = mesh_sdf(solid, bounds, 48, free_space)
         hits, _, _ = mesh.ray.intersects_location([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
         return float(hits[:, 2].min()), violation
 

@@ -189,7 +189,7 @@ def test_a_completion_floating_above_the_support_is_scored_where_it_will_rest():
     for name, cloud, rests in (("whole", ball, True), ("floating", seen, True), ("part", seen, False)):
         sdf, bounds = hull_sdf(cloud)
         [(hypothesis, mesh)] = reconstructor._score(name, sdf, bounds, seen, np.array([0.0, 1.0]), 2 * radius, None,
-                                                    rests=rests)
+                                                    rests=rests, priors={})
         scores[name] = hypothesis
     assert scores["floating"].score > scores["whole"].score + 0.25 * radius
     assert scores["floating"].alignment > 0.25 * radius  # its fit after the drop of one radius
@@ -208,9 +208,9 @@ def test_a_static_object_is_scored_where_it_was_seen(tiny_capture, monkeypatch):
     scored_as_resting: list[bool] = []
     score = GeometricReconstructor._score
 
-    def recording(self, *args, rests):
+    def recording(self, *args, rests, **kwargs):
         scored_as_resting.append(rests)
-        return score(self, *args, rests=rests)
+        return score(self, *args, rests=rests, **kwargs)
 
     monkeypatch.setattr(GeometricReconstructor, "_score", recording)
     rest_flags = {}
@@ -222,3 +222,24 @@ def test_a_static_object_is_scored_where_it_was_seen(tiny_capture, monkeypatch):
     config = BuildConfig(capture=tiny_capture)
     assert object_cache_key(obs, config, static=True) != object_cache_key(obs, config)
     assert object_cache_key(obs, config, part=True, static=True) == object_cache_key(obs, config, part=True)
+
+
+def test_parts_are_chosen_with_the_priors_they_were_developed_with(tiny_capture, monkeypatch):
+    """Objects choose with PRIOR (re-chosen once cavities were carved to 2 mm), parts with PART_PRIOR."""
+    from real2sim.recon.hypotheses import PART_PRIOR, PRIOR
+
+    cap = load_capture(tiny_capture)
+    support = estimate_support(cap, SupportConfig())
+    obs = observations_for(cap, "1", support.T_world_capture)
+    used: list[dict] = []
+    score = GeometricReconstructor._score
+
+    def recording(self, *args, priors, **kwargs):
+        used.append(priors)
+        return score(self, *args, priors=priors, **kwargs)
+
+    monkeypatch.setattr(GeometricReconstructor, "_score", recording)
+    for part in (False, True):
+        used.clear()
+        GeometricReconstructor(ReconConfig()).reconstruct(obs, part=part)
+        assert used and all(p is (PART_PRIOR if part else PRIOR) for p in used)

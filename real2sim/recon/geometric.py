@@ -13,6 +13,8 @@ term, a thin-shell prior and a per-hypothesis prior calibrated on third-party sh
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import trimesh
 
@@ -28,7 +30,7 @@ from real2sim.geometry.pointmap import (
 )
 from real2sim.geometry.sim3 import Sim3, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
-from real2sim.recon.hypotheses import PRIOR, candidate_sdfs, footprint_rectangle, hull_sdf
+from real2sim.recon.hypotheses import PART_PRIOR, PRIOR, candidate_sdfs, footprint_rectangle, hull_sdf
 from real2sim.recon.select import FreeSpace, alignment_score, surface_samples, thinness, trimmed_distance
 
 MIN_POINTS = 30
@@ -204,22 +206,26 @@ class GeometricReconstructor(Reconstructor):
         support = np.concatenate([points, guessed])
         size = float(np.linalg.norm(np.percentile(support, 98, axis=0) - np.percentile(support, 2, axis=0)))
         size = max(size, 0.01)
+        # parts carve and choose as the part track was developed (PART_PRIOR): a thinner or fatter door
+        # completion changes its joint's type
         free_space = FreeSpace(observations, cfg.free_space_tolerance, silhouette_tolerance=cfg.silhouette_tolerance,
-                               carve_tolerance=cfg.carve_tolerance)
+                               carve_tolerance=None if part else cfg.carve_tolerance)
         candidates = self._candidates(support, view_dir, free_space)
         candidates, fallback = part_candidates(candidates, points, view_dir) if part else (candidates, {})
         scored: list[tuple[Hypothesis, trimesh.Trimesh]] = []
         rests = not (part or static)  # a part hangs on its parent, a static object stays: nothing lowers them
+        score = functools.partial(self._score, points=points, view_dir=view_dir, size=size, free_space=free_space,
+                                  rests=rests, priors=PART_PRIOR if part else PRIOR)
         for name, (sdf, bounds) in candidates.items():
-            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests=rests)
+            scored += score(name, sdf, bounds)
         for name, (sdf, bounds) in fallback.items() if not scored else ():  # the plate did not mesh
-            scored += self._score(name, sdf, bounds, points, view_dir, size, free_space, rests=rests)
+            scored += score(name, sdf, bounds)
         if not scored:
             raise ReconstructionError("every completion hypothesis failed")
         if cfg.fuse_top >= 3 and len(scored) >= 3:
             top = [h.name for h, _ in sorted(scored, key=lambda hm: hm[0].score)[:cfg.fuse_top]]
             fused_sdf, fused_bounds = median_sdf([{**fallback, **candidates}[n] for n in top])
-            scored += self._score("fused", fused_sdf, fused_bounds, points, view_dir, size, free_space, rests=rests)
+            scored += score("fused", fused_sdf, fused_bounds)
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
@@ -228,7 +234,7 @@ class GeometricReconstructor(Reconstructor):
                               {h.name: m for h, m in scored})
 
     def _score(self, name, sdf, bounds, points, view_dir, size, free_space, *,
-               rests: bool) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
+               rests: bool, priors: dict[str, float]) -> list[tuple[Hypothesis, trimesh.Trimesh]]:
         """The hypothesis meshed, carved and scored ([] when nothing of it survives); with rests, also
         where the build will rest it on the support."""
         cfg = self.config
@@ -246,7 +252,7 @@ class GeometricReconstructor(Reconstructor):
             align = max(align, trimmed_distance(points + np.array([0.0, 0.0, gap]), surface, cfg.trim))
         thin = thinness(mesh.vertices, view_dir)
         score = align + (cfg.free_space_weight * violation + cfg.silhouette_weight * outline
-                         + cfg.completeness_weight * thin + PRIOR.get(name, 0.0)) * size
+                         + cfg.completeness_weight * thin + priors.get(name, 0.0)) * size
         return [(Hypothesis(name, float(score), align, violation, thin, float(mesh.volume), outline), mesh)]
 
     def _candidates(self, points, view_dir, free_space):

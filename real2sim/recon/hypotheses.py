@@ -17,6 +17,13 @@ PRIOR = {"mirror": -0.01, "revolve_lying": -0.0075, "extrusion": -0.003, "cylind
 score's weights calibrated on third-party shapes (`benchmarks/bench_completion.py` on
 `scenes/third_party.yaml`, seed 1; the reported set is seed 0)."""
 
+PART_PRIOR = {"mirror": -0.01, "revolve_lying": -0.0075, "mirror_free": -0.005, "cylinder": 0.0025,
+              "superquadric": 0.0025}
+"""The same for parts (mostly floating completions and plates), which still carve at the free-space
+tolerance: the offsets the part track was developed with on the articulated set
+(`benchmarks/bench_joints.py`, seed 0), before PRIOR was re-chosen for objects' cavities carved to
+`carve_tolerance`."""
+
 TAPERED_SHRINK = 0.5
 """A tapered mirror's footprint: the completion's floor projection drawn halfway to its centroid."""
 

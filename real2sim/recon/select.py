@@ -86,8 +86,9 @@ class FreeSpace:
         return self.margins(points_world)[0]
 
     def margins(self, points_world: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(N,) arrays: `margin`; the same as if no silhouette_tolerance were set; and the carving
-        margin (`margin` with `carve_tolerance` in place of `tolerance`) [m], in one pass over the views."""
+        """(N,) arrays [m], in one pass over the views: `margin`; the same as if no silhouette_tolerance
+        were set; and the carving margin, `margin` with `carve_tolerance` where `tolerance` applies to
+        the measured surface (behind a neighbour's surface and past the outline it equals `margin`)."""
         with_outline = np.full(len(points_world), -1.0)
         without = np.full(len(points_world), -1.0)
         carve = np.full(len(points_world), -1.0)
