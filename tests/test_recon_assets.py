@@ -196,23 +196,33 @@ def test_a_completion_floating_above_the_support_is_scored_where_it_will_rest():
     assert scores["part"].alignment < 0.05 * radius  # a part hangs where it was seen: nothing lowers it
 
 
+def _tiny_observations(capture_dir):
+    cap = load_capture(capture_dir)
+    support = estimate_support(cap, SupportConfig())
+    return observations_for(cap, "1", support.T_world_capture)
+
+
+def _record_score_argument(monkeypatch, name: str) -> list:
+    """Every value of `GeometricReconstructor._score`'s keyword `name`, in call order, from now on."""
+    seen: list = []
+    score = GeometricReconstructor._score
+
+    def recording(self, *args, **kwargs):
+        seen.append(kwargs[name])
+        return score(self, *args, **kwargs)
+
+    monkeypatch.setattr(GeometricReconstructor, "_score", recording)
+    return seen
+
+
 def test_a_static_object_is_scored_where_it_was_seen(tiny_capture, monkeypatch):
     """The build never lowers a static object (a shelf on a wall), so none of its hypotheses is fitted
     as if it would rest on the support; its cached reconstruction is kept apart from a resting one's."""
     from real2sim.config import BuildConfig
     from real2sim.pipeline import object_cache_key
 
-    cap = load_capture(tiny_capture)
-    support = estimate_support(cap, SupportConfig())
-    obs = observations_for(cap, "1", support.T_world_capture)
-    scored_as_resting: list[bool] = []
-    score = GeometricReconstructor._score
-
-    def recording(self, *args, rests, **kwargs):
-        scored_as_resting.append(rests)
-        return score(self, *args, rests=rests, **kwargs)
-
-    monkeypatch.setattr(GeometricReconstructor, "_score", recording)
+    obs = _tiny_observations(tiny_capture)
+    scored_as_resting = _record_score_argument(monkeypatch, "rests")
     rest_flags = {}
     for static in (False, True):
         scored_as_resting.clear()
@@ -228,17 +238,8 @@ def test_parts_are_chosen_with_the_priors_they_were_developed_with(tiny_capture,
     """Objects choose with PRIOR (re-chosen once cavities were carved to 2 mm), parts with PART_PRIOR."""
     from real2sim.recon.hypotheses import PART_PRIOR, PRIOR
 
-    cap = load_capture(tiny_capture)
-    support = estimate_support(cap, SupportConfig())
-    obs = observations_for(cap, "1", support.T_world_capture)
-    used: list[dict] = []
-    score = GeometricReconstructor._score
-
-    def recording(self, *args, priors, **kwargs):
-        used.append(priors)
-        return score(self, *args, priors=priors, **kwargs)
-
-    monkeypatch.setattr(GeometricReconstructor, "_score", recording)
+    obs = _tiny_observations(tiny_capture)
+    used = _record_score_argument(monkeypatch, "priors")
     for part in (False, True):
         used.clear()
         GeometricReconstructor(ReconConfig()).reconstruct(obs, part=part)
