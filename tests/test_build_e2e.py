@@ -242,7 +242,8 @@ def test_failing_object_is_reported_and_rest_built(tmp_path):
 
 @pytest.mark.skipif(not FIXTURE.is_dir(), reason="shared fixture not present")
 def test_real_capture_acceptance(tmp_path):
-    """DexYCB frame: all 4 objects built, stable, USD clean, ≥ 3 centres within 0.15 × diameter."""
+    """DexYCB frame: all 4 objects built, stable, USD clean, every centre within 0.15 × diameter
+    (issue 18's no-regression goal; the bowl, 0.136, was 0.266 until cavities were carved to 2 mm)."""
     out = tmp_path / "dex"
     proc = run_cli("build", FIXTURE, "--format", "mjcf,usd", "--out", out, cache=tmp_path / "cache")
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -251,7 +252,7 @@ def test_real_capture_acceptance(tmp_path):
     from real2sim.eval.harness import centre_errors
 
     errors = centre_errors(FIXTURE, out)
-    assert sum(e < 0.15 for e in errors.values()) >= 3, errors
+    assert all(e < 0.15 for e in errors.values()), errors
 
 
 def _pose(model, data, name):
