@@ -297,6 +297,7 @@ def eval_main(config: EvalConfig) -> int:
         return 2
     config = dataclasses.replace(config, out=config.out or config.builds)
     try:
+        config.recon.check()
         list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
         GroundTruthModels(config.dataset)  # bad input: before any display
         with contextlib.ExitStack() as stack:

@@ -82,6 +82,13 @@ class ReconConfig:
     appearance_steps: int = 25
     """--reconstructor recgen: Euler steps of the stage-2 sampler."""
 
+    def check(self) -> None:
+        """The lengths and counts that must be positive (Real2SimError naming the --recon.* flag): a
+        negative tolerance would carve into, or count as seen through, the object's own surface."""
+        check_positive({name: getattr(self, name) for name in (
+            "grid_cells", "free_space_tolerance", "silhouette_tolerance", "carve_tolerance", "samples", "steps",
+            "appearance_steps")}, "recon.")
+
 
 @dataclasses.dataclass(frozen=True)
 class AssetConfig:
@@ -190,6 +197,7 @@ class BuildConfig:
                     "support.thickness": self.support.thickness,
                     "support.ransac-threshold": self.support.ransac_threshold}
         check_positive(positive, "")
+        self.recon.check()
         if not self.assets.collision_fidelity <= 1.0:
             raise Real2SimError(f"--assets.collision-fidelity: must be in (0, 1], got {self.assets.collision_fidelity}")
         if self.assets.max_hull_vertices is not None and self.assets.max_hull_vertices < 8:

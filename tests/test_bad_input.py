@@ -205,6 +205,7 @@ def test_eight_bit_depth_accepted_when_the_unit_is_given(capture):
     (["--workers", "0"], "--workers: must be a positive finite number, got 0"),
     (["--capture-options.max-depth", "nan"], "--capture-options.max-depth: must be a positive finite number"),
     (["--assets.density", "-1"], "--assets.density: must be a positive finite number"),
+    (["--recon.carve-tolerance", "-0.002"], "--recon.carve-tolerance: must be a positive finite number, got -0.002"),
     (["--preview-port", "70000"], "--preview-port: must be 0-65535"),
     (["--format", "obj"], "--format: unknown format 'obj'"),
 ])

@@ -165,6 +165,13 @@ def test_eval_bad_dataset_exit_2(tmp_path, capsys):
     assert "dataset directory not found" in capsys.readouterr().err
 
 
+def test_eval_bad_recon_option_exit_2(tmp_path, capsys):
+    assert cli_main(["eval", str(tmp_path / "missing"), "--out", str(tmp_path / "o"),
+                     "--recon.free-space-tolerance", "-0.008"]) == 2
+    assert "--recon.free-space-tolerance: must be a positive finite number, got -0.008" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
+
+
 def test_predicted_meshes_pose_at_the_estimate_or_as_written(tmp_path):
     import trimesh
 
