@@ -11,6 +11,9 @@ footprint rectangle, vertical sides):
 A hinge's value is the angle between the part and the face, a slide's how far the part stands out
 of the face; ranges are [0, 120°] for hinges and [0, ¾ of the parent's depth] for slides (standard
 3/4-extension runners), widened to the observed value when it lies beyond.
+
+A drawer's body is modelled, not completed (drawer_body): its seen front and an open tray behind it
+reaching back to the parent's back wall.
 """
 
 from __future__ import annotations
@@ -85,7 +88,11 @@ def _wall_yaw(mesh: trimesh.Trimesh, bins: int = 90) -> float | None:
     histogram, edges = np.histogram(angle, bins=bins, range=(0, np.pi / 2), weights=areas[walls])
     smooth = histogram + np.roll(histogram, 1) + np.roll(histogram, -1)  # circular: 0 and 90° are one
     k = int(np.argmax(smooth))
-    return float((edges[k] + edges[k + 1]) / 2)
+    mode = (edges[k] + edges[k + 1]) / 2
+    # refined within the mode's three bins: the bin width (1°) would tilt a drawer's tray into its walls
+    offset = np.mod(angle - mode + np.pi / 4, np.pi / 2) - np.pi / 4
+    near = np.abs(offset) <= 1.5 * (np.pi / 2) / bins
+    return float(np.mod(mode + np.average(offset[near], weights=areas[walls][near]), np.pi / 2))
 
 
 def world_mesh(obj: SceneObject) -> trimesh.Trimesh:
@@ -322,6 +329,70 @@ def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples:
     floor = 0.02 * part.mass.mass * g
     return dataclasses.replace(joint, damping=round(2.0 * inertia, 6), armature=round(0.1 * inertia, 6),
                                frictionloss=round(max(1.5 * load, floor), 6))
+
+
+DRAWER_FRONT = (0.05, 0.008, 0.03)
+"""A drawer front's (and its parent's back wall's) thickness: this fraction of the front's larger side,
+within [0.008, 0.03] m (the plates' rule)."""
+DRAWER_WALL = (0.6, 0.003)
+"""A drawer tray's walls and bottom: this fraction of the front's thickness, at least this [m]."""
+
+
+@dataclasses.dataclass(frozen=True)
+class DrawerBody:
+    """A drawer as its parent lets it be, world frame: `front`, the box of the part kept (its front
+    panel and what stands out of it), and `walls`, the open tray behind it (bottom, two sides, back:
+    four boxes) reaching back to the parent's back wall."""
+
+    front: trimesh.Trimesh
+    walls: list[trimesh.Trimesh]
+
+
+def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
+    """The body of a drawer (a slide out of a side of its parent), whatever its opening: its front
+    where the views put it (the outermost seen points), as wide and tall as the part's front, and
+    the tray behind it, which no view sees in a closed drawer and a completion cannot know; None for
+    a hinge, or a part too small (a strip, a sliver) to carry one."""
+    joint = part.joint
+    if joint is None or joint.type != "slide":
+        return None
+    n = parent.T_world_body[:3, :3] @ (joint.axis / np.linalg.norm(joint.axis))
+    if abs(float(n[2])) > 0.5:  # a drawer slides out of a side, not the top
+        return None
+    n = np.array([n[0], n[1], 0.0]) / np.linalg.norm(n[:2])
+    u = np.cross([0.0, 0.0, 1.0], n)
+    box = ParentBox.of(world_vertices(parent), world_mesh(parent))
+    depth = 2.0 * float(box.half[int(np.argmax(np.abs(box.axes.T @ n)))])
+    Q = world_vertices(part)
+    seen = part.observed if part.observed is not None and len(part.observed) >= 50 else Q
+    outer = float(np.percentile(seen @ n, 99.5))  # a completion may bulge out of the seen front
+    fraction, low, high = DRAWER_FRONT
+    near = Q[Q @ n >= outer - low]  # the part's front panel (and handles), completed
+    if len(near) < 4:
+        return None
+    across, up = near @ u, near[:, 2]
+    width, height = float(np.ptp(across)), float(np.ptp(up))
+    front = float(np.clip(fraction * max(width, height), low, high))
+    wall = max(DRAWER_WALL[0] * front, DRAWER_WALL[1])
+    length = depth - 2.0 * front  # from the front's inner face to the back wall's
+    if min(width, height) < 4.0 * wall or length < 4.0 * wall:
+        return None
+    end = outer - front - length  # the tray's back, at the parent's back wall when closed
+    frame = np.column_stack([n, u, [0.0, 0.0, 1.0]])
+    u0, u1, z0, z1 = float(across.min()), float(across.max()), float(up.min()), float(up.max())
+
+    def slab(n_range: tuple[float, float], u_range: tuple[float, float], z_range: tuple[float, float]):
+        lo, hi = np.array([n_range[0], u_range[0], z_range[0]]), np.array([n_range[1], u_range[1], z_range[1]])
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = frame, frame @ ((lo + hi) / 2)
+        return trimesh.creation.box(hi - lo, T)
+
+    span = (end, outer - 0.25 * front)  # well into the front panel, however thin: one solid
+    reach = float((Q @ n).max()) + wall  # what stands out of the front (a handle) stays
+    return DrawerBody(slab((outer - front, reach), (u0, u1), (z0, z1)),
+                      [slab(span, (u0, u1), (z0, z0 + wall)),  # bottom
+                       slab(span, (u0, u0 + wall), (z0, z1)), slab(span, (u1 - wall, u1), (z0, z1)),  # sides
+                       slab((end, end + wall), (u0, u1), (z0, z1))])  # back
 
 
 CUBE_CORNERS = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)

@@ -246,7 +246,9 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
     for key, why in resolve_joints(scene, use_capture=config.joints == "capture").items():
         failures[f"{key} joint"] = why
     assets = config.assets
-    max_hulls = profile_for(assets.collision_profile, assets.max_hulls, assets.max_hull_vertices).max_hulls
+    profile = profile_for(assets.collision_profile, assets.max_hulls, assets.max_hull_vertices)
+    max_hulls = profile.max_hulls
+    _complete_drawers(scene, capture, config, profile, failures)
     margin = 0.5 * config.verify.max_penetration
     for parent in scene.objects:
         swept = {c.key: swept_pieces(parent, c) for c in scene.children(parent) if c.joint is not None}
@@ -273,6 +275,75 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
             weighed = capture.objects[parent.key].mass
             density = weighed / solid.volume if weighed is not None else parent.mass.density
             parent.mass = mass_properties(solid, density, parent.mass.friction)
+
+
+def _complete_drawers(scene: Scene, capture: Capture, config: BuildConfig, profile,
+                      failures: dict[str, str]) -> None:
+    """Give each drawer seen by its front the tray hidden behind it (articulation.drawer_tray): a
+    drawer that opens shows its body and holds what is put in it. Its visual mesh is re-made with the
+    tray and re-textured from its views, the tray's boxes join its hulls, its mass and its joint's
+    dynamics follow the new shape. A failure keeps the front alone (noted under "<key> drawer")."""
+    from real2sim.articulation import drawer_body, with_dynamics
+
+    for part in scene.objects:
+        parent = scene.parent_of(part)
+        if parent is None or part.joint is None:
+            continue
+        try:
+            body = drawer_body(parent, part)
+            if body is not None:
+                _as_drawer(part, body, observations_for(capture, part.key, scene.T_world_capture), config, profile,
+                           capture.objects[part.key].mass)
+                part.joint = with_dynamics(part.joint, parent, part)
+        except Exception as exc:  # one part's geometry never sinks the scene
+            failures[f"{part.key} drawer"] = (f"completing its hidden tray failed ({type(exc).__name__}: {exc}); "
+                                              "kept the front alone")
+
+
+def _as_drawer(part: SceneObject, body, observations: list[Observation], config: BuildConfig, profile,
+               weighed: float | None) -> None:
+    """The part made the drawer `body` (articulation.DrawerBody, world frame): its front (the part
+    within body.front, its largest piece) and its tray. Its visual (re-textured), hulls (the front's
+    within the front box as one capped hull, the tray's boxes), mass (`weighed` [kg] when given) and
+    scale follow; its body frame moves to the new shape's box centre (turned as before)."""
+    import trimesh
+
+    from real2sim.articulation import world_mesh
+    from real2sim.assets.collision import capped_hull, collision_fidelity
+    from real2sim.assets.physics import mass_properties
+    from real2sim.assets.texture import bake_texture
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    solid, front_box = to_manifold(world_mesh(part)), to_manifold(body.front)
+    if solid is None:
+        raise ValueError("its mesh is not closed")
+    solid = max((solid ^ front_box).decompose(), key=lambda piece: piece.volume())
+    for piece in body.walls:
+        solid = solid + to_manifold(piece)
+    world = from_manifold(solid)  # closed manifolds unite into one: nothing to repair or smooth
+    if not world.is_volume:
+        raise ValueError("its front and tray do not make one closed mesh")
+    T_old_world = np.linalg.inv(part.T_world_body)
+    shift = np.eye(4)
+    shift[:3, 3] = world.copy().apply_transform(T_old_world).bounds.mean(axis=0)  # new origin, old body frame
+    T_new_world = np.linalg.inv(shift) @ T_old_world
+    visual = bake_texture(world, T_new_world, observations, config.assets.texture_size)
+    T_world_old = part.T_world_body
+    clipped = [from_manifold(to_manifold(h.copy().apply_transform(T_world_old)) ^ front_box) for h in part.hulls]
+    points = [h.vertices for h in clipped if len(h.vertices)] or [body.front.vertices]
+    front = capped_hull(np.concatenate(points), profile.max_vertices)
+    hulls = [h.copy().apply_transform(T_new_world) for h in [front, *body.walls]]
+    mesh = trimesh.Trimesh(visual.vertices, visual.faces, process=False)
+    density = weighed / mesh.volume if weighed is not None else part.mass.density
+    part.T_world_body = T_world_old @ shift
+    part.visual, part.hulls, part.texture_seen_fraction = visual, hulls, visual.seen_fraction
+    T_new_old = T_new_world @ T_world_old
+    part.hypothesis_meshes = {name: m.copy().apply_transform(T_new_old) for name, m in part.hypothesis_meshes.items()}
+    part.mass = mass_properties(mesh, density, part.mass.friction)
+    part.scale = float(np.ptp(visual.vertices, axis=0).max())  # canonical mesh = visual / scale in [-0.5, 0.5]³
+    part.collision = {**part.collision, "primitive": None, "hulls": len(hulls),
+                      "max_vertices": max(len(h.vertices) for h in hulls),
+                      "fidelity": collision_fidelity(mesh, hulls), "drawer_tray": len(body.walls)}
 
 
 @dataclasses.dataclass(eq=False)

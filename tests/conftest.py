@@ -70,9 +70,10 @@ def example_build(tmp_path_factory):
     return out, cache
 
 
-def articulated_capture(root: Path) -> Path:
+def articulated_capture(root: Path, seed: int = 3) -> Path:
     """One small synthetic articulated scene (a cabinet or a lidded box and a distractor), exact depth,
-    its GT joints in capture.json."""
+    its GT joints in capture.json. Seed 3: a cabinet, its drawer open 4 cm; 12: a cabinet, its drawer
+    closed (seen by its front alone), its door open."""
     import dataclasses
 
     from real2sim.synth.generate import generate
@@ -83,7 +84,7 @@ def articulated_capture(root: Path) -> Path:
                                views=ViewSpec(count=(1, 1), azimuth_deg=(-120, -60), elevation_deg=(20, 35),
                                               distance=(0.8, 1.0), min_main_visible=0.5),
                                distractors=DistractorSpec(count=(1, 1)))
-    generate(spec, root / "ds", scenes=1, seed=3)
+    generate(spec, root / "ds", scenes=1, seed=seed)
     return root / "ds" / "test" / "000001"
 
 

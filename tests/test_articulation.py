@@ -6,7 +6,16 @@ import numpy as np
 import pytest
 import trimesh
 
-from real2sim.articulation import estimate_joint, keep_outs, open_hulls, resolve_joints, swept_pieces, with_dynamics
+from real2sim.articulation import (
+    drawer_body,
+    estimate_joint,
+    keep_outs,
+    open_hulls,
+    resolve_joints,
+    swept_pieces,
+    with_dynamics,
+    world_mesh,
+)
 from real2sim.assets.physics import mass_properties
 from real2sim.manifest import Joint, ManifestError
 from real2sim.records import TexturedMesh
@@ -174,3 +183,45 @@ def test_opened_hulls_leave_the_swept_space_free_and_keep_the_rest(assembly, see
         assert kept > 0.97 * closed.volume()
     else:
         assert kept < 0.95 * closed.volume()  # the drawers' bays are open
+
+
+def _front_of(mesh: trimesh.Trimesh, outward: np.ndarray, thickness: float) -> trimesh.Trimesh:
+    """The slab of a closed mesh within `thickness` [m] of its outermost point along `outward`: a
+    drawer as one view of its front reconstructs it."""
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    outer = float((mesh.vertices @ outward).max())
+    return from_manifold(to_manifold(mesh).trim_by_plane(outward.tolist(), outer - thickness))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_drawer_is_its_front_and_the_tray_behind_it(seed):
+    """A drawer, whole or reconstructed as its front alone, is made its front and an open tray
+    reaching back to the parent's back wall: as deep, wide and tall as the true drawer (within
+    1.5 cm), hollow (it can hold things), one solid, inside the parent when closed; a door gets none."""
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    scene, parts = _assembly_scene("cabinet", seed, yaw=0.4)
+    parent = scene.objects[0]
+    resolve_joints(scene)
+    assert all(drawer_body(parent, o) is None for o, p, _ in parts if p.joint["type"] == "hinge")
+    drawers = [(o, p) for o, p, _ in parts if p.joint["type"] == "slide"]
+    assert drawers
+    for obj, part in drawers:
+        truth = world_mesh(obj)
+        outward = parent.T_world_body[:3, :3] @ np.array(part.joint["axis"])
+        for seen in (truth, _front_of(truth, outward, 0.01)):
+            obj.visual, obj.T_world_body = _scene_object("f", seen, np.eye(4), None).visual, np.eye(4)
+            body = drawer_body(parent, obj)
+            assert body is not None and len(body.walls) == 4, part.name
+            solid = to_manifold(seen) ^ to_manifold(body.front)
+            for piece in body.walls:
+                solid = solid + to_manifold(piece)
+            completed = from_manifold(solid)
+            assert completed.is_volume and len(completed.split(only_watertight=True)) == 1  # one solid
+            for direction in (outward, np.cross([0.0, 0.0, 1.0], outward), np.array([0.0, 0.0, 1.0])):
+                assert np.ptp(completed.vertices @ direction) == pytest.approx(
+                    np.ptp(truth.vertices @ direction), abs=0.015), part.name
+            assert completed.volume < 0.6 * completed.convex_hull.volume  # a tray, not a block
+            closed = completed.copy().apply_translation(-outward * part.joint["value"])
+            assert _intersection_volume(closed, world_mesh(parent)) < 0.02 * completed.volume

@@ -405,6 +405,50 @@ def test_estimated_joints_on_a_synthetic_cabinet(articulated_root, articulated_b
         assert report["objects"][part["name"]]["joint_sweep"]["collision_free"]
 
 
+def test_a_closed_drawer_seen_by_its_front_opens_with_a_tray_that_holds_a_ball(tmp_path):
+    """A drawer seen closed is only its front in the views: the twin completes the tray behind it, so
+    that driven open in MuJoCo it slides out of a cabinet whose bay is free, and a ball dropped into
+    it stays in it instead of falling through to the shelf or the floor."""
+    import mujoco
+
+    capture = articulated_capture(tmp_path, seed=12)
+    out = tmp_path / "out"
+    assert main(["build", str(capture), "--out", str(out), "--cache-dir", str(tmp_path / "cache"),
+                 "--no-preview-image"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    report = json.loads((out / "report.json").read_text())
+    drawer = next(o for o in manifest["objects"] if o["joint"] and o["joint"]["type"] == "slide")
+    assert drawer["collision"]["drawer_tray"] == 4 and len(drawer["hulls"]) == drawer["collision"]["hulls"]
+    mesh = trimesh.load(out / drawer["visual_mesh"], process=False, force="mesh")
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    assert mesh.is_volume and np.abs(mesh.vertices).max() <= 0.505 * drawer["scale"]  # canonical in [-½, ½]³
+    sweep = report["objects"][drawer["name"]]["joint_sweep"]
+    assert sweep["collision_free"] and sweep["root_stable"] and report["stable"]
+    spec = mujoco.MjSpec.from_file(str(out / "scene.xml"))
+    ball = spec.worldbody.add_body(name="ball", pos=[0, 0, 2])
+    ball.add_freejoint()
+    ball.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[0.01, 0, 0], mass=0.02)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    qpos = model.joint(f"{drawer['name']}_joint").qposadr[0]
+    data.qpos[qpos] = drawer["joint"]["range"][1]  # pulled out all the way
+    mujoco.mj_forward(model, data)
+    T_drawer = _pose(model, data, drawer["name"])
+    world = mesh.vertices @ T_drawer[:3, :3].T + T_drawer[:3, 3]
+    T_parent = _pose(model, data, next(o["name"] for o in manifest["objects"] if o["key"] == drawer["parent"]))
+    out_axis = T_parent[:3, :3] @ np.array(drawer["joint"]["axis"])
+    behind_front = (world @ out_axis).max() - 0.035 - T_drawer[:3, 3] @ out_axis  # in the tray, out of the bay
+    above = T_drawer[:3, 3] + out_axis * behind_front + np.array([0.0, 0.0, np.ptp(world[:, 2]) / 2 + 0.03])
+    ball_qpos = model.joint(model.body("ball").jntadr[0]).qposadr[0]
+    data.qpos[ball_qpos:ball_qpos + 3] = above  # over the middle of the tray
+    for _ in range(1000):  # 2 s
+        mujoco.mj_step(model, data)
+    in_drawer = np.linalg.inv(_pose(model, data, drawer["name"])) @ np.append(data.xpos[model.body("ball").id], 1.0)
+    low, high = mesh.bounds
+    assert np.all(in_drawer[:3] > low) and np.all(in_drawer[:3] < high), in_drawer  # in the tray
+    assert data.qpos[qpos] > 0.9 * drawer["joint"]["range"][1]  # and the drawer stayed open
+
+
 def test_an_object_the_image_border_cuts_is_reported(tmp_path):
     """A capture cropped through the can (intrinsics shifted with it, so the geometry is exact): the
     build says that the can's extent beyond the frame is a guess, and says nothing of the box."""
