@@ -233,8 +233,9 @@ def _move_subtree(scene: Scene, root: SceneObject, offset: np.ndarray) -> None:
 
 
 def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: dict[str, str]) -> None:
-    """Resolve every part's joint, then cut each parent's collision hulls where its parts move (a
-    drawer's bay stays free for the drawer), its mass properties from the opened shape. A part whose
+    """Resolve every part's joint, make each drawer its front and tray (_complete_drawers), then cut
+    each parent's collision hulls where its parts move (a drawer's bay stays free for the drawer),
+    its mass properties from the opened shape. A part whose
     joint cannot be made is welded, a parent that cannot be opened keeps its hulls (both noted in
     failures under "<key> joint")."""
     import trimesh
@@ -279,10 +280,11 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
 
 def _complete_drawers(scene: Scene, capture: Capture, config: BuildConfig, profile,
                       failures: dict[str, str]) -> None:
-    """Give each drawer seen by its front the tray hidden behind it (articulation.drawer_tray): a
-    drawer that opens shows its body and holds what is put in it. Its visual mesh is re-made with the
-    tray and re-textured from its views, the tray's boxes join its hulls, its mass and its joint's
-    dynamics follow the new shape. A failure keeps the front alone (noted under "<key> drawer")."""
+    """Make each drawer its seen front and the open tray behind it (articulation.drawer_body): a
+    drawer that opens shows its body and holds what is put in it. Its visual mesh is re-made and
+    re-textured from its views, its hulls are the front's and the tray's boxes, its mass and its
+    joint's dynamics follow the new shape. A failure keeps the reconstruction (noted under
+    "<key> drawer")."""
     from real2sim.articulation import drawer_body, with_dynamics
 
     for part in scene.objects:
@@ -296,8 +298,8 @@ def _complete_drawers(scene: Scene, capture: Capture, config: BuildConfig, profi
                            capture.objects[part.key].mass)
                 part.joint = with_dynamics(part.joint, parent, part)
         except Exception as exc:  # one part's geometry never sinks the scene
-            failures[f"{part.key} drawer"] = (f"completing its hidden tray failed ({type(exc).__name__}: {exc}); "
-                                              "kept the front alone")
+            failures[f"{part.key} drawer"] = (f"modelling it as a front and a tray failed ({type(exc).__name__}: "
+                                              f"{exc}); kept its reconstruction")
 
 
 def _as_drawer(part: SceneObject, body, observations: list[Observation], config: BuildConfig, profile,
@@ -335,15 +337,17 @@ def _as_drawer(part: SceneObject, body, observations: list[Observation], config:
     hulls = [h.copy().apply_transform(T_new_world) for h in [front, *body.walls]]
     mesh = trimesh.Trimesh(visual.vertices, visual.faces, process=False)
     density = weighed / mesh.volume if weighed is not None else part.mass.density
+    mass, fidelity = mass_properties(mesh, density, part.mass.friction), collision_fidelity(mesh, hulls)
+    T_new_old = T_new_world @ T_world_old
+    hypotheses = {name: m.copy().apply_transform(T_new_old) for name, m in part.hypothesis_meshes.items()}
+    # all computed: the part changes at once or not at all
     part.T_world_body = T_world_old @ shift
     part.visual, part.hulls, part.texture_seen_fraction = visual, hulls, visual.seen_fraction
-    T_new_old = T_new_world @ T_world_old
-    part.hypothesis_meshes = {name: m.copy().apply_transform(T_new_old) for name, m in part.hypothesis_meshes.items()}
-    part.mass = mass_properties(mesh, density, part.mass.friction)
+    part.hypothesis_meshes, part.mass = hypotheses, mass
     part.scale = float(np.ptp(visual.vertices, axis=0).max())  # canonical mesh = visual / scale in [-0.5, 0.5]³
     part.collision = {**part.collision, "primitive": None, "hulls": len(hulls),
-                      "max_vertices": max(len(h.vertices) for h in hulls),
-                      "fidelity": collision_fidelity(mesh, hulls), "drawer_tray": len(body.walls)}
+                      "max_vertices": max(len(h.vertices) for h in hulls), "fidelity": fidelity,
+                      "drawer_tray": len(body.walls)}
 
 
 @dataclasses.dataclass(eq=False)
