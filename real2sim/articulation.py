@@ -331,55 +331,68 @@ def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples:
                                frictionloss=round(max(1.5 * load, floor), 6))
 
 
-DRAWER_FRONT = (0.05, 0.008, 0.03)
-"""A drawer front's (and its parent's back wall's) thickness: this fraction of the front's larger side,
-within [0.008, 0.03] m (the plates' rule)."""
 DRAWER_WALL = (0.6, 0.003)
 """A drawer tray's walls and bottom: this fraction of the front's thickness, at least this [m]."""
+DRAWER_AXIS_DEG = 20.0
+"""A slide modelled as a drawer runs within this angle [deg] of the horizontal."""
 
 
 @dataclasses.dataclass(frozen=True)
 class DrawerBody:
     """A drawer as its parent lets it be, world frame: `front`, the box of the part kept (its front
-    panel and what stands out of it), and `walls`, the open tray behind it (bottom, two sides, back:
-    four boxes) reaching back to the parent's back wall."""
+    panel and what stands out of it, a handle), and `walls`, the open tray behind it (bottom, two
+    sides, back: four boxes) reaching back to the parent's back wall."""
 
     front: trimesh.Trimesh
     walls: list[trimesh.Trimesh]
 
 
+def _front_level(along: np.ndarray, step: float = 0.002) -> float:
+    """The outer face of a drawer's front along its slide axis [m], from the seen points' positions
+    along it (N,): the outermost 2 mm level holding at least half as many as the fullest level, so
+    that a handle, standing out with little area, is not taken for the front."""
+    top = float(along.max())
+    counts, edges = np.histogram(along, bins=np.arange(top - 0.1, top + step, step))
+    return float(edges[1:][counts >= 0.5 * counts.max()].max())
+
+
 def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     """The body of a drawer (a slide out of a side of its parent), whatever its opening: its front
-    where the views put it (the outermost seen points), as wide and tall as the part's front, and
-    the tray behind it, which no view sees in a closed drawer and a completion cannot know; None for
-    a hinge, or a part too small (a strip, a sliver) to carry one."""
+    where the views put it, as wide and tall as the part's front (within the parent's walls), and
+    the tray behind it, which no view sees in a closed drawer and a completion cannot know, its back
+    at the parent's back wall when closed (the parent's extent along the slide); None for a hinge, a
+    slide estimated as something else, one not horizontal or pointing into the parent, or a part too
+    small (a strip, a sliver) to carry one. A given slide along a side (a sliding door) is taken
+    for a drawer too."""
+    from real2sim.recon.geometric import PLATE_THICKNESS
+
     joint = part.joint
-    if joint is None or joint.type != "slide":
+    if joint is None or joint.type != "slide" or joint.kind not in ("drawer", ""):
         return None
     n = parent.T_world_body[:3, :3] @ (joint.axis / np.linalg.norm(joint.axis))
-    if abs(float(n[2])) > 0.5:  # a drawer slides out of a side, not the top
-        return None
+    P, Q = world_vertices(parent), world_vertices(part)
+    if abs(float(n[2])) > np.sin(np.radians(DRAWER_AXIS_DEG)) or float((Q.mean(axis=0) - P.mean(axis=0)) @ n) <= 0:
+        return None  # a drawer slides out of a side, away from its parent's middle
     n = np.array([n[0], n[1], 0.0]) / np.linalg.norm(n[:2])
     u = np.cross([0.0, 0.0, 1.0], n)
-    box = ParentBox.of(world_vertices(parent), world_mesh(parent))
-    depth = 2.0 * float(box.half[int(np.argmax(np.abs(box.axes.T @ n)))])
-    Q = world_vertices(part)
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else Q
-    outer = float(np.percentile(seen @ n, 99.5))  # a completion may bulge out of the seen front
-    fraction, low, high = DRAWER_FRONT
-    near = Q[Q @ n >= outer - low]  # the part's front panel (and handles), completed
+    outer = _front_level(seen @ n)
+    fraction, low, high = PLATE_THICKNESS
+    near = Q[np.abs(Q @ n - outer) <= low]  # the part's front panel, completed
     if len(near) < 4:
         return None
-    across, up = near @ u, near[:, 2]
-    width, height = float(np.ptp(across)), float(np.ptp(up))
-    front = float(np.clip(fraction * max(width, height), low, high))
+    front = float(np.clip(fraction * max(np.ptp(near @ u), np.ptp(near[:, 2])), low, high))
     wall = max(DRAWER_WALL[0] * front, DRAWER_WALL[1])
-    length = depth - 2.0 * front  # from the front's inner face to the back wall's
-    if min(width, height) < 4.0 * wall or length < 4.0 * wall:
+    # within the parent's walls (its extent less a wall's thickness), its back at the back wall when closed
+    u0, u1 = max(float((near @ u).min()), float((P @ u).min()) + front), min(float((near @ u).max()),
+                                                                            float((P @ u).max()) - front)
+    z0, z1 = max(float(near[:, 2].min()), float(P[:, 2].min()) + front), min(float(near[:, 2].max()),
+                                                                             float(P[:, 2].max()) - front)
+    end = float((P @ n).min()) + front + joint.value
+    span = (end, outer - 0.5 * wall)  # into the front panel, however thin it is reconstructed
+    if min(u1 - u0, z1 - z0) < 4.0 * wall or span[1] - span[0] < 4.0 * wall:
         return None
-    end = outer - front - length  # the tray's back, at the parent's back wall when closed
     frame = np.column_stack([n, u, [0.0, 0.0, 1.0]])
-    u0, u1, z0, z1 = float(across.min()), float(across.max()), float(up.min()), float(up.max())
 
     def slab(n_range: tuple[float, float], u_range: tuple[float, float], z_range: tuple[float, float]):
         lo, hi = np.array([n_range[0], u_range[0], z_range[0]]), np.array([n_range[1], u_range[1], z_range[1]])
@@ -387,7 +400,6 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
         T[:3, :3], T[:3, 3] = frame, frame @ ((lo + hi) / 2)
         return trimesh.creation.box(hi - lo, T)
 
-    span = (end, outer - 0.25 * front)  # well into the front panel, however thin: one solid
     reach = float((Q @ n).max()) + wall  # what stands out of the front (a handle) stays
     return DrawerBody(slab((outer - front, reach), (u0, u1), (z0, z1)),
                       [slab(span, (u0, u1), (z0, z0 + wall)),  # bottom

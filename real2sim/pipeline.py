@@ -237,7 +237,7 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
     each parent's collision hulls where its parts move (a drawer's bay stays free for the drawer),
     its mass properties from the opened shape. A part whose
     joint cannot be made is welded, a parent that cannot be opened keeps its hulls (both noted in
-    failures under "<key> joint")."""
+    failures under "<key> joint"), a drawer that cannot be modelled keeps its shape ("<key> drawer")."""
     import trimesh
 
     from real2sim.articulation import carve, keep_outs, open_hulls, resolve_joints, swept_pieces
@@ -285,7 +285,7 @@ def _complete_drawers(scene: Scene, capture: Capture, config: BuildConfig, profi
     re-textured from its views, its hulls are the front's and the tray's boxes, its mass and its
     joint's dynamics follow the new shape. A failure keeps the reconstruction (noted under
     "<key> drawer")."""
-    from real2sim.articulation import drawer_body, with_dynamics
+    from real2sim.articulation import drawer_body
 
     for part in scene.objects:
         parent = scene.parent_of(part)
@@ -293,24 +293,33 @@ def _complete_drawers(scene: Scene, capture: Capture, config: BuildConfig, profi
             continue
         try:
             body = drawer_body(parent, part)
-            if body is not None:
-                _as_drawer(part, body, observations_for(capture, part.key, scene.T_world_capture), config, profile,
-                           capture.objects[part.key].mass)
-                part.joint = with_dynamics(part.joint, parent, part)
+            if body is None:
+                continue
+            if profile.max_hulls < 1 + len(body.walls):
+                raise ValueError(f"its front and tray need {1 + len(body.walls)} hulls, the collision budget "
+                                 f"is {profile.max_hulls}")
+            shift = _as_drawer(part, parent, body, observations_for(capture, part.key, scene.T_world_capture),
+                               config, profile, capture.objects[part.key].mass)
+            for child in scene.children(part):  # their joints are in the drawer's frame, whose origin moved
+                if child.joint is not None:
+                    child.joint = dataclasses.replace(child.joint, pos=child.joint.pos - shift)
         except Exception as exc:  # one part's geometry never sinks the scene
             failures[f"{part.key} drawer"] = (f"modelling it as a front and a tray failed ({type(exc).__name__}: "
                                               f"{exc}); kept its reconstruction")
 
 
-def _as_drawer(part: SceneObject, body, observations: list[Observation], config: BuildConfig, profile,
-               weighed: float | None) -> None:
+def _as_drawer(part: SceneObject, parent: SceneObject, body, observations: list[Observation], config: BuildConfig,
+               profile, weighed: float | None) -> np.ndarray:
     """The part made the drawer `body` (articulation.DrawerBody, world frame): its front (the part
     within body.front, its largest piece) and its tray. Its visual (re-textured), hulls (the front's
-    within the front box as one capped hull, the tray's boxes), mass (`weighed` [kg] when given) and
-    scale follow; its body frame moves to the new shape's box centre (turned as before)."""
+    within the front box as one capped hull, the tray's boxes), mass (`weighed` [kg] when given),
+    scale and joint dynamics follow; its body frame moves to the new shape's box centre (turned as
+    before). Returns that move (3,) [m, old body frame]; the part is unchanged when it raises."""
     import trimesh
 
-    from real2sim.articulation import world_mesh
+    from real2sim.articulation import with_dynamics, world_mesh
+
+    assert part.joint is not None  # a drawer slides
     from real2sim.assets.collision import capped_hull, collision_fidelity
     from real2sim.assets.physics import mass_properties
     from real2sim.assets.texture import bake_texture
@@ -322,32 +331,36 @@ def _as_drawer(part: SceneObject, body, observations: list[Observation], config:
     solid = max((solid ^ front_box).decompose(), key=lambda piece: piece.volume())
     for piece in body.walls:
         solid = solid + to_manifold(piece)
-    world = from_manifold(solid)  # closed manifolds unite into one: nothing to repair or smooth
-    if not world.is_volume:
-        raise ValueError("its front and tray do not make one closed mesh")
-    T_old_world = np.linalg.inv(part.T_world_body)
-    shift = np.eye(4)
-    shift[:3, 3] = world.copy().apply_transform(T_old_world).bounds.mean(axis=0)  # new origin, old body frame
-    T_new_world = np.linalg.inv(shift) @ T_old_world
-    visual = bake_texture(world, T_new_world, observations, config.assets.texture_size)
+    world = from_manifold(solid)
+    if not world.is_volume or len(solid.decompose()) != 1:
+        raise ValueError("its front and tray do not make one closed solid")
     T_world_old = part.T_world_body
-    clipped = [from_manifold(to_manifold(h.copy().apply_transform(T_world_old)) ^ front_box) for h in part.hulls]
+    shift = np.eye(4)
+    shift[:3, 3] = world.copy().apply_transform(np.linalg.inv(T_world_old)).bounds.mean(axis=0)
+    T_new_world = np.linalg.inv(T_world_old @ shift)
+    visual = bake_texture(world, T_new_world, observations, config.assets.texture_size)
+    old_hulls = [to_manifold(h.copy().apply_transform(T_world_old)) for h in part.hulls]
+    clipped = [from_manifold(h ^ front_box) for h in old_hulls if h is not None]
     points = [h.vertices for h in clipped if len(h.vertices)] or [body.front.vertices]
-    front = capped_hull(np.concatenate(points), profile.max_vertices)
-    hulls = [h.copy().apply_transform(T_new_world) for h in [front, *body.walls]]
+    hulls = [h.copy().apply_transform(T_new_world)
+             for h in [capped_hull(np.concatenate(points), profile.max_vertices), *body.walls]]
     mesh = trimesh.Trimesh(visual.vertices, visual.faces, process=False)
     density = weighed / mesh.volume if weighed is not None else part.mass.density
-    mass, fidelity = mass_properties(mesh, density, part.mass.friction), collision_fidelity(mesh, hulls)
+    drawer = dataclasses.replace(part, T_world_body=T_world_old @ shift, visual=visual, hulls=hulls,
+                                 mass=mass_properties(mesh, density, part.mass.friction))
+    joint = with_dynamics(part.joint, parent, drawer)
     T_new_old = T_new_world @ T_world_old
     hypotheses = {name: m.copy().apply_transform(T_new_old) for name, m in part.hypothesis_meshes.items()}
+    collision = {**part.collision, "method": "drawer", "primitive": None, "hulls": len(hulls),
+                 "max_vertices": max(len(h.vertices) for h in hulls), "fidelity": collision_fidelity(mesh, hulls),
+                 "drop_test": None, "drawer_tray": len(body.walls),
+                 "message": "modelled as a drawer: its front's hull and its tray's boxes"}
     # all computed: the part changes at once or not at all
-    part.T_world_body = T_world_old @ shift
-    part.visual, part.hulls, part.texture_seen_fraction = visual, hulls, visual.seen_fraction
-    part.hypothesis_meshes, part.mass = hypotheses, mass
+    part.T_world_body, part.visual, part.hulls, part.mass = drawer.T_world_body, visual, hulls, drawer.mass
+    part.texture_seen_fraction, part.hypothesis_meshes, part.joint = visual.seen_fraction, hypotheses, joint
     part.scale = float(np.ptp(visual.vertices, axis=0).max())  # canonical mesh = visual / scale in [-0.5, 0.5]³
-    part.collision = {**part.collision, "primitive": None, "hulls": len(hulls),
-                      "max_vertices": max(len(h.vertices) for h in hulls), "fidelity": fidelity,
-                      "drawer_tray": len(body.walls)}
+    part.collision = collision
+    return shift[:3, 3]
 
 
 @dataclasses.dataclass(eq=False)

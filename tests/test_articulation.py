@@ -212,6 +212,7 @@ def test_a_drawer_is_its_front_and_the_tray_behind_it(seed):
         outward = parent.T_world_body[:3, :3] @ np.array(part.joint["axis"])
         for seen in (truth, _front_of(truth, outward, 0.01)):
             obj.visual, obj.T_world_body = _scene_object("f", seen, np.eye(4), None).visual, np.eye(4)
+            obj.observed = trimesh.sample.sample_surface_even(seen, 3000, seed=0)[0]  # what the views saw
             body = drawer_body(parent, obj)
             assert body is not None and len(body.walls) == 4, part.name
             solid = to_manifold(seen) ^ to_manifold(body.front)
@@ -225,3 +226,17 @@ def test_a_drawer_is_its_front_and_the_tray_behind_it(seed):
             assert completed.volume < 0.6 * completed.convex_hull.volume  # a tray, not a block
             closed = completed.copy().apply_translation(-outward * part.joint["value"])
             assert _intersection_volume(closed, world_mesh(parent)) < 0.02 * completed.volume
+        # a bar handle standing 3 cm out of the front (0.4 x its width, 0.3 x its height) is kept, and
+        # is not taken for the front
+        outer, across = float((seen.vertices @ outward).max()), np.cross([0.0, 0.0, 1.0], outward)
+        handle = trimesh.creation.box([0.03, 0.4 * np.ptp(seen.vertices @ across), 0.3 * np.ptp(seen.vertices[:, 2])])
+        handle.apply_transform(np.column_stack([np.append(outward, 0), np.append(across, 0),
+                                                [0, 0, 1, 0], np.append(seen.bounds.mean(axis=0), 1)]))
+        handle.apply_translation(outward * (outer + 0.015 - handle.vertices.mean(axis=0) @ outward))
+        with_handle = from_manifold(to_manifold(seen) + to_manifold(handle))
+        obj.visual = _scene_object("h", with_handle, np.eye(4), None).visual
+        obj.observed = trimesh.sample.sample_surface_even(with_handle, 3000, seed=0)[0]
+        held = drawer_body(parent, obj)
+        assert held is not None and float((held.front.vertices @ outward).max()) > outer + 0.03
+        for piece, same in zip(held.walls, body.walls):
+            np.testing.assert_allclose(piece.bounds, same.bounds, atol=0.002)
