@@ -331,6 +331,10 @@ def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples:
                                frictionloss=round(max(1.5 * load, floor), 6))
 
 
+DRAWER_FRONT = (0.05, 0.008, 0.03)
+"""A drawer front's (and its parent's walls') thickness: this fraction of the front's larger side, within
+[0.008, 0.03] m (the rule of the reconstructor's plates, recon.geometric.PLATE_THICKNESS; stages do
+not import each other)."""
 DRAWER_WALL = (0.6, 0.003)
 """A drawer tray's walls and bottom: this fraction of the front's thickness, at least this [m]."""
 DRAWER_AXIS_DEG = 20.0
@@ -364,8 +368,6 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     slide estimated as something else, one not horizontal or pointing into the parent, or a part too
     small (a strip, a sliver) to carry one. A given slide along a side (a sliding door) is taken
     for a drawer too."""
-    from real2sim.recon.geometric import PLATE_THICKNESS
-
     joint = part.joint
     if joint is None or joint.type != "slide" or joint.kind not in ("drawer", ""):
         return None
@@ -377,7 +379,7 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     u = np.cross([0.0, 0.0, 1.0], n)
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else Q
     outer = _front_level(seen @ n)
-    fraction, low, high = PLATE_THICKNESS
+    fraction, low, high = DRAWER_FRONT
     near = Q[np.abs(Q @ n - outer) <= low]  # the part's front panel, completed
     if len(near) < 4:
         return None

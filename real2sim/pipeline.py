@@ -235,9 +235,9 @@ def _move_subtree(scene: Scene, root: SceneObject, offset: np.ndarray) -> None:
 def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: dict[str, str]) -> None:
     """Resolve every part's joint, make each drawer its front and tray (_complete_drawers), then cut
     each parent's collision hulls where its parts move (a drawer's bay stays free for the drawer),
-    its mass properties from the opened shape. A part whose
-    joint cannot be made is welded, a parent that cannot be opened keeps its hulls (both noted in
-    failures under "<key> joint"), a drawer that cannot be modelled keeps its shape ("<key> drawer")."""
+    its mass properties from the opened shape. A part whose joint cannot be made is welded, a parent
+    that cannot be opened keeps its hulls (both noted in failures under "<key> joint"), a drawer
+    that cannot be modelled keeps its shape ("<key> drawer")."""
     import trimesh
 
     from real2sim.articulation import carve, keep_outs, open_hulls, resolve_joints, swept_pieces
@@ -318,13 +318,12 @@ def _as_drawer(part: SceneObject, parent: SceneObject, body, observations: list[
     import trimesh
 
     from real2sim.articulation import with_dynamics, world_mesh
-
-    assert part.joint is not None  # a drawer slides
     from real2sim.assets.collision import capped_hull, collision_fidelity
     from real2sim.assets.physics import mass_properties
     from real2sim.assets.texture import bake_texture
     from real2sim.assets.watertight import from_manifold, to_manifold
 
+    assert part.joint is not None  # a drawer slides
     solid, front_box = to_manifold(world_mesh(part)), to_manifold(body.front)
     if solid is None:
         raise ValueError("its mesh is not closed")
