@@ -93,6 +93,23 @@ def test_the_table_says_where_the_reconstructor_is_behind_the_naive_hull():
     assert "| naive | 40-70% | 1 | 0.040 | 0.040 | 100.0% | 100.0% | 0.0% |" in by_bin_table(results)
 
 
+def test_the_table_claims_nothing_against_a_baseline_that_was_never_built():
+    """`eval --builds DIR` of a run without the naive builds scores every naive sample as failed: the
+    table says it did not compare, instead of 'ahead or level in all cells'."""
+    from types import SimpleNamespace
+
+    from real2sim.eval.report import assemble, markdown_table
+
+    failed = {**dataclasses.asdict(metrics.FAILED), "failed": True}
+    samples = [{"method": "geometric", "bin": "0-3%", "object": "mug", "add_sb": 0.03, "cd_norm": 0.03, "dre": 0.01},
+               {"method": "naive", "bin": "0-3%", "object": "mug", **failed}]
+    results = assemble(SimpleNamespace(reconstructor="geometric", dataset="set", views=[1]), samples,
+                       {"occluded_70_or_more": 0, "out_of_image": 0})
+    table = markdown_table(results)
+    assert "- geometric against naive: not compared, every naive build failed or is missing" in table
+    assert "ahead or level" not in table
+
+
 def test_eval_end_to_end_on_synthetic_data(tmp_path):
     from real2sim.synth.generate import generate
     from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec

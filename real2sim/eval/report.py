@@ -109,6 +109,11 @@ def versus_baseline_lines(results: dict, baseline: str = "naive") -> list[str]:
         counterpart = " · ".join([baseline, *rest])
         if head in (baseline, "oracle") or counterpart not in results["bins"]:
             continue
+        theirs = results["summary"][counterpart]
+        if theirs["n"] and theirs["failed"] == theirs["n"]:  # nothing to be ahead of (--builds without them)
+            lines.append(f"- {method} against {counterpart}: not compared, every {counterpart} build failed "
+                         "or is missing")
+            continue
         compared, behind = behind_baseline(results, method, counterpart)
         verdict = ("ahead or level in all " if not behind else f"behind in {len(behind)} of ") + \
             f"{compared} (bin, metric) cells, all samples included" + (": " + "; ".join(behind) if behind else "")
