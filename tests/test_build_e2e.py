@@ -440,7 +440,7 @@ def test_a_closed_drawer_seen_by_its_front_opens_with_a_tray_that_holds_a_ball(t
     behind_front = (world @ out_axis).max() - 0.035 - T_drawer[:3, 3] @ out_axis  # in the tray, out of the bay
     above = T_drawer[:3, 3] + out_axis * behind_front + np.array([0.0, 0.0, np.ptp(world[:, 2]) / 2 + 0.03])
     ball_qpos = model.joint(model.body("ball").jntadr[0]).qposadr[0]
-    data.qpos[ball_qpos:ball_qpos + 3] = above  # over the middle of the tray
+    data.qpos[ball_qpos:ball_qpos + 3] = above  # 3 cm over the tray, 3.5 cm behind its front
     for _ in range(1000):  # 2 s
         mujoco.mj_step(model, data)
     in_drawer = np.linalg.inv(_pose(model, data, drawer["name"])) @ np.append(data.xpos[model.body("ball").id], 1.0)
