@@ -23,7 +23,7 @@ import dataclasses
 import numpy as np
 import trimesh
 
-from real2sim.geometry.pointmap import FLATNESS, principal_axes
+from real2sim.geometry.pointmap import FLATNESS, PLATE_THICKNESS, principal_axes
 from real2sim.geometry.sim3 import frame_on_axis, transform_points
 from real2sim.manifest import Joint
 from real2sim.scene import Scene, SceneObject
@@ -331,10 +331,6 @@ def with_dynamics(joint: Joint, parent: SceneObject, part: SceneObject, samples:
                                frictionloss=round(max(1.5 * load, floor), 6))
 
 
-DRAWER_FRONT = (0.05, 0.008, 0.03)
-"""A drawer front's (and its parent's walls') thickness: this fraction of the front's larger side, within
-[0.008, 0.03] m (the rule of the reconstructor's plates, recon.geometric.PLATE_THICKNESS; stages do
-not import each other)."""
 DRAWER_WALL = (0.6, 0.003)
 """A drawer tray's walls and bottom: this fraction of the front's thickness, at least this [m]."""
 DRAWER_AXIS_DEG = 20.0
@@ -379,7 +375,7 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     u = np.cross([0.0, 0.0, 1.0], n)
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else Q
     outer = _front_level(seen @ n)
-    fraction, low, high = DRAWER_FRONT
+    fraction, low, high = PLATE_THICKNESS  # the front's, and the parent's walls'
     near = Q[np.abs(Q @ n - outer) <= low]  # the part's front panel, completed
     if len(near) < 4:
         return None

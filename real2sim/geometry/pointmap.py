@@ -6,6 +6,9 @@ import numpy as np
 
 FLATNESS = 0.1
 """Points are one flat face when their thinnest spread is below this fraction of the next."""
+PLATE_THICKNESS = (0.05, 0.008, 0.03)
+"""A plate's thickness (a door, a lid, a drawer's front and its parent's walls): this fraction of its
+longest side, within [0.008, 0.03] m (the reconstructor's plates and the joint stage's drawers)."""
 
 
 def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

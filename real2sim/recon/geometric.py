@@ -22,6 +22,7 @@ from real2sim.config import ReconConfig
 from real2sim.errors import ReconstructionError
 from real2sim.geometry.pointmap import (
     FLATNESS,
+    PLATE_THICKNESS,
     fill_missing_depth,
     masked_points,
     principal_axes,
@@ -161,10 +162,6 @@ def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int
         T_cam_world = np.linalg.inv(obs.T_world_cam)
         poses[obs.im_id] = Sim3(T_cam_world[:3, :3], T_cam_world[:3, 3], 1.0).compose(T_world_obj)
     return poses
-
-
-PLATE_THICKNESS = (0.05, 0.008, 0.03)
-"""A plate's thickness: this fraction of its longest side, within [0.008, 0.03] m (doors and lids)."""
 
 
 def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
