@@ -31,6 +31,14 @@ MAX_MIRROR_VIOLATION = 0.04
 """Fraction of mirrored points allowed in observed free space (noise, mask edges)."""
 
 
+GROWTH = 1.1
+"""How much wider across the view than the points seen an ellipsoid fit may be."""
+
+MIN_END_EXPONENT = 1.2
+"""The pointiest ends an ellipsoid fit may take (2: an ellipsoid; blunter ends are left to the
+extrusion and the cylinder, which keep a can's rim where a blunt ellipsoid rounds it off)."""
+
+
 def with_floor(points: np.ndarray) -> np.ndarray:
     """points (N, 3) and their projections onto the support (2N, 3): the extrusion to z = 0."""
     floor = points.copy()
@@ -209,6 +217,68 @@ def lying_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | Non
     return side * w0 + np.array([0.0, 0.0, z0]), axis, radius
 
 
+def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, noise: float = 0.002):
+    """An ellipsoid resting on the support (its lowest point at z = 0) fitted to the visible points,
+    its ends along the longest axis round or pointed (a lemon's tips).
+
+    A fruit, a stone or a loaf seen from above: an extrusion grows it down to its footprint and a
+    mirror doubles its visible depth, while the curvature of what was seen fixes the rest. The solid
+    is |u₃|^e + (u₁² + u₂²)^(e/2) <= 1 in its frame scaled by the semi-axes (e = 2: an ellipsoid;
+    down to MIN_END_EXPONENT: pointed), fitted by robust least squares on the radial distance; the
+    start (a completed cloud, (M, 3)) gives the centre, semi-axes and orientation to start from.
+
+    Returns:
+        (sdf, bounds), or None when the fit fails or runs off what was seen: wider across the view
+        than GROWTH × the points, or above their top (a shape that is no ellipsoid, an apple's
+        dimple, is fitted by a larger one).
+    """
+    from scipy.optimize import least_squares
+    from scipy.spatial.transform import Rotation
+
+    centre0 = start.mean(axis=0)
+    _, vectors = np.linalg.eigh(np.cov((start - centre0).T))  # columns: shortest to longest
+    if np.linalg.det(vectors) < 0:
+        vectors[:, 0] *= -1
+    semi0 = np.maximum(0.5 * np.ptp((start - centre0) @ vectors, axis=0), 1e-3)
+    directions = np.random.default_rng(0).normal(size=(2000, 3))
+
+    def norm(local, semi, exponent):  # the solid's gauge: 1 on its surface, homogeneous of degree 1
+        u = np.abs(local / semi)
+        return (u[:, 2] ** exponent + np.hypot(u[:, 0], u[:, 1]) ** exponent) ** (1.0 / exponent)
+
+    def unpack(x):
+        rotation = Rotation.from_rotvec(x[5:8]).as_matrix()
+        semi, exponent = np.exp(x[2:5]), float(x[8])
+        surface = directions / norm(directions, 1.0, exponent)[:, None] * semi @ rotation.T  # about the centre
+        return np.array([x[0], x[1], -surface[:, 2].min()]), semi, rotation, exponent, surface
+
+    def radial(x, p):
+        centre, semi, rotation, exponent, _ = unpack(x)
+        rel = p - centre
+        q = norm(rel @ rotation, semi, exponent)
+        return np.linalg.norm(rel, axis=1) * (1.0 - 1.0 / np.maximum(q, 1e-9))
+
+    x0 = np.concatenate([centre0[:2], np.log(semi0), Rotation.from_matrix(vectors).as_rotvec(), [1.9]])
+    bounds = (np.r_[np.full(8, -np.inf), MIN_END_EXPONENT], np.r_[np.full(8, np.inf), 2.0])
+    try:
+        fit = least_squares(radial, x0, args=(points,), bounds=bounds, loss="soft_l1", f_scale=noise, max_nfev=200)
+    except (ValueError, np.linalg.LinAlgError):
+        return None
+    if not np.isfinite(fit.x).all():
+        return None
+    centre, semi, rotation, exponent, surface = unpack(fit.x)
+    side = np.array([-view_dir[1], view_dir[0], 0.0])
+    if (np.ptp(surface @ side) > GROWTH * np.ptp(points @ side) + noise
+            or centre[2] + surface[:, 2].max() > np.percentile(points[:, 2], 99.5) + noise):
+        return None
+
+    def sdf(x):
+        return (norm((x - centre) @ rotation, semi, exponent) - 1.0) * semi.min()  # zero on the surface
+
+    reach = float(np.linalg.norm(surface, axis=1).max())
+    return sdf, (centre - reach, centre + reach)
+
+
 def cylinder_sdf(centre: np.ndarray, radius: float, top: float):
     def sdf(x):
         return np.maximum(np.linalg.norm(x[:, :2] - centre, axis=1) - radius, x[:, 2] - top)
@@ -282,6 +352,9 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
             cands["revolve"] = rev
         r_cyl = float(np.percentile(np.linalg.norm(points[:, :2] - centre, axis=1), 90))
         cands["cylinder"] = cylinder_sdf(centre, r_cyl, top)
+    ellipsoid = ellipsoid_sdf(points, mirrors.get("mirror", points), view_dir)
+    if ellipsoid:
+        cands["ellipsoid"] = ellipsoid
     lying = lying_axis(points)
     if lying is not None:
         rev = revolve_sdf(points, lying[0], lying[1])
