@@ -34,6 +34,11 @@ MAX_MIRROR_VIOLATION = 0.04
 GROWTH = 1.1
 """How much wider across the view than the points seen an ellipsoid fit may be."""
 
+FIT_POINTS = 3000
+"""Visible points an ellipsoid is fitted to (a random subset: the fit's cost grows with them)."""
+
+DOWN = np.array([0.0, 0.0, -1.0])
+
 MIN_END_EXPONENT = 1.2
 """The pointiest ends an ellipsoid fit may take (2: an ellipsoid; blunter ends are left to the
 extrusion and the cylinder, which keep a can's rim where a blunt ellipsoid rounds it off)."""
@@ -240,20 +245,22 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, n
     if np.linalg.det(vectors) < 0:
         vectors[:, 0] *= -1
     semi0 = np.maximum(0.5 * np.ptp((start - centre0) @ vectors, axis=0), 1e-3)
-    directions = np.random.default_rng(0).normal(size=(2000, 3))
+    sample = points[np.random.default_rng(0).permutation(len(points))[:FIT_POINTS]]
 
     def norm(local, semi, exponent):  # the solid's gauge: 1 on its surface, homogeneous of degree 1
         u = np.abs(local / semi)
-        return (u[:, 2] ** exponent + np.hypot(u[:, 0], u[:, 1]) ** exponent) ** (1.0 / exponent)
+        return (u[..., 2] ** exponent + np.hypot(u[..., 0], u[..., 1]) ** exponent) ** (1.0 / exponent)
+
+    def reach(direction, semi, rotation, exponent):  # how far the solid extends along a unit direction
+        return float(norm(semi * (direction @ rotation), 1.0, exponent / (exponent - 1.0)))  # the dual gauge
 
     def unpack(x):
         rotation = Rotation.from_rotvec(x[5:8]).as_matrix()
         semi, exponent = np.exp(x[2:5]), float(x[8])
-        surface = directions / norm(directions, 1.0, exponent)[:, None] * semi @ rotation.T  # about the centre
-        return np.array([x[0], x[1], -surface[:, 2].min()]), semi, rotation, exponent, surface
+        return np.array([x[0], x[1], reach(DOWN, semi, rotation, exponent)]), semi, rotation, exponent
 
     def radial(x, p):
-        centre, semi, rotation, exponent, _ = unpack(x)
+        centre, semi, rotation, exponent = unpack(x)
         rel = p - centre
         q = norm(rel @ rotation, semi, exponent)
         return np.linalg.norm(rel, axis=1) * (1.0 - 1.0 / np.maximum(q, 1e-9))
@@ -261,22 +268,23 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, n
     x0 = np.concatenate([centre0[:2], np.log(semi0), Rotation.from_matrix(vectors).as_rotvec(), [1.9]])
     bounds = (np.r_[np.full(8, -np.inf), MIN_END_EXPONENT], np.r_[np.full(8, np.inf), 2.0])
     try:
-        fit = least_squares(radial, x0, args=(points,), bounds=bounds, loss="soft_l1", f_scale=noise, max_nfev=200)
+        fit = least_squares(radial, x0, args=(sample,), bounds=bounds, loss="soft_l1", f_scale=noise, max_nfev=200)
     except (ValueError, np.linalg.LinAlgError):
         return None
     if not np.isfinite(fit.x).all():
         return None
-    centre, semi, rotation, exponent, surface = unpack(fit.x)
+    centre, semi, rotation, exponent = unpack(fit.x)
     side = np.array([-view_dir[1], view_dir[0], 0.0])
-    if (np.ptp(surface @ side) > GROWTH * np.ptp(points @ side) + noise
-            or centre[2] + surface[:, 2].max() > np.percentile(points[:, 2], 99.5) + noise):
+    width = 2.0 * reach(side, semi, rotation, exponent)
+    top = centre[2] + reach(-DOWN, semi, rotation, exponent)
+    if width > GROWTH * np.ptp(points @ side) + noise or top > np.percentile(points[:, 2], 99.5) + noise:
         return None
 
     def sdf(x):
         return (norm((x - centre) @ rotation, semi, exponent) - 1.0) * semi.min()  # zero on the surface
 
-    reach = float(np.linalg.norm(surface, axis=1).max())
-    return sdf, (centre - reach, centre + reach)
+    extent = float(semi.max())  # e <= 2: inside the ellipsoid on the same semi-axes
+    return sdf, (centre - extent, centre + extent)
 
 
 def cylinder_sdf(centre: np.ndarray, radius: float, top: float):
