@@ -263,6 +263,8 @@ def test_a_lemon_seen_from_one_side_is_completed_to_its_size_not_extruded_to_the
     assert abs(length - 0.06) < 0.0025, length
     assert abs(np.ptp(inside[:, 2]) - 0.04) < 0.003 and inside[:, 2].min() < 0.002  # resting on the support
     assert abs(diameter(inside) - 0.06) < 0.05 * 0.06
+    base = inside[inside[:, 2] < 0.001]  # it stands on a flat, its centre of mass above it: it does not roll
+    assert len(base) > 0 and np.linalg.norm(base[:, :2] - inside[:, :2].mean(axis=0), axis=1).min() < 0.001
 
 
 def test_an_ellipsoid_is_refused_for_a_box_it_would_overgrow():

@@ -39,6 +39,9 @@ FIT_POINTS = 3000
 
 DOWN = np.array([0.0, 0.0, -1.0])
 
+FLAT_BASE = 0.03
+"""How far up its height an ellipsoid is cut by the support: the flat it stands on."""
+
 MIN_END_EXPONENT = 1.2
 """The pointiest ends an ellipsoid fit may take (2: an ellipsoid; blunter ends are left to the
 extrusion and the cylinder, which keep a can's rim where a blunt ellipsoid rounds it off)."""
@@ -222,15 +225,25 @@ def lying_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | Non
     return side * w0 + np.array([0.0, 0.0, z0]), axis, radius
 
 
+def _ellipsoid_frame(yaw: float, lying: bool) -> np.ndarray:
+    """(3, 3) columns: the world directions of the solid's axes u₁, u₂, u₃ (u₃ its long, pointed one)
+    at a yaw [rad]; lying: u₃ horizontal and u₂ up, else u₃ up."""
+    along, across, up = np.array([np.cos(yaw), np.sin(yaw), 0.0]), np.array([-np.sin(yaw), np.cos(yaw), 0.0]), DOWN * -1
+    return np.column_stack([across, up, along]) if lying else np.column_stack([along, across, up])
+
+
 def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, noise: float = 0.002):
-    """An ellipsoid resting on the support (its lowest point at z = 0) fitted to the visible points,
-    its ends along the longest axis round or pointed (a lemon's tips).
+    """An ellipsoid resting on the support fitted to the visible points, its ends along its long axis
+    round or pointed (a lemon's tips).
 
     A fruit, a stone or a loaf seen from above: an extrusion grows it down to its footprint and a
     mirror doubles its visible depth, while the curvature of what was seen fixes the rest. The solid
     is |u₃|^e + (u₁² + u₂²)^(e/2) <= 1 in its frame scaled by the semi-axes (e = 2: an ellipsoid;
-    down to MIN_END_EXPONENT: pointed), fitted by robust least squares on the radial distance; the
-    start (a completed cloud, (M, 3)) gives the centre, semi-axes and orientation to start from.
+    down to MIN_END_EXPONENT: pointed). At rest on a plane, a body's centre of mass lies above its
+    contact, so one of its axes is vertical (u₃ lying or standing: both are fitted, the better kept)
+    and it stands on a flat base FLAT_BASE of its height up (the support clips it), where a point
+    contact would let it roll in the simulation. Fitted by robust least squares on the radial
+    distance; the start (a completed cloud, (M, 3)) gives the size and yaw to start from.
 
     Returns:
         (sdf, bounds), or None when the fit fails or runs off what was seen: wider across the view
@@ -238,50 +251,51 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, n
         dimple, is fitted by a larger one).
     """
     from scipy.optimize import least_squares
-    from scipy.spatial.transform import Rotation
 
-    centre0 = start.mean(axis=0)
-    _, vectors = np.linalg.eigh(np.cov((start - centre0).T))  # columns: shortest to longest
-    if np.linalg.det(vectors) < 0:
-        vectors[:, 0] *= -1
-    semi0 = np.maximum(0.5 * np.ptp((start - centre0) @ vectors, axis=0), 1e-3)
     sample = points[np.random.default_rng(0).permutation(len(points))[:FIT_POINTS]]
+    xy = start[:, :2] - start[:, :2].mean(axis=0)
+    _, _, vt = np.linalg.svd(xy, full_matrices=False)
+    yaw0 = float(np.arctan2(vt[0, 1], vt[0, 0]))
 
     def norm(local, semi, exponent):  # the solid's gauge: 1 on its surface, homogeneous of degree 1
         u = np.abs(local / semi)
         return (u[..., 2] ** exponent + np.hypot(u[..., 0], u[..., 1]) ** exponent) ** (1.0 / exponent)
 
-    def reach(direction, semi, rotation, exponent):  # how far the solid extends along a unit direction
-        return float(norm(semi * (direction @ rotation), 1.0, exponent / (exponent - 1.0)))  # the dual gauge
+    def unpack(x, lying):
+        frame, semi = _ellipsoid_frame(float(x[5]), lying), np.exp(x[2:5])
+        height = semi[1] if lying else semi[2]  # the vertical semi-axis
+        return np.array([x[0], x[1], height * (1.0 - FLAT_BASE)]), semi, frame, float(x[6])
 
-    def unpack(x):
-        rotation = Rotation.from_rotvec(x[5:8]).as_matrix()
-        semi, exponent = np.exp(x[2:5]), float(x[8])
-        return np.array([x[0], x[1], reach(DOWN, semi, rotation, exponent)]), semi, rotation, exponent
-
-    def radial(x, p):
-        centre, semi, rotation, exponent = unpack(x)
+    def radial(x, p, lying):
+        centre, semi, frame, exponent = unpack(x, lying)
         rel = p - centre
-        q = norm(rel @ rotation, semi, exponent)
+        q = norm(rel @ frame, semi, exponent)
         return np.linalg.norm(rel, axis=1) * (1.0 - 1.0 / np.maximum(q, 1e-9))
 
-    x0 = np.concatenate([centre0[:2], np.log(semi0), Rotation.from_matrix(vectors).as_rotvec(), [1.9]])
-    bounds = (np.r_[np.full(8, -np.inf), MIN_END_EXPONENT], np.r_[np.full(8, np.inf), 2.0])
-    try:
-        fit = least_squares(radial, x0, args=(sample,), bounds=bounds, loss="soft_l1", f_scale=noise, max_nfev=200)
-    except (ValueError, np.linalg.LinAlgError):
+    fits = []
+    for lying in (True, False):
+        semi0 = np.maximum(0.5 * np.ptp(start @ _ellipsoid_frame(yaw0, lying), axis=0), 1e-3)
+        x0 = np.r_[start[:, :2].mean(axis=0), np.log(semi0), yaw0, 1.9]
+        bounds = (np.r_[np.full(6, -np.inf), MIN_END_EXPONENT], np.r_[np.full(6, np.inf), 2.0])
+        try:
+            fit = least_squares(radial, x0, args=(sample, lying), bounds=bounds, loss="soft_l1", f_scale=noise,
+                                max_nfev=200)
+        except (ValueError, np.linalg.LinAlgError):
+            continue
+        if np.isfinite(fit.x).all():
+            fits.append((fit.cost, lying, fit.x))
+    if not fits:
         return None
-    if not np.isfinite(fit.x).all():
-        return None
-    centre, semi, rotation, exponent = unpack(fit.x)
+    _, lying, x = min(fits, key=lambda f: f[0])
+    centre, semi, frame, exponent = unpack(x, lying)
     side = np.array([-view_dir[1], view_dir[0], 0.0])
-    width = 2.0 * reach(side, semi, rotation, exponent)
-    top = centre[2] + reach(-DOWN, semi, rotation, exponent)
+    width = 2.0 * float(norm(semi * (side @ frame), 1.0, exponent / (exponent - 1.0)))  # the dual gauge: its reach
+    top = centre[2] + (semi[1] if lying else semi[2])
     if width > GROWTH * np.ptp(points @ side) + noise or top > np.percentile(points[:, 2], 99.5) + noise:
         return None
 
     def sdf(x):
-        return (norm((x - centre) @ rotation, semi, exponent) - 1.0) * semi.min()  # zero on the surface
+        return (norm((x - centre) @ frame, semi, exponent) - 1.0) * semi.min()  # zero on the surface
 
     extent = float(semi.max())  # e <= 2: inside the ellipsoid on the same semi-axes
     return sdf, (centre - extent, centre + extent)
