@@ -279,7 +279,7 @@ def test_a_lemon_seen_from_one_side_is_completed_to_its_size_not_extruded_to_the
     assert len(base) > 0 and np.linalg.norm(base[:, :2] - inside[:, :2].mean(axis=0), axis=1).min() < 0.001
 
 
-def test_a_standing_egg_is_completed_standing():
+def test_a_standing_egg_is_completed_to_its_height():
     points, centre = lemon_visible_surface(standing=True)
     inside = solid_of(ellipsoid_sdf(points, points, np.array([0.0, 1.0]), np.percentile(points[:, 2], 99.5)),
                       centre)

@@ -225,12 +225,11 @@ def lying_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | Non
     return side * w0 + np.array([0.0, 0.0, z0]), axis, radius
 
 
-def _ellipsoid_frame(yaw: float, lying: bool) -> np.ndarray:
-    """(3, 3) columns: the world directions of the solid's axes u₁, u₂, u₃ (u₃ the one with the pointed
-    ends) at a yaw [rad]; lying: u₃ horizontal and u₂ up, else u₃ up."""
+def _ellipsoid_frame(yaw: float) -> np.ndarray:
+    """(3, 3) columns: the world directions of the solid's axes u₁, u₂, u₃ at a yaw [rad]: u₃ (the one
+    with the pointed ends) level along the yaw, u₂ up."""
     along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    across = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
-    return np.column_stack([across, UP, along]) if lying else np.column_stack([along, across, UP])
+    return np.column_stack([np.array([-np.sin(yaw), np.cos(yaw), 0.0]), UP, along])
 
 
 def ellipsoid_gauge(local: np.ndarray, semi: np.ndarray, exponent: float) -> np.ndarray:
@@ -246,8 +245,8 @@ def ellipsoid_reach(direction: np.ndarray, semi: np.ndarray, frame: np.ndarray, 
     return float(ellipsoid_gauge(semi * (direction @ frame), np.ones(3), exponent / (exponent - 1.0)))
 
 
-def _fit_ellipsoid(sample: np.ndarray, start: np.ndarray, lying: bool, noise: float):
-    """(cost, centre (3,), semi (3,), frame (3, 3), exponent) of one orientation's robust fit, or None."""
+def _fit_ellipsoid(sample: np.ndarray, start: np.ndarray, noise: float):
+    """(centre (3,), semi (3,), frame (3, 3), exponent) of the robust fit, or None."""
     from scipy.optimize import least_squares
 
     xy = start[:, :2] - start[:, :2].mean(axis=0)
@@ -255,9 +254,8 @@ def _fit_ellipsoid(sample: np.ndarray, start: np.ndarray, lying: bool, noise: fl
     yaw0 = float(np.arctan2(vt[0, 1], vt[0, 0]))  # the start's longer horizontal axis
 
     def unpack(x):
-        frame, semi = _ellipsoid_frame(float(x[5]), lying), np.exp(x[2:5])
-        height = semi[1] if lying else semi[2]  # the vertical semi-axis
-        return np.array([x[0], x[1], height * (1.0 - ELLIPSOID_FLAT_BASE)]), semi, frame, float(x[6])
+        frame, semi = _ellipsoid_frame(float(x[5])), np.exp(x[2:5])
+        return np.array([x[0], x[1], semi[1] * (1.0 - ELLIPSOID_FLAT_BASE)]), semi, frame, float(x[6])
 
     def radial(x):  # signed distance along the ray from the centre to each point
         centre, semi, frame, exponent = unpack(x)
@@ -265,11 +263,11 @@ def _fit_ellipsoid(sample: np.ndarray, start: np.ndarray, lying: bool, noise: fl
         gauge = np.maximum(ellipsoid_gauge(rel @ frame, semi, exponent), 1e-9)
         return np.linalg.norm(rel, axis=1) * (1.0 - 1.0 / gauge)
 
-    semi0 = np.maximum(0.5 * np.ptp(start @ _ellipsoid_frame(yaw0, lying), axis=0), 1e-3)
+    semi0 = np.maximum(0.5 * np.ptp(start @ _ellipsoid_frame(yaw0), axis=0), 1e-3)
     x0 = np.r_[start[:, :2].mean(axis=0), np.log(semi0), yaw0, 1.9]  # e just inside its upper bound
     bounds = (np.r_[np.full(6, -np.inf), ELLIPSOID_MIN_EXPONENT], np.r_[np.full(6, np.inf), 2.0])
     fit = least_squares(radial, x0, bounds=bounds, loss="soft_l1", f_scale=noise, max_nfev=200)
-    return (float(fit.cost), *unpack(fit.x)) if np.isfinite(fit.x).all() else None
+    return unpack(fit.x) if np.isfinite(fit.x).all() else None
 
 
 def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, top: float, noise: float = 0.002):
@@ -280,9 +278,10 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, t
     mirror doubles its visible depth, while the curvature of what was seen fixes the rest. The solid
     is ellipsoid_gauge <= 1 (e = 2: an ellipsoid; down to ELLIPSOID_MIN_EXPONENT: pointed ends). At
     rest on a plane a body's centre of mass lies above its contact, so one of its axes is vertical
-    (u₃ lying or standing: both are fitted, the better one allowed is kept), and the support clips
-    it ELLIPSOID_FLAT_BASE of its vertical semi-axis up, a flat to stand on where a point contact
-    would let it roll in the simulation. Fitted by robust least squares on the radial distance.
+    (u₂: the pointed axis u₃ lies level; standing on a pointed end is no rest, and took upright
+    bottles, neck and base, for eggs), and the support clips it ELLIPSOID_FLAT_BASE of its vertical
+    semi-axis up, a flat to stand on where a point contact would let it roll in the simulation.
+    Fitted by robust least squares on the radial distance.
 
     Args:
         points: (N, 3) object points (measured and guessed), world frame [m]; at most
@@ -292,29 +291,22 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, t
         noise: the robust loss's scale and the refusal rules' slack [m].
 
     Returns:
-        (sdf, bounds), or None when no fit is allowed: one wider across the view than
+        (sdf, bounds), or None when the fit fails or is refused: wider across the view than
         ELLIPSOID_GROWTH × the points' width + noise, or reaching above top + noise (a shape that is
         no ellipsoid, an apple's dimple, is fitted by a larger one).
     """
     sample = points[np.random.default_rng(0).permutation(len(points))[:ELLIPSOID_FIT_POINTS]]
-    side = np.array([-view_dir[1], view_dir[0], 0.0])
-    width_seen = float(np.ptp(points @ side))
-    fits = []
-    for lying in (True, False):
-        try:
-            fit = _fit_ellipsoid(sample, start, lying, noise)
-        except (ValueError, np.linalg.LinAlgError):
-            continue
-        if fit is None:
-            continue
-        _, centre, semi, frame, exponent = fit
-        height = semi[1] if lying else semi[2]
-        if (2.0 * ellipsoid_reach(side, semi, frame, exponent) <= ELLIPSOID_GROWTH * width_seen + noise
-                and centre[2] + height <= top + noise):
-            fits.append(fit)
-    if not fits:
+    try:
+        fit = _fit_ellipsoid(sample, start, noise)
+    except (ValueError, np.linalg.LinAlgError):
         return None
-    _, centre, semi, frame, exponent = min(fits, key=lambda f: f[0])
+    if fit is None:
+        return None
+    centre, semi, frame, exponent = fit
+    side = np.array([-view_dir[1], view_dir[0], 0.0])
+    if (2.0 * ellipsoid_reach(side, semi, frame, exponent) > ELLIPSOID_GROWTH * np.ptp(points @ side) + noise
+            or centre[2] + semi[1] > top + noise):
+        return None
 
     def sdf(x):
         return (ellipsoid_gauge((x - centre) @ frame, semi, exponent) - 1.0) * semi.min()  # zero on the surface
