@@ -279,11 +279,11 @@ def test_a_lemon_seen_from_one_side_is_completed_to_its_size_not_extruded_to_the
     assert len(base) > 0 and np.linalg.norm(base[:, :2] - inside[:, :2].mean(axis=0), axis=1).min() < 0.001
 
 
-def test_a_standing_egg_is_completed_to_its_height():
-    points, centre = lemon_visible_surface(standing=True)
-    inside = solid_of(ellipsoid_sdf(points, points, np.array([0.0, 1.0]), np.percentile(points[:, 2], 99.5)),
-                      centre)
-    assert abs(np.ptp(inside[:, 2]) - 0.06) < 0.003 and abs(np.ptp(inside[:, 0]) - 0.04) < 0.004
+def test_a_standing_egg_is_refused_as_it_would_topple():
+    points, _ = lemon_visible_surface(standing=True)
+    assert ellipsoid_sdf(points, points, np.array([0.0, 1.0]), np.percentile(points[:, 2], 99.5)) is None
+    lying, _ = lemon_visible_surface()
+    assert ellipsoid_sdf(lying, lying, np.array([0.0, 1.0]), np.percentile(lying[:, 2], 99.5)) is not None
 
 
 def test_an_ellipsoid_is_proposed_for_a_lemon_and_refused_for_a_box_it_would_overgrow(monkeypatch):
@@ -291,7 +291,6 @@ def test_an_ellipsoid_is_proposed_for_a_lemon_and_refused_for_a_box_it_would_ove
     assert "ellipsoid" in candidate_sdfs(lemon, np.array([0.0, 1.0]))
     box = box_visible_faces()
     assert "ellipsoid" not in candidate_sdfs(box, np.array([0.0, 1.0]))
-    # refused by its top: a fit through a box's top and front overshoots the top, however wide it may grow
+    # refused however wide it may grow: a fit through a box's top and front overshoots the top, or stands tall
     monkeypatch.setattr(hypotheses, "ELLIPSOID_GROWTH", 100.0)
     assert hypotheses.ellipsoid_sdf(box, box, np.array([0.0, 1.0]), np.percentile(box[:, 2], 99.5)) is None
-    assert hypotheses.ellipsoid_sdf(box, box, np.array([0.0, 1.0]), 1.0) is not None

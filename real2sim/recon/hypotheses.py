@@ -292,8 +292,9 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, t
 
     Returns:
         (sdf, bounds), or None when the fit fails or is refused: wider across the view than
-        ELLIPSOID_GROWTH × the points' width + noise, or reaching above top + noise (a shape that is
-        no ellipsoid, an apple's dimple, is fitted by a larger one).
+        ELLIPSOID_GROWTH × the points' width + noise, reaching above top + noise (a shape that is no
+        ellipsoid, an apple's dimple, is fitted by a larger one), or taller than it is wide (more than
+        5%): an ellipsoid rests stably only on its shortest axis, and upright bottles took it.
     """
     sample = points[np.random.default_rng(0).permutation(len(points))[:ELLIPSOID_FIT_POINTS]]
     try:
@@ -305,7 +306,8 @@ def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, t
     centre, semi, frame, exponent = fit
     side = np.array([-view_dir[1], view_dir[0], 0.0])
     if (2.0 * ellipsoid_reach(side, semi, frame, exponent) > ELLIPSOID_GROWTH * np.ptp(points @ side) + noise
-            or centre[2] + semi[1] > top + noise):
+            or centre[2] + semi[1] > top + noise
+            or semi[1] > 1.05 * min(semi[0], semi[2])):
         return None
 
     def sdf(x):
