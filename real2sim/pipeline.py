@@ -35,8 +35,8 @@ from real2sim.support import Support
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
 # thinness weight; v6: watertight stitches slits; v7: scored where it will rest, tapered mirrors; v8: free
 # space past the outline (silhouette_tolerance, outline_violation); static objects keyed apart; v9: carved
-# to 2 mm of the seen surface (carve_tolerance); v10, v11: the resting ellipsoid hypothesis (v11: level, on a flat)
-RECON_CACHE_VERSION = "recon-v11"
+# to 2 mm of the seen surface (carve_tolerance)
+RECON_CACHE_VERSION = "recon-v9"
 PART_RECON_VERSION = "part-v3"  # v2: parts seen flat are plates (objects keep their cache entries); v3: parts
 # keep their carving and priors while objects' change (PART_PRIOR)
 TEXTURE_VERSION = "texture-v2"  # v2: sized by the object's pixel density (texture_size_for)

@@ -3,13 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from scipy.spatial import ConvexHull
 
 from real2sim.geometry.pointmap import silhouette_points
-from real2sim.recon import hypotheses
 from real2sim.recon.base import Observation
-from real2sim.recon.hypotheses import candidate_sdfs, ellipsoid_sdf, hull_sdf, lying_axis, nearest_mirror
+from real2sim.recon.hypotheses import candidate_sdfs, hull_sdf, lying_axis, nearest_mirror
 from real2sim.recon.select import FreeSpace
 
 
@@ -227,70 +225,3 @@ def test_a_cavity_seen_from_above_is_carved_down_to_its_floor():
     assert abs(carved - 0.918) < 0.0015, carved  # 2 mm above the floor, the grid's step aside
     assert abs(loose - 0.912) < 0.0015, loose
     assert violation == same_violation > 0  # the score's count does not change with the carving
-
-
-def lemon_visible_surface(semi=(0.02, 0.022, 0.03), exponent=2.0, yaw=0.6, n=6000, noise=0.0007, seed=2,
-                          standing=False):
-    """Points on the camera-facing part of a lemon on the support, its long axis horizontal (standing:
-    vertical) (|u₃|^e + (u₁² + u₂²)^(e/2) = 1 on the semi-axes; e = 2 an ellipsoid, smaller pointed
-    ends), seen from a camera in front of it and 45° up, with depth-like noise; and its centre."""
-    rng = np.random.default_rng(seed)
-    u = rng.normal(size=(4 * n, 3))
-    u /= ((np.abs(u[:, 2]) ** exponent + np.hypot(u[:, 0], u[:, 1]) ** exponent) ** (1 / exponent))[:, None]
-    c, s = np.cos(yaw), np.sin(yaw)
-    rotation = np.column_stack([[0.0, 0.0, 1.0], [-s, c, 0.0], [c, s, 0.0]])
-    if standing:
-        rotation = np.column_stack([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
-    centre = np.array([0.01, -0.02, semi[2] if standing else semi[0]])
-    surface = centre + (u * semi) @ rotation.T
-    to_camera = np.array([0.0, -1.0, 1.0]) / np.sqrt(2.0)
-    seen = surface[(surface - centre) @ to_camera > 0.1 * semi[0]][:n]
-    return seen + rng.normal(scale=noise, size=seen.shape), centre
-
-
-def solid_of(hypothesis, centre) -> np.ndarray:
-    """Grid points (1 mm) inside a hypothesis (sdf, bounds) around centre; checks that they lie in its bounds."""
-    sdf, (lo, hi) = hypothesis
-    grid = np.stack(np.meshgrid(*[np.linspace(-0.05, 0.05, 101)] * 2, np.linspace(0.0, 0.07, 71),
-                                indexing="ij"), axis=-1).reshape(-1, 3) + [centre[0], centre[1], 0.0]
-    inside = grid[sdf(grid) < 0]
-    assert (inside >= lo - 1e-9).all() and (inside <= hi + 1e-9).all()
-    return inside
-
-
-def diameter(points: np.ndarray) -> float:
-    """The largest distance between two of the points [m]."""
-    from scipy.spatial.distance import pdist
-
-    return float(pdist(points[ConvexHull(points).vertices]).max())
-
-
-@pytest.mark.parametrize("exponent", [2.0, 1.6])
-def test_a_lemon_seen_from_one_side_is_completed_to_its_size_not_extruded_to_the_support(exponent):
-    points, centre = lemon_visible_surface(exponent=exponent)
-    inside = solid_of(ellipsoid_sdf(points, points, np.array([0.0, 1.0]), np.percentile(points[:, 2], 99.5)),
-                      centre)
-    length = np.ptp(inside @ np.array([np.cos(0.6), np.sin(0.6), 0.0]))
-    # its full length, tips included, though the back half was never seen
-    assert abs(length - 0.06) < 0.0025, length
-    assert abs(np.ptp(inside[:, 2]) - 0.04) < 0.003 and inside[:, 2].min() < 0.002  # resting on the support
-    assert abs(diameter(inside) - 0.06) < 0.05 * 0.06
-    base = inside[inside[:, 2] < 0.001]  # it stands on a flat, its centre of mass above it: it does not roll
-    assert len(base) > 0 and np.linalg.norm(base[:, :2] - inside[:, :2].mean(axis=0), axis=1).min() < 0.001
-
-
-def test_a_standing_egg_is_refused_as_it_would_topple():
-    points, _ = lemon_visible_surface(standing=True)
-    assert ellipsoid_sdf(points, points, np.array([0.0, 1.0]), np.percentile(points[:, 2], 99.5)) is None
-    lying, _ = lemon_visible_surface()
-    assert ellipsoid_sdf(lying, lying, np.array([0.0, 1.0]), np.percentile(lying[:, 2], 99.5)) is not None
-
-
-def test_an_ellipsoid_is_proposed_for_a_lemon_and_refused_for_a_box_it_would_overgrow(monkeypatch):
-    lemon, _ = lemon_visible_surface()
-    assert "ellipsoid" in candidate_sdfs(lemon, np.array([0.0, 1.0]))
-    box = box_visible_faces()
-    assert "ellipsoid" not in candidate_sdfs(box, np.array([0.0, 1.0]))
-    # refused however wide it may grow: a fit through a box's top and front overshoots the top, or stands tall
-    monkeypatch.setattr(hypotheses, "ELLIPSOID_GROWTH", 100.0)
-    assert hypotheses.ellipsoid_sdf(box, box, np.array([0.0, 1.0]), np.percentile(box[:, 2], 99.5)) is None

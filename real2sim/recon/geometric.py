@@ -4,12 +4,11 @@ Per object: the masked, eroded, outlier-free pointmaps of every view are fused i
 (z up, support at z = 0). Completions are proposed as signed-distance functions (negative inside;
 `real2sim.recon.hypotheses`): extrusion of the visible surface to the support, mirror completions
 about planes placed where free space allows, solids of revolution about upright or lying axes,
-fitted primitives (box, cylinder, superquadric, an ellipsoid resting on the support), and the vote
-of the best three. Each is carved by what the object cannot occupy (observed free space,
-neighbours' visible bodies), meshed by marching cubes, and scored by the paper's trimmed alignment
-score (also where the build will rest it: a completion that stops short of the support is lowered
-onto it) plus a free-space-violation term, a thin-shell prior and a per-hypothesis prior calibrated
-on third-party shapes.
+fitted primitives (box, cylinder, superquadric), and the vote of the best three. Each is carved
+by what the object cannot occupy (observed free space, neighbours' visible bodies), meshed by
+marching cubes, and scored by the paper's trimmed alignment score (also where the build will rest
+it: a completion that stops short of the support is lowered onto it) plus a free-space-violation
+term, a thin-shell prior and a per-hypothesis prior calibrated on third-party shapes.
 """
 
 from __future__ import annotations

@@ -31,22 +31,6 @@ MAX_MIRROR_VIOLATION = 0.04
 """Fraction of mirrored points allowed in observed free space (noise, mask edges)."""
 
 
-ELLIPSOID_GROWTH = 1.1
-"""How much wider across the view than the points seen an ellipsoid fit may be (plus the noise)."""
-
-ELLIPSOID_FIT_POINTS = 3000
-"""Points an ellipsoid is fitted to (a random subset: the fit's cost grows with them)."""
-
-ELLIPSOID_FLAT_BASE = 0.03
-"""How far up its vertical semi-axis an ellipsoid is cut by the support: the flat it stands on."""
-
-UP = np.array([0.0, 0.0, 1.0])
-
-ELLIPSOID_MIN_EXPONENT = 1.2
-"""The pointiest ends an ellipsoid fit may take (2: an ellipsoid; blunter ends are left to the
-extrusion and the cylinder, which keep a can's rim where a blunt ellipsoid rounds it off)."""
-
-
 def with_floor(points: np.ndarray) -> np.ndarray:
     """points (N, 3) and their projections onto the support (2N, 3): the extrusion to z = 0."""
     floor = points.copy()
@@ -225,98 +209,6 @@ def lying_axis(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, float] | Non
     return side * w0 + np.array([0.0, 0.0, z0]), axis, radius
 
 
-def _ellipsoid_frame(yaw: float) -> np.ndarray:
-    """(3, 3) columns: the world directions of the solid's axes u₁, u₂, u₃ at a yaw [rad]: u₃ (the one
-    with the pointed ends) level along the yaw, u₂ up."""
-    along = np.array([np.cos(yaw), np.sin(yaw), 0.0])
-    return np.column_stack([np.array([-np.sin(yaw), np.cos(yaw), 0.0]), UP, along])
-
-
-def ellipsoid_gauge(local: np.ndarray, semi: np.ndarray, exponent: float) -> np.ndarray:
-    """(|u₃|^e + (u₁² + u₂²)^(e/2))^(1/e) of points (..., 3) in the solid's frame, u = local / semi:
-    1 on its surface, homogeneous of degree 1 (a norm for e >= 1)."""
-    u = np.abs(local / semi)
-    return (u[..., 2] ** exponent + np.hypot(u[..., 0], u[..., 1]) ** exponent) ** (1.0 / exponent)
-
-
-def ellipsoid_reach(direction: np.ndarray, semi: np.ndarray, frame: np.ndarray, exponent: float) -> float:
-    """How far the solid reaches from its centre along a unit world direction (3,) [m]: its support
-    function, the dual gauge (exponent e / (e − 1)) of semi × the direction in its frame."""
-    return float(ellipsoid_gauge(semi * (direction @ frame), np.ones(3), exponent / (exponent - 1.0)))
-
-
-def _fit_ellipsoid(sample: np.ndarray, start: np.ndarray, noise: float):
-    """(centre (3,), semi (3,), frame (3, 3), exponent) of the robust fit, or None."""
-    from scipy.optimize import least_squares
-
-    xy = start[:, :2] - start[:, :2].mean(axis=0)
-    _, _, vt = np.linalg.svd(xy, full_matrices=False)
-    yaw0 = float(np.arctan2(vt[0, 1], vt[0, 0]))  # the start's longer horizontal axis
-
-    def unpack(x):
-        frame, semi = _ellipsoid_frame(float(x[5])), np.exp(x[2:5])
-        return np.array([x[0], x[1], semi[1] * (1.0 - ELLIPSOID_FLAT_BASE)]), semi, frame, float(x[6])
-
-    def radial(x):  # signed distance along the ray from the centre to each point
-        centre, semi, frame, exponent = unpack(x)
-        rel = sample - centre
-        gauge = np.maximum(ellipsoid_gauge(rel @ frame, semi, exponent), 1e-9)
-        return np.linalg.norm(rel, axis=1) * (1.0 - 1.0 / gauge)
-
-    semi0 = np.maximum(0.5 * np.ptp(start @ _ellipsoid_frame(yaw0), axis=0), 1e-3)
-    x0 = np.r_[start[:, :2].mean(axis=0), np.log(semi0), yaw0, 1.9]  # e just inside its upper bound
-    bounds = (np.r_[np.full(6, -np.inf), ELLIPSOID_MIN_EXPONENT], np.r_[np.full(6, np.inf), 2.0])
-    fit = least_squares(radial, x0, bounds=bounds, loss="soft_l1", f_scale=noise, max_nfev=200)
-    return unpack(fit.x) if np.isfinite(fit.x).all() else None
-
-
-def ellipsoid_sdf(points: np.ndarray, start: np.ndarray, view_dir: np.ndarray, top: float, noise: float = 0.002):
-    """An ellipsoid resting on the support fitted to the visible points, its ends along u₃ round or
-    pointed (a lemon's tips; e < 2 also sharpens its equator's curvature).
-
-    A fruit, a stone or a loaf seen from above: an extrusion grows it down to its footprint and a
-    mirror doubles its visible depth, while the curvature of what was seen fixes the rest. The solid
-    is ellipsoid_gauge <= 1 (e = 2: an ellipsoid; down to ELLIPSOID_MIN_EXPONENT: pointed ends). At
-    rest on a plane a body's centre of mass lies above its contact, so one of its axes is vertical
-    (u₂: the pointed axis u₃ lies level; standing on a pointed end is no rest, and took upright
-    bottles, neck and base, for eggs), and the support clips it ELLIPSOID_FLAT_BASE of its vertical
-    semi-axis up, a flat to stand on where a point contact would let it roll in the simulation.
-    Fitted by robust least squares on the radial distance.
-
-    Args:
-        points: (N, 3) object points (measured and guessed), world frame [m]; at most
-            ELLIPSOID_FIT_POINTS of them are fitted.
-        start: (M, 3) a completed cloud: the centre, size and yaw the fit starts from.
-        view_dir: (2,) unit horizontal viewing direction. top: the points' top [m].
-        noise: the robust loss's scale and the refusal rules' slack [m].
-
-    Returns:
-        (sdf, bounds), or None when the fit fails or is refused: wider across the view than
-        ELLIPSOID_GROWTH × the points' width + noise, reaching above top + noise (a shape that is no
-        ellipsoid, an apple's dimple, is fitted by a larger one), or taller than it is wide (more than
-        5%): an ellipsoid rests stably only on its shortest axis, and upright bottles took it.
-    """
-    sample = points[np.random.default_rng(0).permutation(len(points))[:ELLIPSOID_FIT_POINTS]]
-    try:
-        fit = _fit_ellipsoid(sample, start, noise)
-    except (ValueError, np.linalg.LinAlgError):
-        return None
-    if fit is None:
-        return None
-    centre, semi, frame, exponent = fit
-    side = np.array([-view_dir[1], view_dir[0], 0.0])
-    if (2.0 * ellipsoid_reach(side, semi, frame, exponent) > ELLIPSOID_GROWTH * np.ptp(points @ side) + noise
-            or centre[2] + semi[1] > top + noise
-            or semi[1] > 1.05 * min(semi[0], semi[2])):
-        return None
-
-    def sdf(x):
-        return (ellipsoid_gauge((x - centre) @ frame, semi, exponent) - 1.0) * semi.min()  # zero on the surface
-
-    reach = np.array([ellipsoid_reach(axis, semi, frame, exponent) for axis in np.eye(3)])
-    return sdf, (centre - reach, centre + reach)
-
-
 def cylinder_sdf(centre: np.ndarray, radius: float, top: float):
     def sdf(x):
         return np.maximum(np.linalg.norm(x[:, :2] - centre, axis=1) - radius, x[:, 2] - top)
@@ -390,12 +282,6 @@ def candidate_sdfs(points: np.ndarray, view_dir: np.ndarray, free_space=None) ->
             cands["revolve"] = rev
         r_cyl = float(np.percentile(np.linalg.norm(points[:, :2] - centre, axis=1), 90))
         cands["cylinder"] = cylinder_sdf(centre, r_cyl, top)
-    try:  # an optional hypothesis: a fit that breaks loses only itself
-        ellipsoid = ellipsoid_sdf(points, mirrors.get("mirror", points), view_dir, top)
-    except Exception:
-        ellipsoid = None
-    if ellipsoid:
-        cands["ellipsoid"] = ellipsoid
     lying = lying_axis(points)
     if lying is not None:
         rev = revolve_sdf(points, lying[0], lying[1])
