@@ -382,8 +382,9 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     front = float(np.clip(fraction * max(np.ptp(near @ u), np.ptp(near[:, 2])), low, high))
     wall = max(DRAWER_WALL[0] * front, DRAWER_WALL[1])
     # within the parent's walls (its extent less a wall's thickness), its back at the back wall when closed
-    u0, u1 = max(float((near @ u).min()), float((P @ u).min()) + front), min(float((near @ u).max()),
-                                                                            float((P @ u).max()) - front)
+    across, parent_across = near @ u, P @ u
+    u0, u1 = max(float(across.min()), float(parent_across.min()) + front), min(float(across.max()),
+                                                                             float(parent_across.max()) - front)
     z0, z1 = max(float(near[:, 2].min()), float(P[:, 2].min()) + front), min(float(near[:, 2].max()),
                                                                              float(P[:, 2].max()) - front)
     end = float((P @ n).min()) + front + joint.value
