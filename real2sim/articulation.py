@@ -6,7 +6,7 @@ footprint rectangle, vertical sides):
 - on the top face: a lid, hinged about the edge of the lid that stays on the top face;
 - on a side face, a standing slab (a plate, not a strip) that is very thin, turned away from the
   face, or flush with it and not reaching into the parent: a door, hinged about its vertical edge
-  nearer the face;
+  nearer the face (an opened part's pivot carried onto the face, as its hinged end is often unseen);
 - otherwise a drawer, sliding along the face's outward normal.
 A hinge's value is the angle between the part and the face, a slide's how far the part stands out
 of the face; ranges are [0, 120°] for hinges and [0, ¾ of the parent's depth] for slides (standard
@@ -198,10 +198,26 @@ def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: 
     inner = -np.cos(angle) * normal + np.sin(angle) * tangent  # closed, the part's face toward the parent
     pivot = hinge_end + inner * extents[0] / 2
     pivot -= normal * min(0.0, float((pivot - face_point) @ normal))  # never inside the parent
+    pivot = _onto_face(pivot, width_dir, normal, face_point)
     off_face = abs(float((pivot - face_point) @ normal)) / max(float(np.ptp(s)), 1e-6)
     confidence = float(np.clip((1.0 - extents[0] / max(extents[1], 1e-9)) * (1.0 - off_face), 0.0, 1.0))
     axis, pos = _to_body(parent.T_world_body, np.cross(tangent, normal), pivot)
     return Joint("hinge", axis, pos, (0.0, max(HINGE_LIMIT, angle)), angle, "estimated", round(confidence, 3), kind)
+
+
+OPEN_DEG = 20.0
+"""A hinged part turned further than this from its face [deg] has its hinge moved onto the face."""
+
+
+def _onto_face(pivot: np.ndarray, width_dir: np.ndarray, normal: np.ndarray, face_point: np.ndarray) -> np.ndarray:
+    """An opened part's pivot carried back along the part's plane (width_dir: from the hinged edge to
+    the free one) onto the parent's face: a hinge sits on the face, and the part's end nearest it is
+    often unseen (occluded, or cut off by the parent at the edge), which left pivots centimetres out."""
+    outward = float(width_dir @ normal)
+    out = float((pivot - face_point) @ normal)
+    if outward < np.sin(np.radians(OPEN_DEG)) or out <= 0.0:
+        return pivot
+    return pivot - width_dir * (out / outward)
 
 
 def given_joint(hint: dict, parent: SceneObject, part: SceneObject, T_world_capture: np.ndarray,

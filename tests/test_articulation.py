@@ -125,6 +125,32 @@ def test_joints_estimated_from_exact_shapes_match_the_ground_truth(assembly, see
             assert abs(joint.value - truth["value"]) < 0.01, part.name
 
 
+@pytest.mark.parametrize("seed", [1, 2])
+def test_an_open_door_whose_hinged_end_was_not_seen_still_hinges_on_the_face(seed):
+    """A door opened 80° / 56° whose 6 cm nearest the hinge were not reconstructed (occluded, or cut
+    off at the parent's edge) is hinged on the parent's face: its pivot within 1 cm of the truth."""
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    scene, parts = _assembly_scene("cabinet", seed, yaw=0.6)
+    parent = scene.objects[0]
+    door, part, _ = next(p for p in parts if p[1].joint["type"] == "hinge")
+    T_world_parent = parent.T_world_body
+    axis = T_world_parent[:3, :3] @ np.array(part.joint["axis"])
+    pivot_truth = T_world_parent[:3, :3] @ np.array(part.joint["pos"]) + T_world_parent[:3, 3]
+    whole = world_mesh(door)
+    across = whole.vertices.mean(axis=0) - pivot_truth
+    across -= (across @ axis) * axis
+    across /= np.linalg.norm(across)
+    seen = from_manifold(to_manifold(whole).trim_by_plane(across.tolist(), float(pivot_truth @ across) + 0.06))
+    door.visual, door.T_world_body = _scene_object("d", seen, np.eye(4), None).visual, np.eye(4)
+    joint = estimate_joint(parent, door)
+    assert joint.type == "hinge"
+    pivot = T_world_parent[:3, :3] @ joint.pos + T_world_parent[:3, 3]
+    offset = pivot_truth - pivot
+    assert np.linalg.norm(offset - (offset @ axis) * axis) < 0.01
+    assert abs(joint.value - part.joint["value"]) < np.radians(5)
+
+
 def test_resolve_takes_the_capture_joint_in_the_capture_frame_and_fixed_welds():
     scene, parts = _assembly_scene("lidded_box", 3, yaw=0.0)
     lid, part, _ = parts[0]

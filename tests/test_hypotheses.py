@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from scipy.spatial import ConvexHull
 
 from real2sim.geometry.pointmap import silhouette_points
@@ -225,3 +226,20 @@ def test_a_cavity_seen_from_above_is_carved_down_to_its_floor():
     assert abs(carved - 0.918) < 0.0015, carved  # 2 mm above the floor, the grid's step aside
     assert abs(loose - 0.912) < 0.0015, loose
     assert violation == same_violation > 0  # the score's count does not change with the carving
+
+
+def test_a_part_seen_as_one_noisy_face_is_a_plate_of_the_plate_thickness():
+    """A door's face seen with ±3 mm depth noise becomes a plate as thick as PLATE_THICKNESS says
+    (the noise does not thicken it), its face on the points' fitted plane, pushed away from the camera."""
+    from real2sim.geometry.pointmap import PLATE_THICKNESS
+    from real2sim.recon.geometric import mesh_sdf, plate_sdf
+
+    rng = np.random.default_rng(0)
+    u, z = rng.uniform(-0.15, 0.15, 4000), rng.uniform(0.05, 0.45, 4000)
+    face = np.column_stack([u, 0.4 + rng.normal(0.0, 0.003, 4000), z])  # a door facing -y, seen from -y
+    sdf, bounds = plate_sdf(face, np.array([0.0, 1.0]))
+    mesh, _, _ = mesh_sdf(sdf, bounds, 56, None)
+    fraction, low, high = PLATE_THICKNESS
+    expected = float(np.clip(fraction * 0.4, low, high))
+    assert np.ptp(mesh.vertices[:, 1]) == pytest.approx(expected, abs=0.002)
+    assert mesh.vertices[:, 1].min() == pytest.approx(0.4, abs=0.002)

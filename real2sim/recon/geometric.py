@@ -165,8 +165,9 @@ def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int
 
 
 def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
-    """A part seen as one flat face, completed as a plate: the face pushed back, away from the camera,
-    by PLATE_THICKNESS; None when the points are not flat (geometry.pointmap.FLATNESS)."""
+    """A part seen as one flat face, completed as a plate: the face (the points' fitted plane, as the
+    depth noise would otherwise thicken it) pushed back, away from the camera, by PLATE_THICKNESS;
+    None when the points are not flat (geometry.pointmap.FLATNESS)."""
     spread, vectors = principal_axes(points)
     if not spread[0] < FLATNESS * spread[1]:
         return None
@@ -177,7 +178,8 @@ def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
         normal = -normal
     fraction, low, high = PLATE_THICKNESS
     thickness = float(np.clip(fraction * np.ptp(points @ vectors[:, 2]), low, high))
-    return hull_sdf(np.concatenate([points, points + normal * thickness]))
+    face = points - np.outer((points - points.mean(axis=0)) @ normal, normal)
+    return hull_sdf(np.concatenate([face, face + normal * thickness]))
 
 
 def part_candidates(candidates: dict, points: np.ndarray, view_dir: np.ndarray) -> tuple[dict, dict]:
