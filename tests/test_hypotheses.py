@@ -243,3 +243,27 @@ def test_a_part_seen_as_one_noisy_face_is_a_plate_of_the_plate_thickness():
     expected = float(np.clip(fraction * 0.4, low, high))
     assert np.ptp(mesh.vertices[:, 1]) == pytest.approx(expected, abs=0.002)
     assert mesh.vertices[:, 1].min() == pytest.approx(0.4, abs=0.002)
+
+
+def test_a_plates_outline_is_completed_to_its_rectangle_only_when_it_is_a_rectangles():
+    """A door seen edge-on shows two of its edges (hull: a triangle, half the door) and one with a
+    corner hidden shows a cut rectangle: both are completed to the whole 0.3 x 0.2 m rectangle; a round
+    lid, or a rectangle seen whole, keeps its own outline."""
+    from real2sim.recon.geometric import rectangle_outline
+
+    rng = np.random.default_rng(0)
+    turn = np.array([[np.cos(0.5), -np.sin(0.5)], [np.sin(0.5), np.cos(0.5)]])
+    t = rng.uniform(0.0, 1.0, 300)
+    edges = np.concatenate([np.column_stack([t * 0.3, np.zeros_like(t)]), np.column_stack([np.zeros_like(t), t * 0.2])])
+    inside = rng.uniform(0.0, 1.0, (3000, 2)) * [0.3, 0.2]
+    cut = inside[inside[:, 0] + inside[:, 1] < 0.4]  # the corner beyond x + y = 0.4 hidden
+    for seen in (edges, cut):
+        corners = rectangle_outline(seen @ turn.T + [0.5, -0.2])
+        assert corners is not None
+        sides = sorted(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1))
+        np.testing.assert_allclose(sides, [0.2, 0.2, 0.3, 0.3], atol=0.003)
+        assert ConvexHull(corners).volume == pytest.approx(0.06, rel=0.03)
+    angle = rng.uniform(0.0, 2 * np.pi, 2000)
+    disc = 0.1 * np.sqrt(rng.uniform(0.0, 1.0, 2000))[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    assert rectangle_outline(disc) is None
+    assert rectangle_outline(inside) is None

@@ -17,6 +17,7 @@ import functools
 
 import numpy as np
 import trimesh
+from scipy.spatial import ConvexHull, QhullError
 
 from real2sim.config import ReconConfig
 from real2sim.errors import ReconstructionError
@@ -166,8 +167,9 @@ def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int
 
 def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
     """A part seen as one flat face, completed as a plate: the face (the points' fitted plane, as the
-    depth noise would otherwise thicken it) pushed back, away from the camera, by PLATE_THICKNESS;
-    None when the points are not flat (geometry.pointmap.FLATNESS)."""
+    depth noise would otherwise thicken it; its outline completed to a rectangle where it is one's,
+    `rectangle_outline`) pushed back, away from the camera, by PLATE_THICKNESS; None when the points
+    are not flat (geometry.pointmap.FLATNESS)."""
     spread, vectors = principal_axes(points)
     if not spread[0] < FLATNESS * spread[1]:
         return None
@@ -178,8 +180,51 @@ def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
         normal = -normal
     fraction, low, high = PLATE_THICKNESS
     thickness = float(np.clip(fraction * np.ptp(points @ vectors[:, 2]), low, high))
-    face = points - np.outer((points - points.mean(axis=0)) @ normal, normal)
+    centre = points.mean(axis=0)
+    face = points - np.outer((points - centre) @ normal, normal)
+    in_plane = vectors[:, 1:]
+    corners = rectangle_outline((face - centre) @ in_plane)
+    if corners is not None:
+        face = centre + corners @ in_plane.T
     return hull_sdf(np.concatenate([face, face + normal * thickness]))
+
+
+RECTANGLE_EDGES = 0.5
+"""A plate's seen outline is completed to its bounding rectangle when at least this fraction of the
+outline's perimeter runs along the rectangle's sides."""
+
+
+def rectangle_outline(points_2d: np.ndarray, tolerance: float = 0.004) -> np.ndarray | None:
+    """(4, 2) corners of the rectangle around (N, 2) in-plane points [m] when their outline is a
+    rectangle's, whole or with a corner or a side unseen (a door seen edge-on shows two of its edges,
+    whose hull is a triangle: half the door); None when the outline is not rectangular (a round lid)
+    or already fills the rectangle. The rectangle is turned to the hull edge along which most of the
+    outline runs on its sides."""
+    try:
+        hull = points_2d[ConvexHull(points_2d).vertices]
+    except QhullError:  # the points on a line
+        return None
+    following = np.roll(np.arange(len(hull)), -1)
+    lengths = np.linalg.norm(hull[following] - hull, axis=1)
+    best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+    for edge in np.flatnonzero(lengths > 1e-9):
+        u = (hull[following[edge]] - hull[edge]) / lengths[edge]
+        R = np.array([u, [-u[1], u[0]]])  # rows: the rectangle's axes
+        local = hull @ R.T
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        tol = max(tolerance, 0.02 * float(np.linalg.norm(hi - lo)))
+        on_side = np.column_stack([local - lo, hi - local]) < tol
+        along = float(lengths[(on_side & on_side[following]).any(axis=1)].sum())
+        if best is None or along > best[0] + 1e-9:
+            best = (along, R, lo, hi)
+    if best is None:
+        return None
+    along, R, lo, hi = best
+    area = float(np.prod(hi - lo))
+    if along < RECTANGLE_EDGES * lengths.sum() or ConvexHull(hull).volume > 0.97 * area:
+        return None
+    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+    return corners @ R
 
 
 def part_candidates(candidates: dict, points: np.ndarray, view_dir: np.ndarray) -> tuple[dict, dict]:
