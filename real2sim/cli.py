@@ -137,6 +137,22 @@ def build_main(config: BuildConfig, captures: tuple[Path, ...] = ()) -> int:
         return 130 if isinstance(exc, KeyboardInterrupt) else 143
 
 
+def _check_backend(reconstructor: str, recon) -> None:
+    """What the backend needs from disk, before any work: a RecGen checkpoint, a predictions folder."""
+    if reconstructor == "recgen":
+        from real2sim.recgen.backend import WEIGHTS
+
+        checkpoint = recon.checkpoint or WEIGHTS
+        if not Path(checkpoint).is_file():
+            raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
+    elif reconstructor == "import":
+        from real2sim.recon.imported import load_predictions
+
+        if recon.predictions is None:
+            raise Real2SimError("--reconstructor import needs --recon.predictions DIR (a folder with predictions.json)")
+        load_predictions(recon.predictions)
+
+
 def _build_main(config: BuildConfig, captures: tuple[Path, ...]) -> int:
     from rich.console import Console
 
@@ -148,12 +164,7 @@ def _build_main(config: BuildConfig, captures: tuple[Path, ...]) -> int:
         config.check()
         if config.preview and "mjcf" not in config.formats():
             raise Real2SimError("--preview needs the MJCF output (--format mjcf or mjcf,usd)")
-        if config.reconstructor == "recgen":
-            from real2sim.recgen.backend import WEIGHTS
-
-            checkpoint = config.recon.checkpoint or WEIGHTS
-            if not Path(checkpoint).is_file():
-                raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
+        _check_backend(config.reconstructor, config.recon)
         many = None
         if len(captures) > 1:
             many = capture_folders(list(captures))
@@ -298,6 +309,7 @@ def eval_main(config: EvalConfig) -> int:
     config = dataclasses.replace(config, out=config.out or config.builds)
     try:
         config.recon.check()
+        _check_backend(config.reconstructor, config.recon)
         list_scenes(find_split(config.dataset, config.split), tuple(config.scenes), config.max_scenes)
         GroundTruthModels(config.dataset)  # bad input: before any display
         with contextlib.ExitStack() as stack:

@@ -9,7 +9,7 @@ from typing import Literal
 FORMATS = ("mjcf", "usd", "urdf")
 """Output formats of `real2sim build --format`."""
 JointSource = Literal["capture", "estimate"]
-ReconstructorName = Literal["geometric", "naive", "recgen"]
+ReconstructorName = Literal["geometric", "naive", "recgen", "import"]
 """The reconstruction backends (`recon.registry.BACKENDS`)."""
 
 
@@ -81,6 +81,9 @@ class ReconConfig:
     copying the nearest seen colour (README, RecGen)."""
     appearance_steps: int = 25
     """--reconstructor recgen: Euler steps of the stage-2 sampler."""
+    predictions: Path | None = None
+    """--reconstructor import: a folder with predictions.json (per view: obj_id, mesh, R, t, s with
+    x_cam = s·R·x + t in the OpenCV camera frame) and the meshes it names (README)."""
 
     def check(self) -> None:
         """The lengths and counts that must be positive (Real2SimError naming the --recon.* flag): a
@@ -150,7 +153,8 @@ class BuildConfig:
     """Replace an existing --out that is not a real2sim build (never the capture itself)."""
     reconstructor: ReconstructorName = "geometric"
     """Reconstruction backend: geometric (CPU amodal completion), naive (convex hull of the visible points),
-    recgen (the learned RecGen model, --recon.checkpoint)."""
+    recgen (the learned RecGen model, --recon.checkpoint), import (predictions made elsewhere,
+    --recon.predictions)."""
     joints: JointSource = "capture"
     """Parts' joints: capture (capture.json's joint where it gives a type and axis, else estimated from
     the parent's and the part's shapes) or estimate (always estimated; capture joints are ignored,

@@ -67,7 +67,7 @@ def observations_for(capture: Capture, key: str, T_world_capture: np.ndarray) ->
                 occluders |= m
         T_capture_cam = view.T_world_cam if view.T_world_cam is not None else np.eye(4)
         obs.append(Observation(view.im_id, view.rgb, view.depth, view.K, T_world_capture @ T_capture_cam, mask,
-                               occluders))
+                               occluders, capture.objects[key].id if key in capture.objects else -1))
     return obs
 
 
@@ -86,13 +86,21 @@ def _files_content_digest(files: tuple[tuple[str, int, int], ...]) -> str:
 
 def _weights_digest(config: BuildConfig) -> str:
     """Digest of the learned reconstructor's weights (a retrained checkpoint at the same path is a
-    different reconstructor); '' for reconstructors without weights."""
-    if config.reconstructor != "recgen":
-        return ""
-    from real2sim.recgen.backend import WEIGHTS
+    different reconstructor) or of the imported predictions (predictions.json and the meshes it
+    names); '' for reconstructors without either."""
+    if config.reconstructor == "import" and config.recon.predictions is not None:
+        from real2sim.recon.imported import PREDICTIONS_FILE, prediction_files
 
-    path = Path(config.recon.checkpoint or WEIGHTS)
-    files = [f for f in (path, path.with_name("config.json")) if f.is_file()]
+        root = Path(config.recon.predictions)
+        files = [root / PREDICTIONS_FILE, *prediction_files(root)]
+    elif config.reconstructor == "recgen":
+        from real2sim.recgen.backend import WEIGHTS
+
+        path = Path(config.recon.checkpoint or WEIGHTS)
+        files = [path, path.with_name("config.json")]
+    else:
+        return ""
+    files = [f for f in files if f.is_file()]
     return _files_content_digest(tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files))
 
 
@@ -101,7 +109,9 @@ def object_cache_key(observations: list[Observation], config: BuildConfig, part:
     """Cache key of an object's reconstruction + texture: its observations, whether it is a part or
     static, the reconstruction config, the visual mesh's face budget and texture size, and the
     reconstructor's weights (collision settings have their own cache: changing them redoes collision only)."""
-    placement = ("static",) if static and not part else ()  # a part's static flag changes nothing
+    placement: tuple = ("static",) if static and not part else ()  # a part's static flag changes nothing
+    if config.reconstructor == "import":  # imported predictions name the object by its id
+        placement += ("obj_id", observations[0].obj_id if observations else -1)
     return digest(RECON_CACHE_VERSION, _obs_digest(observations), PART_RECON_VERSION if part else False,
                   config.reconstructor, _weights_digest(config),
                   dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size,

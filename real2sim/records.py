@@ -20,6 +20,7 @@ class Observation:
         T_world_cam: (4, 4) camera → world.
         mask: (H, W) bool visible mask of this object.
         occluders: (H, W) bool pixels of other labelled objects (may hide this one).
+        obj_id: the capture's id of the object (what imported predictions name it by); -1 unknown.
     """
 
     im_id: int
@@ -29,6 +30,7 @@ class Observation:
     T_world_cam: np.ndarray
     mask: np.ndarray
     occluders: np.ndarray
+    obj_id: int = -1
 
 
 @dataclasses.dataclass

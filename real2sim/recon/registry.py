@@ -15,11 +15,12 @@ BACKENDS: dict[str, str] = {
     "geometric": "real2sim.recon.geometric:GeometricReconstructor",
     "naive": "real2sim.recon.geometric:NaiveHullReconstructor",
     "recgen": "real2sim.recgen.backend:RecGenReconstructor",  # torch only when asked for
+    "import": "real2sim.recon.imported:ImportedReconstructor",
 }
 
 
 def get_reconstructor(name: str, config) -> Reconstructor:
-    """The backend `name` ('geometric', 'naive', 'recgen') built from a ReconConfig."""
+    """The backend `name` ('geometric', 'naive', 'recgen', 'import') built from a ReconConfig."""
     if name not in BACKENDS:
         raise Real2SimError(f"--reconstructor: unknown backend {name!r} (valid: {', '.join(BACKENDS)})")
     module, cls = BACKENDS[name].split(":")

@@ -1,0 +1,179 @@
+"""Imported predictions: shapes and poses from a model run elsewhere (SAM 3D Objects, RecGen on a GPU
+machine), chosen among and placed by the same alignment score as the other reconstructors.
+
+The format (`--reconstructor import --recon.predictions DIR`), `DIR/predictions.json`:
+
+    {"<im_id>": [{"obj_id": 1, "mesh": "meshes/mug.obj", "R": [[...], [...], [...]],
+                  "t": [x, y, z], "s": 1.0}, ...], ...}
+
+- `mesh`: a mesh file relative to DIR (anything trimesh reads: OBJ, PLY, GLB, STL, OFF), in the
+  prediction's own canonical frame and units;
+- `R` (3×3, row-major: a list of three rows, or nine numbers), `t` [m] and `s` map a canonical mesh
+  point x to the OpenCV camera frame of view `im_id` (x right, y down, z forward):
+  x_cam = s · R · x + t;
+- several entries for one object (in one view or in several) are hypotheses: each is placed in the
+  world through its view's camera pose and scored by the trimmed distance of the object's observed
+  points to its surface; the best is built. An object with no entry fails alone (the scene builds).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from real2sim.errors import Real2SimError, ReconstructionError
+from real2sim.geometry.sim3 import transform_points
+from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
+from real2sim.recon.geometric import camera_poses, canonicalise, fuse_points
+from real2sim.recon.hypotheses import footprint_rectangle
+from real2sim.recon.select import surface_samples, trimmed_distance
+
+PREDICTIONS_FILE = "predictions.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class Prediction:
+    """One imported hypothesis: a mesh file and its Sim(3) canonical → camera of view `im_id`."""
+
+    im_id: int
+    obj_id: int
+    mesh: Path
+    R: np.ndarray
+    t: np.ndarray
+    s: float
+
+    def T_cam_obj(self) -> np.ndarray:
+        """(4, 4) x_cam = s R x + t as a homogeneous matrix."""
+        T = np.eye(4)
+        T[:3, :3] = self.s * self.R
+        T[:3, 3] = self.t
+        return T
+
+
+def _matrix(value, where: str) -> np.ndarray:
+    try:
+        R = np.asarray(value, dtype=float).reshape(3, 3)
+    except (TypeError, ValueError):
+        raise Real2SimError(f"{where}.R: expected a 3x3 rotation (three rows or nine numbers)") from None
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-3) or np.linalg.det(R) < 0:
+        raise Real2SimError(f"{where}.R: not a rotation (R·Rᵀ ≠ I or det < 0; put a scale in s, a mirror nowhere)")
+    return R
+
+
+def _entry(record, root: Path, im_id: int, where: str) -> Prediction:
+    if not isinstance(record, dict):
+        raise Real2SimError(f"{where}: expected an object with obj_id, mesh, R, t, s")
+    missing = [k for k in ("obj_id", "mesh", "R", "t") if k not in record]
+    if missing:
+        raise Real2SimError(f"{where}: missing {', '.join(missing)}")
+    try:
+        t = np.asarray(record["t"], dtype=float).reshape(3)
+        s = float(record.get("s", 1.0))
+        obj_id = int(record["obj_id"])
+    except (TypeError, ValueError):
+        raise Real2SimError(f"{where}: obj_id must be an integer, t three numbers [m], s a number") from None
+    if not (np.isfinite(t).all() and np.isfinite(s) and s > 0):
+        raise Real2SimError(f"{where}: t must be finite and s positive (got s = {s})")
+    mesh = root / str(record["mesh"])
+    if not mesh.is_file():
+        raise Real2SimError(f"{where}.mesh: {mesh} not found")
+    return Prediction(im_id, obj_id, mesh, _matrix(record["R"], where), t, s)
+
+
+def load_predictions(root: Path) -> list[Prediction]:
+    """Every entry of ROOT/predictions.json, checked (Real2SimError naming the file and the entry)."""
+    path = Path(root) / PREDICTIONS_FILE
+    if not path.is_file():
+        raise Real2SimError(f"{path}: not found (--recon.predictions must be a folder with {PREDICTIONS_FILE})")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise Real2SimError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(data, dict):
+        raise Real2SimError(f'{path}: expected {{"<im_id>": [entries]}}')
+    predictions = []
+    for key, entries in data.items():
+        try:
+            im_id = int(key)
+        except ValueError:
+            raise Real2SimError(f"{path}: key {key!r} is not an image id") from None
+        if not isinstance(entries, list):
+            raise Real2SimError(f"{path}: [{key!r}] must be a list of entries")
+        predictions += [_entry(e, path.parent, im_id, f"{path}: [{key!r}][{i}]") for i, e in enumerate(entries)]
+    return predictions
+
+
+def write_predictions(root: Path, predictions: list[Prediction]) -> Path:
+    """ROOT/predictions.json for `predictions` (their meshes already under ROOT): the format a model
+    run elsewhere writes for `--reconstructor import`."""
+    root = Path(root)
+    data: dict[str, list] = {}
+    for p in predictions:
+        data.setdefault(str(p.im_id), []).append({
+            "obj_id": p.obj_id, "mesh": Path(p.mesh).resolve().relative_to(root.resolve()).as_posix(),
+            "R": np.asarray(p.R, float).tolist(), "t": np.asarray(p.t, float).tolist(), "s": float(p.s)})
+    path = root / PREDICTIONS_FILE
+    path.write_text(json.dumps(data, indent=1))
+    return path
+
+
+def prediction_files(root: Path) -> list[Path]:
+    """The mesh files ROOT/predictions.json names, unchecked ([] when it cannot be read): what the
+    build cache's key follows, with the file itself."""
+    try:
+        data = json.loads((Path(root) / PREDICTIONS_FILE).read_text())
+        names = {str(e["mesh"]) for entries in data.values() for e in entries if isinstance(e, dict) and "mesh" in e}
+    except (OSError, ValueError, AttributeError, TypeError):
+        return []
+    return [Path(root) / name for name in sorted(names)]
+
+
+@functools.lru_cache(maxsize=64)
+def _load_mesh(path: Path, mtime_ns: int) -> trimesh.Trimesh:
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:
+        raise ReconstructionError(f"{path}: cannot read the mesh ({exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ReconstructionError(f"{path}: no triangles in the mesh")
+    return mesh
+
+
+class ImportedReconstructor(Reconstructor):
+    """Predictions made elsewhere, read from `--recon.predictions DIR` (see the module docstring)."""
+
+    name = "import"
+
+    def __init__(self, config):
+        if config.predictions is None:
+            raise Real2SimError("--reconstructor import needs --recon.predictions DIR (a folder with predictions.json)")
+        self.config = config
+        self.predictions = load_predictions(config.predictions)
+
+    def reconstruct(self, observations: list[Observation], part: bool = False,
+                    static: bool = False) -> Reconstruction:
+        obj_id = observations[0].obj_id
+        views = {obs.im_id: obs for obs in observations}
+        mine = [p for p in self.predictions if p.obj_id == obj_id and p.im_id in views]
+        if not mine:
+            raise ReconstructionError(f"{PREDICTIONS_FILE} has no entry for obj_id {obj_id} in the views "
+                                      f"that show it (im_id {', '.join(str(i) for i in sorted(views))})")
+        points, _, _ = fuse_points(observations, self.config.erosion)
+        scored = []
+        for k, p in enumerate(mine):
+            mesh = _load_mesh(p.mesh, p.mesh.stat().st_mtime_ns).copy()
+            mesh.vertices = transform_points(views[p.im_id].T_world_cam @ p.T_cam_obj(), mesh.vertices)
+            align = trimmed_distance(points, surface_samples(mesh), self.config.trim)
+            name = f"import_{p.im_id}_{k}"
+            scored.append((Hypothesis(name, align, align, 0.0, 0.0, float(abs(mesh.volume))), mesh))
+        best, best_mesh = min(scored, key=lambda hm: hm[0].score)
+        _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
+        canonical, T_world_obj = canonicalise(best_mesh, yaw)
+        poses = camera_poses(observations, T_world_obj)
+        return Reconstruction(canonical, T_world_obj, poses, [h for h, _ in scored], best.name, points,
+                              {h.name: m for h, m in scored})

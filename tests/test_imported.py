@@ -1,0 +1,129 @@
+"""`--reconstructor import`: predictions made elsewhere, read, chosen by the alignment score, built."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from conftest import REPO, make_capture
+
+from real2sim.cli import main as cli_main
+from real2sim.recon.imported import Prediction, load_predictions, write_predictions
+
+
+def _ground_truth_predictions(scene: Path, models: Path, root: Path, decoy_shift: float | None = None) -> Path:
+    """predictions.json of a BOP scene's ground truth (models in mm, so s = 0.001), plus, with
+    decoy_shift, a second entry per object moved that far [m] along the camera's x."""
+    (root / "meshes").mkdir(parents=True, exist_ok=True)
+    predictions = []
+    for im_id, entries in json.loads((scene / "scene_gt.json").read_text()).items():
+        for e in entries:
+            mesh = root / "meshes" / f"obj_{e['obj_id']:06d}.ply"
+            shutil.copy(models / mesh.name, mesh)
+            R, t = np.reshape(e["cam_R_m2c"], (3, 3)), np.asarray(e["cam_t_m2c"]) / 1000.0
+            predictions.append(Prediction(int(im_id), e["obj_id"], mesh, R, t, 0.001))
+            if decoy_shift is not None:
+                predictions.append(Prediction(int(im_id), e["obj_id"], mesh, R, t + [decoy_shift, 0.0, 0.0], 0.001))
+    return write_predictions(root, predictions)
+
+
+def test_ground_truth_imported_as_predictions_scores_at_the_metric_floor(tmp_path):
+    """The ground truth written as predictions, each beside a decoy 5 cm off, is chosen over the decoy
+    by the alignment score and scores at the metric floor (ADD-SB <= 0.01, every object @0.05)."""
+    from real2sim.synth.generate import generate
+    from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
+
+    spec = load_spec(REPO / "scenes" / "tabletop.yaml")
+    spec = dataclasses.replace(spec, image=ImageSpec(200, 150, 190.0, 190.0), depth_noise="none",
+                               views=ViewSpec(count=(1, 1), elevation_deg=(35, 55), distance=(0.45, 0.6)),
+                               distractors=DistractorSpec(count=(1, 1), gap=(0.05, 0.1)))
+    generate(spec, tmp_path / "ds", scenes=1, seed=2)
+    predictions = tmp_path / "predictions"
+    _ground_truth_predictions(tmp_path / "ds" / "test" / "000001", tmp_path / "ds" / "models", predictions, 0.05)
+    out = tmp_path / "eval"
+    assert cli_main(["eval", str(tmp_path / "ds"), "--out", str(out), "--reconstructor", "import",
+                     "--recon.predictions", str(predictions), "--baselines", "oracle",
+                     "--cache-dir", str(tmp_path / "cache")]) == 0
+    summary = json.loads((out / "results.json").read_text())["summary"]["import"]
+    assert summary["n"] >= 2 and summary["failed"] == 0
+    assert summary["add_sb"] <= 0.01 and summary["add_sb@0.05"] == 1.0
+    manifest = json.loads((out / "builds" / "000001" / "im0" / "manifest.json").read_text())
+    for obj in manifest["objects"]:
+        assert obj["reconstructor"] == "import"
+        assert obj["selected_hypothesis"].endswith("_0"), obj["name"]  # the ground truth, not its decoy
+
+
+def _box_only_predictions(capture: Path, root: Path) -> Path:
+    import trimesh
+
+    root.mkdir()
+    trimesh.creation.box((0.08, 0.06, 0.08)).export(root / "box.obj")
+    gt = json.loads((capture / "scene_gt.json").read_text())["0"]
+    box = next(e for e in gt if e["obj_id"] == 1)
+    return write_predictions(root, [Prediction(0, 1, root / "box.obj", np.reshape(box["cam_R_m2c"], (3, 3)),
+                                               np.asarray(box["cam_t_m2c"]) / 1000.0, 1.0)])
+
+
+def test_an_object_without_a_prediction_fails_alone(tmp_path):
+    """The box has a prediction, the can none: the twin holds the box at its pose and names the can's
+    failure; the build still succeeds."""
+    capture = make_capture(tmp_path)
+    predictions = tmp_path / "predictions"
+    _box_only_predictions(capture, predictions)
+    out = tmp_path / "twin"
+    assert cli_main(["build", str(capture), "--out", str(out), "--reconstructor", "import", "--recon.predictions",
+                     str(predictions), "--no-preview-image", "--cache-dir", str(tmp_path / "cache")]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [o["name"] for o in manifest["objects"]] == ["box"]
+    report = json.loads((out / "report.json").read_text())
+    assert report["failed"] == 1 and "no entry for obj_id 2" in json.dumps(report["failures"])
+    box = manifest["objects"][0]
+    gt = next(e for e in json.loads((capture / "scene_gt.json").read_text())["0"] if e["obj_id"] == 1)
+    T_world_capture = np.array(manifest["T_world_capture"])
+    centre = T_world_capture[:3, :3] @ (np.asarray(gt["cam_t_m2c"]) / 1000.0) + T_world_capture[:3, 3]
+    np.testing.assert_allclose(np.array(box["T_world_body_estimated"])[:3, 3], centre, atol=0.003)
+    assert box["scale"] == pytest.approx(0.08, abs=0.004)  # the box as predicted (its longest side), not completed
+
+
+@pytest.mark.parametrize("entry,message", [
+    ({"obj_id": 1, "mesh": "box.obj", "R": [[1, 0, 0], [0, 1, 0], [0, 0, 2]], "t": [0, 0, 0.5]}, "R: not a rotation"),
+    ({"obj_id": 1, "mesh": "box.obj", "R": [1, 0, 0], "t": [0, 0, 0.5]}, "R: expected a 3x3 rotation"),
+    ({"obj_id": 1, "mesh": "missing.obj", "R": np.eye(3).tolist(), "t": [0, 0, 0.5]}, "missing.obj not found"),
+    ({"obj_id": 1, "mesh": "box.obj", "R": np.eye(3).tolist(), "t": [0, 0, 0.5], "s": -1}, "s positive"),
+    ({"obj_id": 1, "mesh": "box.obj", "t": [0, 0, 0.5]}, "missing R"),
+])
+def test_bad_predictions_are_refused_before_any_work_naming_the_entry(tmp_path, capsys, entry, message):
+    capture = make_capture(tmp_path)
+    predictions = tmp_path / "predictions"
+    _box_only_predictions(capture, predictions)
+    (predictions / "predictions.json").write_text(json.dumps({"0": [entry]}))
+    out = tmp_path / "twin"
+    assert cli_main(["build", str(capture), "--out", str(out), "--reconstructor", "import", "--recon.predictions",
+                     str(predictions)]) == 2
+    err = capsys.readouterr().err
+    assert "predictions.json: ['0'][0]" in err and message in err
+    assert not out.exists()
+
+
+def test_import_without_a_predictions_folder_is_an_error(tmp_path, capsys):
+    capture = make_capture(tmp_path)
+    assert cli_main(["build", str(capture), "--out", str(tmp_path / "twin"), "--reconstructor", "import"]) == 2
+    assert "--reconstructor import needs --recon.predictions DIR" in capsys.readouterr().err
+    assert cli_main(["build", str(capture), "--out", str(tmp_path / "twin"), "--reconstructor", "import",
+                     "--recon.predictions", str(tmp_path / "nowhere")]) == 2
+    assert "predictions.json: not found" in capsys.readouterr().err
+
+
+def test_predictions_round_trip_through_the_file(tmp_path):
+    R = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    (tmp_path / "m.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    written = [Prediction(3, 7, tmp_path / "m.obj", R, np.array([0.1, -0.2, 0.9]), 0.5)]
+    write_predictions(tmp_path, written)
+    (read,) = load_predictions(tmp_path)
+    assert (read.im_id, read.obj_id, read.mesh, read.s) == (3, 7, tmp_path / "m.obj", 0.5)
+    np.testing.assert_allclose(read.T_cam_obj(), written[0].T_cam_obj())
+    np.testing.assert_allclose(read.T_cam_obj()[:3, :3] @ [1.0, 0.0, 0.0] + read.t, [0.1, 0.3, 0.9])
