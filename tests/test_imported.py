@@ -127,3 +127,23 @@ def test_predictions_round_trip_through_the_file(tmp_path):
     assert (read.im_id, read.obj_id, read.mesh, read.s) == (3, 7, tmp_path / "m.obj", 0.5)
     np.testing.assert_allclose(read.T_cam_obj(), written[0].T_cam_obj())
     np.testing.assert_allclose(read.T_cam_obj()[:3, :3] @ [1.0, 0.0, 0.0] + read.t, [0.1, 0.3, 0.9])
+
+
+def test_a_prediction_in_another_camera_frame_fails_its_object_saying_so(tmp_path, capsys):
+    """The box's pose given in PyTorch3D's camera frame (x left, y up) instead of OpenCV's lands far
+    from what the views saw: the box fails with a message pointing at the frame (not a twin off by
+    centimetres); with the can unpredicted too, nothing is built and nothing written."""
+    capture = make_capture(tmp_path)
+    predictions = tmp_path / "predictions"
+    _box_only_predictions(capture, predictions)
+    data = json.loads((predictions / "predictions.json").read_text())
+    flip = np.diag([-1.0, -1.0, 1.0])
+    entry = data["0"][0]
+    entry["R"], entry["t"] = (flip @ np.array(entry["R"])).tolist(), (flip @ np.array(entry["t"])).tolist()
+    (predictions / "predictions.json").write_text(json.dumps(data))
+    out = tmp_path / "twin"
+    code = cli_main(["build", str(capture), "--out", str(out), "--reconstructor", "import", "--recon.predictions",
+                     str(predictions), "--no-preview-image", "--cache-dir", str(tmp_path / "cache")])
+    err = capsys.readouterr().err
+    assert code == 1 and "obj_id 1: its best prediction" in err and "a wrong frame or unit?" in err
+    assert not out.exists()  # nothing built, nothing written

@@ -34,6 +34,9 @@ from real2sim.recon.hypotheses import footprint_rectangle
 from real2sim.recon.select import surface_samples, trimmed_distance
 
 PREDICTIONS_FILE = "predictions.json"
+MISFIT_FRACTION, MISFIT_MIN = 0.25, 0.01
+"""An object whose best prediction lies further from its observed points (trimmed mean) than this
+fraction of their extent's diagonal, and than MISFIT_MIN [m], fails: its prediction is in another frame."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -172,6 +175,12 @@ class ImportedReconstructor(Reconstructor):
             name = f"import_{p.im_id}_{k}"
             scored.append((Hypothesis(name, align, align, 0.0, 0.0, float(abs(mesh.volume))), mesh))
         best, best_mesh = min(scored, key=lambda hm: hm[0].score)
+        size = float(np.linalg.norm(np.ptp(points, axis=0)))
+        if best.alignment > max(MISFIT_MIN, MISFIT_FRACTION * size):
+            raise ReconstructionError(
+                f"obj_id {obj_id}: its best prediction ({best.name}) lies {best.alignment * 100:.1f} cm on average "
+                f"from the {len(points)} points the views saw of it: a wrong frame or unit? (x_cam = s·R·x + t in "
+                "the OpenCV camera frame, metres)")
         _, _, yaw = footprint_rectangle(best_mesh.vertices[:, :2])
         canonical, T_world_obj = canonicalise(best_mesh, yaw)
         poses = camera_poses(observations, T_world_obj)
