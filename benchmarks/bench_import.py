@@ -27,13 +27,12 @@ from real2sim.recon.imported import Prediction, write_predictions
 REPO = Path(__file__).resolve().parent.parent
 
 
-def ground_truth_predictions(dataset: Path, root: Path, decoy: float) -> int:
-    """ROOT/predictions.json of every scene's ground truth (one file serves all scenes: a scene's
-    build only reads its own views' im_ids, which BOP numbers per scene, so each scene gets its own
-    folder ROOT/<scene>). Returns the number of entries written."""
+def ground_truth_predictions(dataset: Path, scenes: list[str], root: Path, decoy: float) -> int:
+    """ROOT/<scene>/predictions.json of each scene's ground truth (image ids restart in each scene, so
+    one folder per scene, as `--recon.predictions` reads them). Returns the number of entries."""
     count = 0
-    for scene in sorted(p for p in (dataset / "test").iterdir() if (p / "scene_gt.json").is_file()):
-        folder = root / scene.name
+    for name in scenes:
+        scene, folder = dataset / "test" / name, root / name
         (folder / "meshes").mkdir(parents=True, exist_ok=True)
         predictions = []
         for im_id, entries in json.loads((scene / "scene_gt.json").read_text()).items():
@@ -60,18 +59,16 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     scenes = sorted(p.name for p in (args.dataset / "test").iterdir() if (p / "scene_gt.json").is_file())
     scenes = scenes[: args.max_scenes] if args.max_scenes else scenes
-    entries = ground_truth_predictions(args.dataset, args.out / "predictions", args.decoy)
+    entries = ground_truth_predictions(args.dataset, scenes, args.out / "predictions", args.decoy)
     print(f"{entries} entries written under {args.out / 'predictions'}", file=sys.stderr)
-    rows = []
     start = time.perf_counter()
-    for scene in scenes:  # one eval per scene: each has its own predictions folder
-        out = args.out / "eval" / scene
-        code = cli_main(["eval", str(args.dataset), "--scenes", scene, "--out", str(out), "--reconstructor", "import",
-                         "--recon.predictions", str(args.out / "predictions" / scene), "--baselines", "oracle",
-                         "--no-diagnosis", "--cache-dir", str(args.out / "cache")])
-        if code != 0:
-            return code
-        rows += [r for r in json.loads((out / "results.json").read_text())["samples"] if r["method"] == "import"]
+    out = args.out / "eval"
+    code = cli_main(["eval", str(args.dataset), "--scenes", *scenes, "--out", str(out), "--reconstructor", "import",
+                     "--recon.predictions", str(args.out / "predictions"), "--baselines", "oracle",
+                     "--no-diagnosis", "--cache-dir", str(args.out / "cache")])
+    if code != 0:
+        return code
+    rows = [r for r in json.loads((out / "results.json").read_text())["samples"] if r["method"] == "import"]
     add = np.array([r["add_sb"] for r in rows])
     cd = np.array([r["cd_norm"] for r in rows])
     print(f"| n | failed | CD_norm | ADD-SB | @0.1 | @0.05 | wall |\n|---|---|---|---|---|---|---|\n"

@@ -198,9 +198,9 @@ def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: 
     inner = -np.cos(angle) * normal + np.sin(angle) * tangent  # closed, the part's face toward the parent
     pivot = hinge_end + inner * extents[0] / 2
     pivot -= normal * min(0.0, float((pivot - face_point) @ normal))  # never inside the parent
-    pivot = _onto_face(pivot, width_dir, normal, face_point)
-    off_face = abs(float((pivot - face_point) @ normal)) / max(float(np.ptp(s)), 1e-6)
+    off_face = abs(float((pivot - face_point) @ normal)) / max(float(np.ptp(s)), 1e-6)  # as seen, before the move
     confidence = float(np.clip((1.0 - extents[0] / max(extents[1], 1e-9)) * (1.0 - off_face), 0.0, 1.0))
+    pivot = _onto_face(pivot, width_dir, normal, face_point)
     axis, pos = _to_body(parent.T_world_body, np.cross(tangent, normal), pivot)
     return Joint("hinge", axis, pos, (0.0, max(HINGE_LIMIT, angle)), angle, "estimated", round(confidence, 3), kind)
 

@@ -146,11 +146,11 @@ def _check_backend(reconstructor: str, recon) -> None:
         if not Path(checkpoint).is_file():
             raise Real2SimError(f"{checkpoint}: RecGen checkpoint not found (train one with `real2sim train`)")
     elif reconstructor == "import":
-        from real2sim.recon.imported import load_predictions
+        from real2sim.recon.imported import check_predictions
 
         if recon.predictions is None:
             raise Real2SimError("--reconstructor import needs --recon.predictions DIR (a folder with predictions.json)")
-        load_predictions(recon.predictions)
+        check_predictions(recon.predictions)
 
 
 def _build_main(config: BuildConfig, captures: tuple[Path, ...]) -> int:

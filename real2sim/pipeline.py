@@ -104,6 +104,15 @@ def _weights_digest(config: BuildConfig) -> str:
     return _files_content_digest(tuple((str(f), f.stat().st_mtime_ns, f.stat().st_size) for f in files))
 
 
+def _recon_options(config: BuildConfig) -> dict:
+    """The reconstruction options in a cache key; an unset --recon.predictions is left out (the option
+    came after the caches it would otherwise invalidate; set, its files are in _weights_digest too)."""
+    options = dataclasses.asdict(config.recon)
+    if options.get("predictions") is None:
+        options.pop("predictions", None)
+    return options
+
+
 def object_cache_key(observations: list[Observation], config: BuildConfig, part: bool = False,
                      static: bool = False) -> str:
     """Cache key of an object's reconstruction + texture: its observations, whether it is a part or
@@ -114,7 +123,7 @@ def object_cache_key(observations: list[Observation], config: BuildConfig, part:
         placement += ("obj_id", observations[0].obj_id if observations else -1)
     return digest(RECON_CACHE_VERSION, _obs_digest(observations), PART_RECON_VERSION if part else False,
                   config.reconstructor, _weights_digest(config),
-                  dataclasses.asdict(config.recon), config.assets.target_faces, config.assets.texture_size,
+                  _recon_options(config), config.assets.target_faces, config.assets.texture_size,
                   TEXTURE_VERSION, *placement)
 
 
@@ -624,6 +633,11 @@ def prepare_build(config: BuildConfig, progress, capture: Capture | None = None,
                                    depth_8bit_mm=config.capture_options.depth_8bit_mm)
     with clock.stage("support", "estimating support plane"):
         support = estimate_support(capture, config.support)
+    if config.reconstructor == "import" and config.recon.predictions is not None:
+        from real2sim.recon.imported import predictions_folder
+
+        folder = predictions_folder(config.recon.predictions, capture.name)
+        config = dataclasses.replace(config, recon=dataclasses.replace(config.recon, predictions=folder))
     cache_root = None if config.no_cache else str(config.cache_dir or default_cache_dir())
     jobs = object_jobs(capture, config, support.T_world_capture, cache_root, tag_prefix)
     return PreparedBuild(config, out, capture, support, cache_root, clock, jobs, inputs or "")

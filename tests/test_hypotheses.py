@@ -248,7 +248,8 @@ def test_a_part_seen_as_one_noisy_face_is_a_plate_of_the_plate_thickness():
 def test_a_plates_outline_is_completed_to_its_rectangle_only_when_it_is_a_rectangles():
     """A door seen edge-on shows two of its edges (hull: a triangle, half the door) and one with a
     corner hidden shows a cut rectangle: both are completed to the whole 0.3 x 0.2 m rectangle; a round
-    lid, or a rectangle seen whole, keeps its own outline."""
+    lid (10 or 3 cm in radius, or half of one seen), an octagon, or a rectangle seen whole keeps its
+    own outline."""
     from real2sim.recon.geometric import rectangle_outline
 
     rng = np.random.default_rng(0)
@@ -263,7 +264,10 @@ def test_a_plates_outline_is_completed_to_its_rectangle_only_when_it_is_a_rectan
         sides = sorted(np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1))
         np.testing.assert_allclose(sides, [0.2, 0.2, 0.3, 0.3], atol=0.003)
         assert ConvexHull(corners).volume == pytest.approx(0.06, rel=0.03)
-    angle = rng.uniform(0.0, 2 * np.pi, 2000)
-    disc = 0.1 * np.sqrt(rng.uniform(0.0, 1.0, 2000))[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
-    assert rectangle_outline(disc) is None
+    for radius, arc in ((0.1, 2 * np.pi), (0.03, 2 * np.pi), (0.1, np.pi)):  # lids: round, small, half seen
+        angle = rng.uniform(0.0, arc, 2000)
+        disc = radius * np.sqrt(rng.uniform(0.0, 1.0, 2000))[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+        assert rectangle_outline(disc) is None, (radius, arc)
+    octagon = 0.1 * np.array([[np.cos(a), np.sin(a)] for a in np.arange(8) * np.pi / 4 + np.pi / 8])
+    assert rectangle_outline(octagon) is None
     assert rectangle_outline(inside) is None

@@ -32,8 +32,9 @@ def _ground_truth_predictions(scene: Path, models: Path, root: Path, decoy_shift
 
 
 def test_ground_truth_imported_as_predictions_scores_at_the_metric_floor(tmp_path):
-    """The ground truth written as predictions, each beside a decoy 5 cm off, is chosen over the decoy
-    by the alignment score and scores at the metric floor (ADD-SB <= 0.01, every object @0.05)."""
+    """The ground truth of two scenes written as predictions (a folder per scene), each beside a decoy
+    5 cm off, is chosen over the decoy by the alignment score and scores at the metric floor (ADD-SB
+    <= 0.01, every object @0.05)."""
     from real2sim.synth.generate import generate
     from real2sim.synth.spec import DistractorSpec, ImageSpec, ViewSpec, load_spec
 
@@ -41,9 +42,11 @@ def test_ground_truth_imported_as_predictions_scores_at_the_metric_floor(tmp_pat
     spec = dataclasses.replace(spec, image=ImageSpec(200, 150, 190.0, 190.0), depth_noise="none",
                                views=ViewSpec(count=(1, 1), elevation_deg=(35, 55), distance=(0.45, 0.6)),
                                distractors=DistractorSpec(count=(1, 1), gap=(0.05, 0.1)))
-    generate(spec, tmp_path / "ds", scenes=1, seed=2)
-    predictions = tmp_path / "predictions"
-    _ground_truth_predictions(tmp_path / "ds" / "test" / "000001", tmp_path / "ds" / "models", predictions, 0.05)
+    generate(spec, tmp_path / "ds", scenes=2, seed=2)
+    predictions = tmp_path / "predictions"  # one folder per scene: both number their image 0
+    for scene in ("000001", "000002"):
+        _ground_truth_predictions(tmp_path / "ds" / "test" / scene, tmp_path / "ds" / "models", predictions / scene,
+                                  0.05)
     out = tmp_path / "eval"
     assert cli_main(["eval", str(tmp_path / "ds"), "--out", str(out), "--reconstructor", "import",
                      "--recon.predictions", str(predictions), "--baselines", "oracle",
@@ -51,10 +54,11 @@ def test_ground_truth_imported_as_predictions_scores_at_the_metric_floor(tmp_pat
     summary = json.loads((out / "results.json").read_text())["summary"]["import"]
     assert summary["n"] >= 2 and summary["failed"] == 0
     assert summary["add_sb"] <= 0.01 and summary["add_sb@0.05"] == 1.0
-    manifest = json.loads((out / "builds" / "000001" / "im0" / "manifest.json").read_text())
-    for obj in manifest["objects"]:
-        assert obj["reconstructor"] == "import"
-        assert obj["selected_hypothesis"].endswith("_0"), obj["name"]  # the ground truth, not its decoy
+    for scene in ("000001", "000002"):
+        manifest = json.loads((out / "builds" / scene / "im0" / "manifest.json").read_text())
+        for obj in manifest["objects"]:
+            assert obj["reconstructor"] == "import"
+            assert obj["selected_hypothesis"].endswith("_0"), obj["name"]  # the ground truth, not its decoy
 
 
 def _box_only_predictions(capture: Path, root: Path) -> Path:

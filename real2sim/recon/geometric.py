@@ -189,21 +189,22 @@ def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
     return hull_sdf(np.concatenate([face, face + normal * thickness]))
 
 
-RECTANGLE_EDGES = 0.5
-"""A plate's seen outline is completed to its bounding rectangle when at least this fraction of the
-outline's perimeter runs along the rectangle's sides."""
+SIDE_COVERAGE = 0.6
+"""A plate's seen outline is completed to its bounding rectangle when it runs along at least this
+fraction of two adjacent sides of the rectangle (a corner of it was seen)."""
 
 
 def rectangle_outline(points_2d: np.ndarray, tolerance: float = 0.004) -> np.ndarray | None:
     """(4, 2) corners of the rectangle around (N, 2) in-plane points [m] when their outline is a
     rectangle's, whole or with a corner or a side unseen (a door seen edge-on shows two of its edges,
-    whose hull is a triangle: half the door); None when the outline is not rectangular (a round lid)
-    or already fills the rectangle. The rectangle is turned to the hull edge along which most of the
-    outline runs on its sides."""
+    whose hull is a triangle: half the door): the outline runs along two adjacent sides of the
+    rectangle (SIDE_COVERAGE), turned to the hull edge that makes it do so best. None when it does not
+    (a round lid, half a disc, an octagon) or already fills the rectangle."""
     try:
-        hull = points_2d[ConvexHull(points_2d).vertices]
+        hull_of_points = ConvexHull(points_2d)
     except QhullError:  # the points on a line
         return None
+    hull = points_2d[hull_of_points.vertices]
     following = np.roll(np.arange(len(hull)), -1)
     lengths = np.linalg.norm(hull[following] - hull, axis=1)
     best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
@@ -213,18 +214,20 @@ def rectangle_outline(points_2d: np.ndarray, tolerance: float = 0.004) -> np.nda
         local = hull @ R.T
         lo, hi = local.min(axis=0), local.max(axis=0)
         tol = max(tolerance, 0.02 * float(np.linalg.norm(hi - lo)))
-        on_side = np.column_stack([local - lo, hi - local]) < tol
-        along = float(lengths[(on_side & on_side[following]).any(axis=1)].sum())
-        if best is None or along > best[0] + 1e-9:
-            best = (along, R, lo, hi)
+        on_side = np.column_stack([local - lo, hi - local]) < tol  # sides x = lo, y = lo, x = hi, y = hi
+        along = np.array([lengths[on_side[:, k] & on_side[following, k]].sum() for k in range(4)])
+        covered = along / np.maximum(np.tile((hi - lo)[::-1], 2), 1e-9)  # x-sides are as long as y spans
+        shared = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])  # of sides k, k + 1
+        reached = [float(np.linalg.norm(local - c, axis=1).min()) < 2 * tol for c in shared]  # the corner seen
+        corner = max(min(covered[k], covered[(k + 1) % 4]) if reached[k] else 0.0 for k in range(4))
+        if best is None or corner > best[0] + 1e-9:
+            best = (corner, R, lo, hi)
     if best is None:
         return None
-    along, R, lo, hi = best
-    area = float(np.prod(hi - lo))
-    if along < RECTANGLE_EDGES * lengths.sum() or ConvexHull(hull).volume > 0.97 * area:
+    corner, R, lo, hi = best
+    if corner < SIDE_COVERAGE or hull_of_points.volume > 0.97 * float(np.prod(hi - lo)):
         return None
-    corners = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-    return corners @ R
+    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]) @ R
 
 
 def part_candidates(candidates: dict, points: np.ndarray, view_dir: np.ndarray) -> tuple[dict, dict]:

@@ -10,10 +10,12 @@ The format (`--reconstructor import --recon.predictions DIR`), `DIR/predictions.
   prediction's own canonical frame and units;
 - `R` (3×3, row-major: a list of three rows, or nine numbers), `t` [m] and `s` map a canonical mesh
   point x to the OpenCV camera frame of view `im_id` (x right, y down, z forward):
-  x_cam = s · R · x + t;
+  x_cam = s · R · x + t (s optional, default 1; a per-axis scale belongs in the mesh);
 - several entries for one object (in one view or in several) are hypotheses: each is placed in the
   world through its view's camera pose and scored by the trimmed distance of the object's observed
   points to its surface; the best is built. An object with no entry fails alone (the scene builds).
+- image ids restart in each capture: for several captures (or a dataset's scenes), one folder per
+  capture, DIR/<capture name>/predictions.json.
 """
 
 from __future__ import annotations
@@ -39,7 +41,7 @@ MISFIT_FRACTION, MISFIT_MIN = 0.25, 0.01
 fraction of their extent's diagonal, and than MISFIT_MIN [m], fails: its prediction is in another frame."""
 
 
-@dataclasses.dataclass(frozen=True)
+@dataclasses.dataclass(frozen=True, eq=False)
 class Prediction:
     """One imported hypothesis: a mesh file and its Sim(3) canonical → camera of view `im_id`."""
 
@@ -109,6 +111,29 @@ def load_predictions(root: Path) -> list[Prediction]:
             raise Real2SimError(f"{path}: [{key!r}] must be a list of entries")
         predictions += [_entry(e, path.parent, im_id, f"{path}: [{key!r}][{i}]") for i, e in enumerate(entries)]
     return predictions
+
+
+def predictions_folder(root: Path, capture_name: str) -> Path:
+    """The folder of a capture's predictions: ROOT/<capture name>/ when it holds a predictions.json
+    (one folder per capture or scene: image ids restart in each), else ROOT."""
+    own = Path(root) / capture_name
+    if (own / PREDICTIONS_FILE).is_file():
+        return own
+    if not (Path(root) / PREDICTIONS_FILE).is_file():
+        raise Real2SimError(f"{Path(root) / PREDICTIONS_FILE}: not found (nor {own / PREDICTIONS_FILE})")
+    return Path(root)
+
+
+def check_predictions(root: Path) -> int:
+    """Every predictions.json of ROOT checked (ROOT/predictions.json, or one per capture in
+    ROOT/<capture name>/): the number of entries; Real2SimError naming the first bad one."""
+    root = Path(root)
+    files = ([root / PREDICTIONS_FILE] if (root / PREDICTIONS_FILE).is_file()
+             else sorted(root.glob(f"*/{PREDICTIONS_FILE}")))
+    if not files:
+        raise Real2SimError(f"{root / PREDICTIONS_FILE}: not found (--recon.predictions must be a folder with "
+                            f"{PREDICTIONS_FILE}, or one per capture in <capture name>/)")
+    return sum(len(load_predictions(f.parent)) for f in files)
 
 
 def write_predictions(root: Path, predictions: list[Prediction]) -> Path:
