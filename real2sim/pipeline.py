@@ -37,9 +37,9 @@ from real2sim.support import Support
 # space past the outline (silhouette_tolerance, outline_violation); static objects keyed apart; v9: carved
 # to 2 mm of the seen surface (carve_tolerance)
 RECON_CACHE_VERSION = "recon-v9"
-PART_RECON_VERSION = "part-v5"  # v2: parts seen flat are plates (objects keep their cache entries); v3: parts
+PART_RECON_VERSION = "part-v6"  # v2: parts seen flat are plates (objects keep their cache entries); v3: parts
 # keep their carving and priors while objects' change (PART_PRIOR); v4: a plate's seen face is its points'
-# fitted plane; v5: its outline completed to a rectangle
+# fitted plane; v5, v6: its outline completed to a rectangle (v6: where a corner and two sides were seen)
 TEXTURE_VERSION = "texture-v2"  # v2: sized by the object's pixel density (texture_size_for)
 
 
