@@ -89,10 +89,9 @@ def _weights_digest(config: BuildConfig) -> str:
     different reconstructor) or of the imported predictions (predictions.json and the meshes it
     names); '' for reconstructors without either."""
     if config.reconstructor == "import" and config.recon.predictions is not None:
-        from real2sim.recon.imported import PREDICTIONS_FILE, prediction_files
+        from real2sim.recon.imported import prediction_files
 
-        root = Path(config.recon.predictions)
-        files = [root / PREDICTIONS_FILE, *prediction_files(root)]
+        files = prediction_files(Path(config.recon.predictions))
     elif config.reconstructor == "recgen":
         from real2sim.recgen.backend import WEIGHTS
 

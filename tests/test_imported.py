@@ -151,3 +151,23 @@ def test_a_prediction_in_another_camera_frame_fails_its_object_saying_so(tmp_pat
     err = capsys.readouterr().err
     assert code == 1 and "obj_id 1: its best prediction" in err and "a wrong frame or unit?" in err
     assert not out.exists()  # nothing built, nothing written
+
+
+def test_the_build_cache_follows_the_predictions(tmp_path):
+    """Moving the box's prediction 1 cm (same capture, same cache) moves the built box 1 cm: the cache
+    key follows predictions.json (here in the per-capture layout, DIR/<capture name>/)."""
+    capture = make_capture(tmp_path)
+    root = tmp_path / "predictions"
+    root.mkdir()
+    _box_only_predictions(capture, root / capture.name)
+    positions = []
+    for shift in (0.0, 0.01):
+        data = json.loads((root / capture.name / "predictions.json").read_text())
+        data["0"][0]["t"][0] += shift
+        (root / capture.name / "predictions.json").write_text(json.dumps(data))
+        out = tmp_path / f"twin{shift}"
+        assert cli_main(["build", str(capture), "--out", str(out), "--reconstructor", "import", "--recon.predictions",
+                         str(root), "--no-preview-image", "--cache-dir", str(tmp_path / "cache")]) == 0
+        box = json.loads((out / "manifest.json").read_text())["objects"][0]
+        positions.append(np.array(box["T_world_body_estimated"])[:3, 3])
+    assert np.linalg.norm(positions[1] - positions[0]) == pytest.approx(0.01, abs=0.002)

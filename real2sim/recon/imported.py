@@ -151,14 +151,23 @@ def write_predictions(root: Path, predictions: list[Prediction]) -> Path:
 
 
 def prediction_files(root: Path) -> list[Path]:
-    """The mesh files ROOT/predictions.json names, unchecked ([] when it cannot be read): what the
-    build cache's key follows, with the file itself."""
-    try:
-        data = json.loads((Path(root) / PREDICTIONS_FILE).read_text())
-        names = {str(e["mesh"]) for entries in data.values() for e in entries if isinstance(e, dict) and "mesh" in e}
-    except (OSError, ValueError, AttributeError, TypeError):
-        return []
-    return [Path(root) / name for name in sorted(names)]
+    """Every predictions.json under ROOT (ROOT's own and its captures' folders) and the mesh files
+    each names, unchecked (an unreadable file contributes itself): what the build cache's key and
+    the "twin is current" check follow."""
+    root = Path(root)
+    files = []
+    for listing in [root / PREDICTIONS_FILE, *sorted(root.glob(f"*/{PREDICTIONS_FILE}"))]:
+        if not listing.is_file():
+            continue
+        files.append(listing)
+        try:
+            data = json.loads(listing.read_text())
+            names = {str(e["mesh"]) for entries in data.values() for e in entries
+                     if isinstance(e, dict) and "mesh" in e}
+        except (OSError, ValueError, AttributeError, TypeError):
+            continue
+        files += [listing.parent / name for name in sorted(names)]
+    return files
 
 
 @functools.lru_cache(maxsize=64)
