@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from real2sim.errors import CaptureError
+from real2sim.errors import CaptureError, Real2SimError
 from real2sim.jsonfile import read_json
 
 SATURATED_DEPTH = 65535
@@ -302,6 +302,20 @@ def binary_mask(path: Path, shape: tuple[int, int]) -> np.ndarray:
     if mask.shape != shape:
         raise CaptureError(f"{path}: mask size {mask.shape[1]}x{mask.shape[0]} != rgb size {shape[1]}x{shape[0]}")
     return mask > 0
+
+
+def read_mesh(path: Path, error: type[Real2SimError] = CaptureError):
+    """The trimesh.Trimesh of a mesh file (anything trimesh reads; a scene's meshes merged), unprocessed;
+    `error` naming the file when it cannot be read or holds no triangle."""
+    import trimesh
+
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:
+        raise error(f"{path}: unreadable mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise error(f"{path}: no triangles")
+    return mesh
 
 
 def read_capture_json(root: Path) -> dict:

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from real2sim.capture import read_mesh
 from real2sim.errors import Real2SimError, ReconstructionError
 from real2sim.geometry.sim3 import transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
@@ -172,13 +173,8 @@ def prediction_files(root: Path) -> list[Path]:
 
 @functools.lru_cache(maxsize=64)
 def _load_mesh(path: Path, mtime_ns: int) -> trimesh.Trimesh:
-    try:
-        mesh = trimesh.load(path, force="mesh", process=False)
-    except Exception as exc:
-        raise ReconstructionError(f"{path}: cannot read the mesh ({exc})") from None
-    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-        raise ReconstructionError(f"{path}: no triangles in the mesh")
-    return mesh
+    """A prediction's mesh, read once per version of the file."""
+    return read_mesh(path, ReconstructionError)
 
 
 class ImportedReconstructor(Reconstructor):

@@ -15,6 +15,7 @@ import numpy as np
 import trimesh
 
 from real2sim.assets.watertight import from_manifold, to_manifold
+from real2sim.capture import read_mesh
 from real2sim.errors import CaptureError
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".stl", ".off")
@@ -352,16 +353,7 @@ def load_user_meshes(folder: Path | str) -> list[tuple[str, trimesh.Trimesh]]:
     files = sorted(p for p in folder.rglob("*") if p.suffix.lower() in MESH_SUFFIXES)
     if not files:
         raise CaptureError(f"{folder}: no mesh files ({', '.join(MESH_SUFFIXES)})")
-    out = []
-    for path in files:
-        try:
-            loaded = trimesh.load(path, force="mesh", process=False)
-        except Exception as exc:
-            raise CaptureError(f"{path}: unreadable mesh ({type(exc).__name__}: {exc})") from None
-        if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-            raise CaptureError(f"{path}: no triangles")
-        out.append((path.stem, loaded))
-    return out
+    return [(path.stem, read_mesh(path)) for path in files]
 
 
 def user_model(name: str, mesh: trimesh.Trimesh, rng: np.random.Generator, size: float) -> SynthModel:
