@@ -12,7 +12,14 @@ import pytest
 from conftest import REPO, make_capture
 
 from real2sim.cli import main as cli_main
-from real2sim.recon.imported import Prediction, load_predictions, write_predictions
+from real2sim.recon.imported import (
+    Z_UP_TO_Y_UP,
+    Prediction,
+    load_predictions,
+    opencv_to_sam3d,
+    sam3d_to_opencv,
+    write_predictions,
+)
 
 
 def _ground_truth_predictions(scene: Path, models: Path, root: Path, decoy_shift: float | None = None) -> Path:
@@ -99,6 +106,11 @@ def test_an_object_without_a_prediction_fails_alone(tmp_path):
     ({"obj_id": 1, "mesh": "missing.obj", "R": np.eye(3).tolist(), "t": [0, 0, 0.5]}, "missing.obj not found"),
     ({"obj_id": 1, "mesh": "box.obj", "R": np.eye(3).tolist(), "t": [0, 0, 0.5], "s": -1}, "s positive"),
     ({"obj_id": 1, "mesh": "box.obj", "t": [0, 0, 0.5]}, "missing R"),
+    ({"obj_id": 1, "mesh": "box.obj", "rotation": [[1, 0, 0, 0]], "translation": [[0, 0, 0.5]],
+      "scale": [[0.1, 0.2, 0.1]]}, "scale: expected one positive number, or three equal ones"),
+    ({"obj_id": 1, "mesh": "box.obj", "rotation": [0, 0, 0, 0], "translation": [0, 0, 0.5], "scale": 1},
+     "rotation: not a quaternion"),
+    ({"obj_id": 1, "mesh": "box.obj", "rotation": [1, 0, 0, 0], "scale": 1}, "missing translation"),
 ])
 def test_bad_predictions_are_refused_before_any_work_naming_the_entry(tmp_path, capsys, entry, message):
     capture = make_capture(tmp_path)
@@ -171,3 +183,72 @@ def test_the_build_cache_follows_the_predictions(tmp_path):
         box = json.loads((out / "manifest.json").read_text())["objects"][0]
         positions.append(np.array(box["T_world_body_estimated"])[:3, 3])
     assert np.linalg.norm(positions[1] - positions[0]) == pytest.approx(0.01, abs=0.002)
+
+
+def _p3d_quaternion_to_matrix(q):
+    """PyTorch3D's `quaternion_to_matrix` (w, x, y, z), written out as it is there."""
+    r, i, j, k = q
+    two_s = 2.0 / np.dot(q, q)
+    return np.array([[1 - two_s * (j * j + k * k), two_s * (i * j - k * r), two_s * (i * k + j * r)],
+                     [two_s * (i * j + k * r), 1 - two_s * (i * i + k * k), two_s * (j * k - i * r)],
+                     [two_s * (i * k - j * r), two_s * (j * k + i * r), 1 - two_s * (i * i + j * j)]])
+
+
+def _sam3d_camera_points(glb_vertices, q, translation, scale):
+    """SAM 3D Objects' own chain for a GLB's vertices (row vectors): undo `to_glb`'s y-up turn, then
+    Transform3d().scale(s).rotate(R).translate(t) (x @ R), then its PyTorch3D camera to OpenCV's."""
+    z_up = glb_vertices @ Z_UP_TO_Y_UP.T
+    p3d = (scale * z_up) @ _p3d_quaternion_to_matrix(np.asarray(q, float)) + translation
+    return p3d * [-1.0, -1.0, 1.0]
+
+
+def test_sam3d_poses_convert_both_ways():
+    """A known SAM 3D pose by hand (90° about its camera's z, x left / y up), SAM 3D's own chain on
+    random poses, and OpenCV → SAM 3D → OpenCV round trips."""
+    q = [np.cos(np.pi / 4), 0.0, 0.0, np.sin(np.pi / 4)]
+    R, t = sam3d_to_opencv(q, [0.1, 0.2, 0.8])
+    # GLB +x is the decoder's +x; x @ R(q) turns it to PyTorch3D's -y (down), which is OpenCV's +y.
+    np.testing.assert_allclose(0.5 * R @ [1.0, 0.0, 0.0] + t, [-0.1, 0.3, 0.8], atol=1e-12)
+    # GLB +y (up) is the decoder's +z, which the rotation about z keeps: forward, away from the camera.
+    np.testing.assert_allclose(0.5 * R @ [0.0, 1.0, 0.0] + t, [-0.1, -0.2, 1.3], atol=1e-12)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        translation, scale, points = rng.normal(size=3), float(rng.uniform(0.05, 2.0)), rng.normal(size=(5, 3))
+        R, t = sam3d_to_opencv(q, translation)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        np.testing.assert_allclose(scale * points @ R.T + t, _sam3d_camera_points(points, q, translation, scale),
+                                   atol=1e-9)
+        for axes in ("y-up", "z-up"):
+            q_back, t_back = opencv_to_sam3d(*sam3d_to_opencv(q, translation, axes), axes)
+            assert abs(np.dot(q_back, q)) == pytest.approx(1.0)  # q and -q are one rotation
+            np.testing.assert_allclose(t_back, translation, atol=1e-12)
+
+
+def test_a_sam3d_output_is_built_where_it_puts_the_object(tmp_path):
+    """The box's ground truth written as SAM 3D Objects writes it (a y-up GLB of the decoder's z-up
+    mesh, its rotation / translation / scale keys as dumped from the output dict, (1, 4) and (1, 3))
+    is built at the ground-truth pose."""
+    import trimesh
+
+    capture = make_capture(tmp_path)
+    root = tmp_path / "sam3d"
+    root.mkdir()
+    box = trimesh.creation.box((0.08, 0.06, 0.08))
+    box.vertices = np.asarray(box.vertices) @ Z_UP_TO_Y_UP  # what `to_glb` does to the decoder's mesh
+    box.export(root / "box.glb")
+    gt = next(e for e in json.loads((capture / "scene_gt.json").read_text())["0"] if e["obj_id"] == 1)
+    q, translation = opencv_to_sam3d(np.reshape(gt["cam_R_m2c"], (3, 3)), np.asarray(gt["cam_t_m2c"]) / 1000.0, "z-up")
+    entry = {"obj_id": 1, "mesh": "box.glb", "rotation": [q.tolist()], "translation": [translation.tolist()],
+             "scale": [[1.0, 1.0, 1.0]]}
+    (root / "predictions.json").write_text(json.dumps({"0": [entry]}))
+    out = tmp_path / "twin"
+    assert cli_main(["build", str(capture), "--out", str(out), "--reconstructor", "import", "--recon.predictions",
+                     str(root), "--no-preview-image", "--cache-dir", str(tmp_path / "cache")]) == 0
+    (built,) = json.loads((out / "manifest.json").read_text())["objects"]
+    manifest = json.loads((out / "manifest.json").read_text())
+    T_world_capture = np.array(manifest["T_world_capture"])
+    centre = T_world_capture[:3, :3] @ (np.asarray(gt["cam_t_m2c"]) / 1000.0) + T_world_capture[:3, 3]
+    np.testing.assert_allclose(np.array(built["T_world_body_estimated"])[:3, 3], centre, atol=0.003)
+    assert built["hypotheses"][0]["alignment"] < 0.003  # on the seen points, not merely near them

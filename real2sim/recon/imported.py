@@ -16,6 +16,18 @@ The format (`--reconstructor import --recon.predictions DIR`), `DIR/predictions.
   points to its surface; the best is built. An object with no entry fails alone (the scene builds).
 - image ids restart in each capture: for several captures (or a dataset's scenes), one folder per
   capture, DIR/<capture name>/predictions.json.
+
+SAM 3D Objects' own output is read as it comes, in an entry that carries its pose keys instead of
+R, t, s: {"obj_id", "mesh", "rotation": [w, x, y, z], "translation": [x, y, z], "scale": [s, s, s]}
+(`output["rotation"].tolist()` and so on; the (1, 4) / (1, 3) shapes as dumped are accepted). Its
+conventions, as its code applies them (`compose_transform`, `get_mesh`, `to_glb`,
+`camera_to_pytorch3d_camera`): the quaternion is scalar-first; PyTorch3D's Transform3d is
+row-vector, x_p3d = (s·x) @ R(q) + t; the camera frame is PyTorch3D's (x left, y up, z forward),
+x_cv = diag(-1, -1, 1)·x_p3d; the mesh is the decoder's z-up frame, which `to_glb` turns y-up
+(x_glb = x_z @ A). So x_cv = s·(F·R(q)ᵀ·A)·x_glb + F·t, with `"mesh_axes": "y-up"` (default for
+.glb / .gltf) or "z-up" (the decoder's own frame, the default for any other file). The
+translation is in the units of the pointmap SAM 3D was given: pass one made from the metric depth
+(PyTorch3D axes, as SAM 3D expects a user pointmap), not MoGe's, whose scale is arbitrary.
 """
 
 from __future__ import annotations
@@ -71,23 +83,84 @@ def _matrix(value, where: str) -> np.ndarray:
     return R
 
 
+P3D_TO_OPENCV = np.diag([-1.0, -1.0, 1.0])
+"""PyTorch3D camera axes (x left, y up, z forward) → OpenCV's (x right, y down, z forward)."""
+Z_UP_TO_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+"""SAM 3D's `to_glb`: x_glb = x_z @ Z_UP_TO_Y_UP (row vectors), i.e. (x, y, z) → (x, z, −y)."""
+
+
+def quaternion_matrix(q_wxyz) -> np.ndarray:
+    """(3, 3) rotation of a scalar-first quaternion (PyTorch3D's `quaternion_to_matrix`)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.asarray(q_wxyz, float), scalar_first=True).as_matrix()
+
+
+def sam3d_to_opencv(q_wxyz, translation, mesh_axes: str = "y-up") -> tuple[np.ndarray, np.ndarray]:
+    """(R, t) with x_cam = s·R·x + t (OpenCV camera; s is SAM 3D's scale, unchanged) for SAM 3D
+    Objects' rotation and translation of a mesh whose points x are in `mesh_axes` ("y-up": its GLB;
+    "z-up": the decoder's frame); see the module docstring."""
+    axes = Z_UP_TO_Y_UP if mesh_axes == "y-up" else np.eye(3)
+    return P3D_TO_OPENCV @ quaternion_matrix(q_wxyz).T @ axes, P3D_TO_OPENCV @ np.asarray(translation, float)
+
+
+def opencv_to_sam3d(R: np.ndarray, t: np.ndarray, mesh_axes: str = "y-up") -> tuple[np.ndarray, np.ndarray]:
+    """The inverse of `sam3d_to_opencv`: (scalar-first quaternion (4,), translation (3,)) in SAM 3D's
+    conventions for x_cam = s·R·x + t in the OpenCV camera."""
+    from scipy.spatial.transform import Rotation
+
+    axes = Z_UP_TO_Y_UP if mesh_axes == "y-up" else np.eye(3)
+    R_p3d = (P3D_TO_OPENCV @ np.asarray(R, float) @ axes.T).T
+    return Rotation.from_matrix(R_p3d).as_quat(scalar_first=True), P3D_TO_OPENCV @ np.asarray(t, float)
+
+
+def _sam3d_pose(record: dict, mesh: Path, where: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """(R, t, s) in this module's convention of an entry holding SAM 3D's rotation / translation / scale."""
+    try:
+        q = np.asarray(record["rotation"], float).reshape(4)
+        translation = np.asarray(record["translation"], float).reshape(3)
+        scales = np.asarray(record["scale"], float).reshape(-1)
+    except (TypeError, ValueError, KeyError):
+        raise Real2SimError(f"{where}: a SAM 3D entry needs rotation [w, x, y, z], translation [x, y, z] "
+                            "and scale (one number or three)") from None
+    if not (np.isfinite(q).all() and np.linalg.norm(q) > 1e-6):
+        raise Real2SimError(f"{where}.rotation: not a quaternion (four finite numbers, w first, not all zero)")
+    if not np.isfinite(translation).all():
+        raise Real2SimError(f"{where}.translation: must be finite")
+    isotropic = len(scales) in (1, 3) and np.ptp(scales) <= 1e-6 * abs(scales).max()
+    if not (isotropic and np.isfinite(scales).all() and scales.min() > 0):
+        raise Real2SimError(f"{where}.scale: expected one positive number, or three equal ones (got {scales.tolist()})")
+    axes = record.get("mesh_axes", "y-up" if mesh.suffix.lower() in (".glb", ".gltf") else "z-up")
+    if axes not in ("y-up", "z-up"):
+        raise Real2SimError(f"{where}.mesh_axes: expected 'y-up' (SAM 3D's GLB) or 'z-up' (its decoder's frame)")
+    R, t = sam3d_to_opencv(q / np.linalg.norm(q), translation, axes)
+    return R, t, float(scales[0])
+
+
 def _entry(record, root: Path, im_id: int, where: str) -> Prediction:
     if not isinstance(record, dict):
         raise Real2SimError(f"{where}: expected an object with obj_id, mesh, R, t, s")
-    missing = [k for k in ("obj_id", "mesh", "R", "t") if k not in record]
+    sam3d = "rotation" in record and "R" not in record
+    missing = [k for k in ("obj_id", "mesh", *(("rotation", "translation", "scale") if sam3d else ("R", "t")))
+               if k not in record]
     if missing:
         raise Real2SimError(f"{where}: missing {', '.join(missing)}")
     try:
-        t = np.asarray(record["t"], dtype=float).reshape(3)
-        s = float(record.get("s", 1.0))
         obj_id = int(record["obj_id"])
     except (TypeError, ValueError):
-        raise Real2SimError(f"{where}: obj_id must be an integer, t three numbers [m], s a number") from None
-    if not (np.isfinite(t).all() and np.isfinite(s) and s > 0):
-        raise Real2SimError(f"{where}: t must be finite and s positive (got s = {s})")
+        raise Real2SimError(f"{where}: obj_id must be an integer") from None
     mesh = root / str(record["mesh"])
     if not mesh.is_file():
         raise Real2SimError(f"{where}.mesh: {mesh} not found")
+    if sam3d:
+        return Prediction(im_id, obj_id, mesh, *_sam3d_pose(record, mesh, where))
+    try:
+        t = np.asarray(record["t"], dtype=float).reshape(3)
+        s = float(record.get("s", 1.0))
+    except (TypeError, ValueError):
+        raise Real2SimError(f"{where}: t must be three numbers [m], s a number") from None
+    if not (np.isfinite(t).all() and np.isfinite(s) and s > 0):
+        raise Real2SimError(f"{where}: t must be finite and s positive (got s = {s})")
     return Prediction(im_id, obj_id, mesh, _matrix(record["R"], where), t, s)
 
 
