@@ -35,8 +35,9 @@ from real2sim.support import Support
 # v2: hypothesis meshes kept; v3: generated appearance; v4: new geometric hypotheses; v5: mirror_far, 0.04
 # thinness weight; v6: watertight stitches slits; v7: scored where it will rest, tapered mirrors; v8: free
 # space past the outline (silhouette_tolerance, outline_violation); static objects keyed apart; v9: carved
-# to 2 mm of the seen surface (carve_tolerance)
-RECON_CACHE_VERSION = "recon-v9"
+# to 2 mm of the seen surface (carve_tolerance); v10: free objects on a flat 2 mm base (flat_base), RecGen's
+# registered samples turned onto the face they rest on (register.rest)
+RECON_CACHE_VERSION = "recon-v10"
 PART_RECON_VERSION = "part-v6"  # v2: parts seen flat are plates (objects keep their cache entries); v3: parts
 # keep their carving and priors while objects' change (PART_PRIOR); v4: a plate's seen face is its points'
 # fitted plane; v5, v6: its outline completed to a rectangle (v6: where a corner and two sides were seen)
@@ -181,7 +182,7 @@ def _reconstruct_and_texture(observations: list[Observation], config: BuildConfi
                              info: ObjectInfo, recon_key: str, clock: StageClock):
     """(Reconstruction, TexturedMesh) of one object, from the cache when it holds them."""
     from real2sim.assets.texture import bake_texture
-    from real2sim.assets.watertight import make_watertight
+    from real2sim.assets.watertight import flat_base, make_watertight
     from real2sim.recon.registry import get_reconstructor
 
     with clock.stage("reconstruct"):
@@ -192,6 +193,8 @@ def _reconstruct_and_texture(observations: list[Observation], config: BuildConfi
             observations, part=info.parent is not None, static=info.static)
     with clock.stage("watertight"):
         world_mesh = make_watertight(recon.world_mesh(), config.assets.target_faces)
+        if info.parent is None and not info.static:  # it rests on the support
+            world_mesh = flat_base(world_mesh)
     with clock.stage("texture"):
         unseen = recon.appearance_at if recon.appearance is not None else None
         textured = bake_texture(world_mesh, np.linalg.inv(recon.T_world_body()), observations,

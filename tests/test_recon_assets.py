@@ -1,8 +1,9 @@
 import numpy as np
+import pytest
 import trimesh
 
 from real2sim.assets.physics import mass_properties
-from real2sim.assets.watertight import make_watertight
+from real2sim.assets.watertight import flat_base, make_watertight
 from real2sim.capture import load_capture
 from real2sim.config import ReconConfig, SupportConfig
 from real2sim.pipeline import observations_for
@@ -108,6 +109,25 @@ def test_a_coarse_cad_mesh_is_not_smoothed():
     can = trimesh.creation.cylinder(radius=0.033, height=0.1, sections=64)
     out = make_watertight(can, target_faces=6000)
     assert abs(out.volume - can.volume) / can.volume < 1e-3  # Taubin would shrink it by ~25%
+
+
+def test_a_round_bottom_gets_the_flat_patch_it_rests_on_and_a_flat_one_is_kept():
+    """A 3 cm ball's bottom 2 mm becomes the prism of its section there: a disc of area π(2rh − h²) on
+    its lowest plane, the volume within 0.5%; a box keeps its shape."""
+    ball = trimesh.creation.icosphere(4, radius=0.03)
+    ball.apply_translation((0.1, 0.0, 0.05))
+    flat = flat_base(ball)
+    assert flat.is_watertight
+    assert flat.bounds[0][2] == pytest.approx(ball.bounds[0][2], abs=1e-6)
+    bottom = flat.vertices[:, 2] < ball.bounds[0][2] + 1e-6
+    assert bottom.sum() >= 20
+    radius = np.linalg.norm(flat.vertices[bottom, :2] - (0.1, 0.0), axis=1)
+    assert radius.max() == pytest.approx(np.sqrt(2 * 0.03 * 0.002 - 0.002**2), rel=0.03)
+    assert flat.volume == pytest.approx(ball.volume, rel=5e-3)  # the prism fills the cap: + π r h²
+    box = trimesh.creation.box((0.05, 0.04, 0.03))
+    kept = flat_base(box)
+    assert kept.volume == pytest.approx(box.volume, rel=1e-6)
+    np.testing.assert_allclose(kept.bounds, box.bounds, atol=1e-7)
 
 
 def test_mass_properties_of_a_box():

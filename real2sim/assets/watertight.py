@@ -34,6 +34,31 @@ def from_manifold(m) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(out.vert_properties)[:, :3], np.asarray(out.tri_verts), process=False)
 
 
+FLAT_BASE_HEIGHT = 0.002
+"""The bottom this far [m] of a free object's mesh becomes the prism of its cross-section there."""
+
+
+def flat_base(mesh: trimesh.Trimesh, height: float = FLAT_BASE_HEIGHT) -> trimesh.Trimesh:
+    """A closed world-frame mesh (z up) with the slab `height` [m] above its lowest point replaced by
+    the prism of its cross-section at that height: the patch a resting object presses onto its
+    support. A round bottom otherwise touches in one point, and the twin rolls where the object
+    stood still; a flat bottom is unchanged. The mesh itself where it is not a closed manifold or
+    the section is empty."""
+    import manifold3d
+
+    solid = to_manifold(mesh)
+    if solid is None:
+        return mesh
+    lowest = float(mesh.bounds[0][2])
+    section = solid.slice(lowest + height)
+    if section.area() <= 0.0:
+        return mesh
+    top = solid.trim_by_plane((0.0, 0.0, 1.0), lowest + height)
+    foot = manifold3d.Manifold.extrude(section, height).translate((0.0, 0.0, lowest))
+    out = from_manifold(top + foot)
+    return out if len(out.faces) else mesh
+
+
 def _stitched(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
     """The mesh with every boundary loop closed by a fan around an inserted centre vertex."""
     try:

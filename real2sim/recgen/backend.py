@@ -4,10 +4,11 @@ Per object: the (up to two) views with the most masked pixels become the conditi
 sampled; each seed gives an occupancy grid (→ marching cubes mesh in the canonical cube) and one
 Sim(3) per view; every (seed, view pose) pair is a hypothesis, scored by the paper's cross-view
 alignment (trimmed mean of all views' observed points → posed mesh). With `refine` (default), each
-seed's best pose is then registered to the observations (`recon.register`) and the best
-registered sample is kept. Stage 2, when the checkpoint has it, generates voxel colours for the
-kept sample conditioned on its final pose; the texture stage uses them where no view sees the
-surface.
+seed's best pose is then registered to the observations (`recon.register`), turned onto the face
+it rests on when it stands on the support (`register.rest`: a shape registered a few degrees off
+would tip over in the twin), and the best registered sample is kept. Stage 2, when the checkpoint
+has it, generates voxel colours for the kept sample conditioned on its final pose; the texture stage
+uses them where no view sees the surface.
 """
 
 from __future__ import annotations
@@ -102,10 +103,11 @@ def _observed_points(used: list[Observation]) -> np.ndarray:
     return np.vstack(points_world)
 
 
-def _refine(candidates: list[_Candidate], scorer) -> tuple[list[Hypothesis], list[_Candidate]]:
-    """Per seed, its best-scoring view pose registered to the observations (`recon.register.refine`),
-    as hypotheses and candidates named *_refined (seeds in the order of their best score)."""
-    from real2sim.recon.register import refine
+def _refine(candidates: list[_Candidate], scorer, resting: bool) -> tuple[list[Hypothesis], list[_Candidate]]:
+    """Per seed, its best-scoring view pose registered to the observations (`recon.register.refine`)
+    and, `resting` (an object on the support), turned onto the face it rests on (`register.rest`), as
+    hypotheses and candidates named *_refined (seeds in the order of their best score)."""
+    from real2sim.recon.register import refine, rest
 
     best_per_seed: dict[int, _Candidate] = {}
     for c in sorted(candidates, key=lambda c: c.score):
@@ -113,6 +115,8 @@ def _refine(candidates: list[_Candidate], scorer) -> tuple[list[Hypothesis], lis
     hypotheses, refined = [], []
     for c in best_per_seed.values():
         reg = refine(c.mesh, c.T_world_obj, scorer)
+        if resting:
+            reg = rest(c.mesh, reg, scorer)
         world = c.mesh.copy().apply_transform(reg.T_world_obj.as_matrix())
         hypotheses.append(Hypothesis(f"{c.name}_refined", reg.score, reg.alignment, reg.violation, 0.0,
                                      float(world.volume)))
@@ -151,7 +155,7 @@ class RecGenReconstructor(Reconstructor):
         if not candidates:
             raise ReconstructionError("RecGen produced no usable sample")
         if config.refine:
-            refined_hypotheses, refined = _refine(candidates, scorer)
+            refined_hypotheses, refined = _refine(candidates, scorer, resting=not (part or static))
             hypotheses += refined_hypotheses
             candidates = refined + candidates
             best = min(refined, key=lambda c: c.score)

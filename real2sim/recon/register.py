@@ -5,7 +5,9 @@ rotations of the cube, applied in the object frame, so a pose that is wrong by a
 turn, or by a flip, is recovered), runs trimmed point-to-plane ICP from each start (observed
 points → posed surface), then a short search over the scale, and scores every result like the
 geometric reconstructor does: the paper's alignment score plus the fraction of the surface in
-observed free space or below the support, times the object size.
+observed free space or below the support, times the object size. `rest` then turns the result
+onto the face it can rest on nearest to its registered orientation, as the support holds the real
+object: a generated shape registered a few degrees off would otherwise tip over in the twin.
 """
 
 from __future__ import annotations
@@ -121,3 +123,73 @@ def refine(mesh: trimesh.Trimesh, T_init: Sim3, scorer: Scorer, samples: int = 1
             best = candidate
     return best
 
+
+
+MIN_REST_BASIN = 0.02
+"""`rest` skips resting faces whose basin (trimesh's probability that a random drop ends on the face)
+is below this: a face the centre of mass is barely over, which the smallest push tips off."""
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(3, 3) the smallest rotation taking unit vector a onto unit vector b."""
+    from scipy.spatial.transform import Rotation
+
+    axis = np.cross(a, b)
+    angle = float(np.arctan2(np.linalg.norm(axis), a @ b))
+    if np.linalg.norm(axis) < 1e-12:
+        if angle < 1e-6:
+            return np.eye(3)
+        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+    return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
+
+
+def rest_rotation(world_mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, float]:
+    """(Q (3, 3), centre of mass (3,) [m], tilt [deg]): the smallest turn about the centre of mass that
+    puts `world_mesh` (z up) on a face of its convex hull it rests on (its centre of mass above the
+    face: trimesh's stable poses, those with a basin of at least MIN_REST_BASIN), the nearest such
+    face to the way it points now."""
+    from trimesh.poses import compute_stable_poses
+
+    centre = world_mesh.center_mass if world_mesh.is_watertight else world_mesh.centroid
+    down = np.array([0.0, 0.0, -1.0])
+    transforms, basins = compute_stable_poses(world_mesh, center_mass=centre, n_samples=1)
+    if len(transforms) == 0:
+        return np.eye(3), centre, 0.0
+    if (np.asarray(basins) >= MIN_REST_BASIN).any():
+        transforms = [T for T, basin in zip(transforms, basins) if basin >= MIN_REST_BASIN]
+    faces_down = np.array([T[:3, :3].T @ down for T in transforms])  # each pose's lowest face normal, now
+    nearest = faces_down[int(np.argmax(faces_down @ down))]
+    tilt = float(np.degrees(np.arccos(np.clip(nearest @ down, -1.0, 1.0))))
+    return _rotation_between(nearest, down), centre, tilt
+
+
+def _slide_onto(T: Sim3, surface: np.ndarray, points: np.ndarray, trim: float, iterations: int = 5) -> Sim3:
+    """T moved horizontally so the posed `surface` (canonical samples) meets the observed `points`: the
+    trimmed mean horizontal offset of each point to its nearest surface sample, a few times over."""
+    from scipy.spatial import cKDTree
+
+    for _ in range(iterations):
+        world = T.apply(surface)
+        distance, nearest = cKDTree(world).query(points)
+        keep = distance <= np.quantile(distance, trim)
+        offset = (points[keep] - world[nearest[keep]]).mean(axis=0)
+        offset[2] = 0.0  # the height is the support's
+        T = Sim3(T.R, T.t + offset, T.s)
+    return T
+
+
+def rest(mesh: trimesh.Trimesh, registration: Registration, scorer: Scorer, samples: int = 1500) -> Registration:
+    """`registration` turned onto its nearest resting face (`rest_rotation`) and slid back onto the
+    observed points, rescored; the registration itself when it already rests. However far the turn:
+    a shape that would tip over in the twin does, and the score says how far that is from the views."""
+    T = registration.T_world_obj
+    Q, centre, tilt = rest_rotation(mesh.copy().apply_transform(T.as_matrix()))
+    if tilt < 0.05:
+        return registration
+    surface, _ = trimesh.sample.sample_surface_even(mesh, samples, seed=0)
+    if len(surface) < 10:
+        surface = np.asarray(mesh.vertices)
+    turned = Sim3(Q @ T.R, Q @ (T.t - centre) + centre, T.s)
+    turned = _slide_onto(turned, surface, scorer.points, scorer.trim)
+    score, alignment, violation = scorer(turned.apply(surface))
+    return Registration(turned, score, alignment, violation)
