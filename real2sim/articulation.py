@@ -200,24 +200,32 @@ def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: 
     pivot -= normal * min(0.0, float((pivot - face_point) @ normal))  # never inside the parent
     off_face = abs(float((pivot - face_point) @ normal)) / max(float(np.ptp(s)), 1e-6)  # as seen, before the move
     confidence = float(np.clip((1.0 - extents[0] / max(extents[1], 1e-9)) * (1.0 - off_face), 0.0, 1.0))
-    pivot = _onto_face(pivot, width_dir, normal, face_point)
+    pivot = _onto_face(pivot, width_dir, normal, face_point, box)
     axis, pos = _to_body(parent.T_world_body, np.cross(tangent, normal), pivot)
     return Joint("hinge", axis, pos, (0.0, max(HINGE_LIMIT, angle)), angle, "estimated", round(confidence, 3), kind)
 
 
 OPEN_DEG = 20.0
 """A hinged part turned further than this from its face [deg] has its hinge moved onto the face."""
+FACE_MARGIN = 0.01
+"""A hinge moved onto the face stays within this far [m] of the face's edges."""
 
 
-def _onto_face(pivot: np.ndarray, width_dir: np.ndarray, normal: np.ndarray, face_point: np.ndarray) -> np.ndarray:
+def _onto_face(pivot: np.ndarray, width_dir: np.ndarray, normal: np.ndarray, face_point: np.ndarray,
+               box: ParentBox) -> np.ndarray:
     """An opened part's pivot carried back along the part's plane (width_dir: from the hinged edge to
     the free one) onto the parent's face: a hinge sits on the face, and the part's end nearest it is
-    often unseen (occluded, or cut off by the parent at the edge), which left pivots centimetres out."""
+    often unseen (occluded, or cut off by the parent at the edge), which left pivots centimetres out.
+    The move stops at the face's edges (FACE_MARGIN beyond them): a part seen at a grazing angle
+    would otherwise be carried past the parent's side."""
     outward = float(width_dir @ normal)
     out = float((pivot - face_point) @ normal)
     if outward < np.sin(np.radians(OPEN_DEG)) or out <= 0.0:
         return pivot
-    return pivot - width_dir * (out / outward)
+    moved = box.local(pivot - width_dir * (out / outward))
+    across = np.abs(box.axes.T @ normal) < 0.9  # the box axes along the face
+    moved[across] = np.clip(moved[across], -box.half[across] - FACE_MARGIN, box.half[across] + FACE_MARGIN)
+    return box.centre + box.axes @ moved
 
 
 def given_joint(hint: dict, parent: SceneObject, part: SceneObject, T_world_capture: np.ndarray,

@@ -151,6 +151,19 @@ def test_an_open_door_whose_hinged_end_was_not_seen_still_hinges_on_the_face(see
     assert abs(joint.value - part.joint["value"]) < np.radians(5)
 
 
+def test_a_hinge_carried_onto_the_face_stops_at_its_edge():
+    """Carried back along a part seen at 30° to the face, a pivot 10 cm out would land 22 cm beyond the
+    parent's side: it stops FACE_MARGIN past the face's edge; one landing on the face is not clamped."""
+    from real2sim.articulation import FACE_MARGIN, ParentBox, _onto_face
+
+    box = ParentBox(np.zeros(3), np.eye(3), np.array([0.2, 0.15, 0.25]))
+    normal, face_point = np.array([1.0, 0.0, 0.0]), np.array([0.2, 0.0, 0.0])
+    beyond = _onto_face(np.array([0.3, 0.2, 0.1]), np.array([0.5, -np.sqrt(0.75), 0.0]), normal, face_point, box)
+    np.testing.assert_allclose(beyond, [0.2, 0.15 + FACE_MARGIN, 0.1], atol=1e-12)
+    on_face = _onto_face(np.array([0.3, 0.2, 0.1]), np.array([0.5, np.sqrt(0.75), 0.0]), normal, face_point, box)
+    np.testing.assert_allclose(on_face, [0.2, 0.2 - 0.1 * np.sqrt(3), 0.1], atol=1e-12)
+
+
 def test_resolve_takes_the_capture_joint_in_the_capture_frame_and_fixed_welds():
     scene, parts = _assembly_scene("lidded_box", 3, yaw=0.0)
     lid, part, _ = parts[0]

@@ -13,7 +13,6 @@ from conftest import REPO, make_capture
 
 from real2sim.cli import main as cli_main
 from real2sim.recon.imported import (
-    Z_UP_TO_Y_UP,
     Prediction,
     load_predictions,
     opencv_to_sam3d,
@@ -111,6 +110,8 @@ def test_an_object_without_a_prediction_fails_alone(tmp_path):
     ({"obj_id": 1, "mesh": "box.obj", "rotation": [0, 0, 0, 0], "translation": [0, 0, 0.5], "scale": 1},
      "rotation: not a quaternion"),
     ({"obj_id": 1, "mesh": "box.obj", "rotation": [1, 0, 0, 0], "scale": 1}, "missing translation"),
+    ({"obj_id": 1, "mesh": "box.obj", "R": np.eye(3).tolist(), "t": [0, 0, 0.5], "rotation": [1, 0, 0, 0]},
+     "both R and rotation"),
 ])
 def test_bad_predictions_are_refused_before_any_work_naming_the_entry(tmp_path, capsys, entry, message):
     capture = make_capture(tmp_path)
@@ -194,10 +195,15 @@ def _p3d_quaternion_to_matrix(q):
                      [two_s * (i * k - j * r), two_s * (j * k + i * r), 1 - two_s * (i * i + j * j)]])
 
 
+SAM3D_TO_GLB = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+"""`to_glb`'s matrix as SAM 3D's code writes it: vertices @ this, "from z-up to y-up"."""
+
+
 def _sam3d_camera_points(glb_vertices, q, translation, scale):
-    """SAM 3D Objects' own chain for a GLB's vertices (row vectors): undo `to_glb`'s y-up turn, then
-    Transform3d().scale(s).rotate(R).translate(t) (x @ R), then its PyTorch3D camera to OpenCV's."""
-    z_up = glb_vertices @ Z_UP_TO_Y_UP.T
+    """SAM 3D Objects' own chain for a GLB's vertices (row vectors): undo `to_glb`'s y-up turn (as its
+    `get_mesh` does, @ the matrix's transpose), then Transform3d().scale(s).rotate(R).translate(t)
+    (x @ R), then its PyTorch3D camera (x left, y up) to OpenCV's."""
+    z_up = glb_vertices @ SAM3D_TO_GLB.T
     p3d = (scale * z_up) @ _p3d_quaternion_to_matrix(np.asarray(q, float)) + translation
     return p3d * [-1.0, -1.0, 1.0]
 
@@ -211,6 +217,8 @@ def test_sam3d_poses_convert_both_ways():
     np.testing.assert_allclose(0.5 * R @ [1.0, 0.0, 0.0] + t, [-0.1, 0.3, 0.8], atol=1e-12)
     # GLB +y (up) is the decoder's +z, which the rotation about z keeps: forward, away from the camera.
     np.testing.assert_allclose(0.5 * R @ [0.0, 1.0, 0.0] + t, [-0.1, -0.2, 1.3], atol=1e-12)
+    # GLB +z is the decoder's -y, which x @ R(q) turns to PyTorch3D's -x (right): OpenCV's +x.
+    np.testing.assert_allclose(0.5 * R @ [0.0, 0.0, 1.0] + t, [-0.1 + 0.5, -0.2, 0.8], atol=1e-12)
     rng = np.random.default_rng(0)
     for _ in range(20):
         q = rng.normal(size=4)
@@ -236,7 +244,7 @@ def test_a_sam3d_output_is_built_where_it_puts_the_object(tmp_path):
     root = tmp_path / "sam3d"
     root.mkdir()
     box = trimesh.creation.box((0.08, 0.06, 0.08))
-    box.vertices = np.asarray(box.vertices) @ Z_UP_TO_Y_UP  # what `to_glb` does to the decoder's mesh
+    box.vertices = np.asarray(box.vertices) @ SAM3D_TO_GLB  # what `to_glb` does to the decoder's mesh
     box.export(root / "box.glb")
     gt = next(e for e in json.loads((capture / "scene_gt.json").read_text())["0"] if e["obj_id"] == 1)
     q, translation = opencv_to_sam3d(np.reshape(gt["cam_R_m2c"], (3, 3)), np.asarray(gt["cam_t_m2c"]) / 1000.0, "z-up")

@@ -200,8 +200,8 @@ def test_recgen_backend_runs_through_the_build(tmp_path):
     assert len(manifest["objects"]) == 2
     for obj in manifest["objects"]:
         assert obj["reconstructor"] == "recgen"
-        assert len(obj["hypotheses"]) == 4  # 2 seeds × 1 view, each also registered
-        assert obj["selected_hypothesis"].startswith("seed") and obj["selected_hypothesis"].endswith("_refined")
+        assert len(obj["hypotheses"]) == 6  # 2 seeds × 1 view, each also registered, then at rest
+        assert obj["selected_hypothesis"].startswith("seed") and obj["selected_hypothesis"].endswith("_rested")
 
 
 def test_missing_checkpoint_is_a_clear_error(tmp_path):

@@ -1,6 +1,7 @@
 """Pose refinement of a generated shape (recon.register): recovers a pose that is a quarter turn off."""
 
 import numpy as np
+import pytest
 import trimesh
 from scipy.spatial.transform import Rotation
 
@@ -68,39 +69,39 @@ def _l_block() -> trimesh.Trimesh:
 
 
 def test_rest_turns_a_registration_a_few_degrees_off_onto_the_face_it_stands_on():
-    """The L-block lying flat, registered 8° tilted about its centre of mass: `rest` turns it back
-    flat and onto the observed points (ADD within 1 mm of the truth, against 4 mm tilted). Resting, it
-    is left as it is; tilted 60°, it goes onto its side, the nearer face."""
+    """The L-block lying flat, registered 8° tilted about its centre of mass, 1.5 cm off sideways and
+    1 cm up: `rest` turns it back flat, slides it onto the observed points and sets it on the support
+    (ADD within 1.5 mm of the truth). Resting already, it keeps its orientation; tilted 60°, it goes
+    onto its side, the nearer face, with its lowest point on the support."""
+    from real2sim.geometry.pointmap import masked_points
     from real2sim.recon.register import Registration, rest, rest_rotation
 
     canonical = _l_block()
     truth = Sim3(Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.array([0.0, 0.0, 0.3 * 0.15 / 2]), 0.15)
     world = canonical.copy().apply_transform(truth.as_matrix())
     observations = [_observe(world, (0.0, -0.45, 0.35)), _observe(world, (0.4, 0.25, 0.3))]
-    from real2sim.geometry.pointmap import masked_points
-
     points = np.vstack([masked_points(o.depth, o.K, o.mask)[0] @ o.T_world_cam[:3, :3].T + o.T_world_cam[:3, 3]
                         for o in observations])
     scorer = Scorer(points, FreeSpace(observations, 0.008), trim=0.1, free_space_weight=0.1)
     surface = trimesh.sample.sample_surface_even(canonical, 2000, seed=1)[0]
 
-    def tilted(deg: float) -> Registration:
+    def tilted(deg: float, shift=(0.0, 0.0, 0.0)) -> Registration:
         Q = Rotation.from_euler("x", deg, degrees=True).as_matrix()
         c = world.center_mass
-        T = Sim3(Q @ truth.R, Q @ (truth.t - c) + c, truth.s)
+        T = Sim3(Q @ truth.R, Q @ (truth.t - c) + c + np.asarray(shift), truth.s)
         return Registration(T, *scorer(T.apply(surface)))
 
     def add(T: Sim3) -> float:
         return float(np.linalg.norm(T.apply(surface) - truth.apply(surface), axis=1).mean())
 
-    start = tilted(8.0)
-    rested = rest(canonical, start, scorer)
-    assert add(start.T_world_obj) > 0.004
-    assert add(rested.T_world_obj) < 0.001, add(rested.T_world_obj)
-    assert np.degrees(np.arccos(np.clip(rested.T_world_obj.R[2, 2] * truth.R[2, 2], -1, 1))) < 0.5
-    assert rested.score < start.score
-    at_rest = tilted(0.0)
-    assert rest(canonical, at_rest, scorer) is at_rest  # already on its face: left as registered
+    start = tilted(8.0, (0.015, 0.0, 0.01))
+    rested = rest(canonical, start, scorer).T_world_obj
+    assert add(start.T_world_obj) > 0.015
+    assert add(rested) < 0.0015, add(rested)
+    assert np.degrees(np.arccos(np.clip(rested.R[2, 2] * truth.R[2, 2], -1, 1))) < 0.5
+    at_rest = rest(canonical, tilted(0.0), scorer).T_world_obj
+    np.testing.assert_allclose(at_rest.R, truth.R, atol=1e-9)
     on_side = rest(canonical, tilted(60.0), scorer).T_world_obj  # its long side is 30° away, its bottom 60°
     assert rest_rotation(canonical.copy().apply_transform(on_side.as_matrix()))[2] < 0.1  # resting now
     assert abs(on_side.R[:, 2] @ [0.0, 0.0, 1.0]) < 0.01  # on its side: the canonical z lies horizontal
+    assert on_side.apply(canonical.vertices)[:, 2].min() == pytest.approx(0.0, abs=1e-9)

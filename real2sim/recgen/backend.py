@@ -81,7 +81,7 @@ class _Candidate(NamedTuple):
     score: float
     """Selection score (lower is better): the alignment score, or the registration's score."""
     name: str
-    """Hypothesis name, e.g. seed0_view3 or seed0_view3_refined."""
+    """Hypothesis name, e.g. seed0_view3, seed0_view3_refined or seed0_view3_rested."""
     seed: int
     """Sample index k (row k of the sampler's output)."""
     mesh: trimesh.Trimesh
@@ -103,25 +103,33 @@ def _observed_points(used: list[Observation]) -> np.ndarray:
     return np.vstack(points_world)
 
 
-def _refine(candidates: list[_Candidate], scorer, resting: bool) -> tuple[list[Hypothesis], list[_Candidate]]:
-    """Per seed, its best-scoring view pose registered to the observations (`recon.register.refine`)
-    and, `resting` (an object on the support), turned onto the face it rests on (`register.rest`), as
-    hypotheses and candidates named *_refined (seeds in the order of their best score)."""
+def _refine(candidates: list[_Candidate], scorer, resting: bool) -> tuple[list[Hypothesis], list[_Candidate],
+                                                                         list[_Candidate]]:
+    """Per seed, its best-scoring view pose registered to the observations (`recon.register.refine`),
+    named *_refined, and, `resting` (an object on the support), that registration turned onto the
+    face it rests on (`register.rest`), named *_rested (seeds in the order of their best score).
+
+    Returns:
+        (their hypotheses, the candidates to choose from: the rested ones when resting, else the
+        registered ones; the registered ones, when resting, kept for the record).
+    """
     from real2sim.recon.register import refine, rest
 
     best_per_seed: dict[int, _Candidate] = {}
     for c in sorted(candidates, key=lambda c: c.score):
         best_per_seed.setdefault(c.seed, c)
-    hypotheses, refined = [], []
+    hypotheses: list[Hypothesis] = []
+    registered: list[_Candidate] = []
+    rested: list[_Candidate] = []
     for c in best_per_seed.values():
         reg = refine(c.mesh, c.T_world_obj, scorer)
-        if resting:
-            reg = rest(c.mesh, reg, scorer)
-        world = c.mesh.copy().apply_transform(reg.T_world_obj.as_matrix())
-        hypotheses.append(Hypothesis(f"{c.name}_refined", reg.score, reg.alignment, reg.violation, 0.0,
-                                     float(world.volume)))
-        refined.append(_Candidate(reg.score, f"{c.name}_refined", c.seed, c.mesh, reg.T_world_obj, world))
-    return hypotheses, refined
+        stages = [("refined", reg, registered)] + ([("rested", rest(c.mesh, reg, scorer), rested)] if resting else [])
+        for suffix, r, out in stages:
+            world = c.mesh.copy().apply_transform(r.T_world_obj.as_matrix())
+            hypotheses.append(Hypothesis(f"{c.name}_{suffix}", r.score, r.alignment, r.violation, 0.0,
+                                         float(world.volume)))
+            out.append(_Candidate(r.score, f"{c.name}_{suffix}", c.seed, c.mesh, r.T_world_obj, world))
+    return (hypotheses, rested, registered) if resting else (hypotheses, registered, [])
 
 
 class RecGenReconstructor(Reconstructor):
@@ -155,10 +163,10 @@ class RecGenReconstructor(Reconstructor):
         if not candidates:
             raise ReconstructionError("RecGen produced no usable sample")
         if config.refine:
-            refined_hypotheses, refined = _refine(candidates, scorer, resting=not (part or static))
+            refined_hypotheses, final, registered = _refine(candidates, scorer, resting=not (part or static))
             hypotheses += refined_hypotheses
-            candidates = refined + candidates
-            best = min(refined, key=lambda c: c.score)
+            candidates = final + registered + candidates
+            best = min(final, key=lambda c: c.score)
         else:
             best = min(candidates, key=lambda c: c.score)
         appearance = None

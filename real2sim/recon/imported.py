@@ -42,7 +42,7 @@ import trimesh
 
 from real2sim.capture import read_mesh
 from real2sim.errors import Real2SimError, ReconstructionError
-from real2sim.geometry.sim3 import transform_points
+from real2sim.geometry.sim3 import matrix_to_quat_wxyz, transform_points
 from real2sim.recon.base import Hypothesis, Observation, Reconstruction, Reconstructor
 from real2sim.recon.geometric import camera_poses, canonicalise, fuse_points
 from real2sim.recon.hypotheses import footprint_rectangle
@@ -93,7 +93,8 @@ def quaternion_matrix(q_wxyz) -> np.ndarray:
     """(3, 3) rotation of a scalar-first quaternion (PyTorch3D's `quaternion_to_matrix`)."""
     from scipy.spatial.transform import Rotation
 
-    return Rotation.from_quat(np.asarray(q_wxyz, float), scalar_first=True).as_matrix()
+    w, x, y, z = np.asarray(q_wxyz, float)
+    return Rotation.from_quat([x, y, z, w]).as_matrix()  # scipy's order is scalar-last
 
 
 def sam3d_to_opencv(q_wxyz, translation, mesh_axes: str = "y-up") -> tuple[np.ndarray, np.ndarray]:
@@ -107,11 +108,9 @@ def sam3d_to_opencv(q_wxyz, translation, mesh_axes: str = "y-up") -> tuple[np.nd
 def opencv_to_sam3d(R: np.ndarray, t: np.ndarray, mesh_axes: str = "y-up") -> tuple[np.ndarray, np.ndarray]:
     """The inverse of `sam3d_to_opencv`: (scalar-first quaternion (4,), translation (3,)) in SAM 3D's
     conventions for x_cam = s·R·x + t in the OpenCV camera."""
-    from scipy.spatial.transform import Rotation
-
     axes = Z_UP_TO_Y_UP if mesh_axes == "y-up" else np.eye(3)
     R_p3d = (P3D_TO_OPENCV @ np.asarray(R, float) @ axes.T).T
-    return Rotation.from_matrix(R_p3d).as_quat(scalar_first=True), P3D_TO_OPENCV @ np.asarray(t, float)
+    return matrix_to_quat_wxyz(R_p3d), P3D_TO_OPENCV @ np.asarray(t, float)
 
 
 def _sam3d_pose(record: dict, mesh: Path, where: str) -> tuple[np.ndarray, np.ndarray, float]:
@@ -140,7 +139,10 @@ def _sam3d_pose(record: dict, mesh: Path, where: str) -> tuple[np.ndarray, np.nd
 def _entry(record, root: Path, im_id: int, where: str) -> Prediction:
     if not isinstance(record, dict):
         raise Real2SimError(f"{where}: expected an object with obj_id, mesh, R, t, s")
-    sam3d = "rotation" in record and "R" not in record
+    if "rotation" in record and "R" in record:
+        raise Real2SimError(f"{where}: both R and rotation: give the pose one way (R, t, s or SAM 3D's rotation, "
+                            "translation, scale)")
+    sam3d = "rotation" in record
     missing = [k for k in ("obj_id", "mesh", *(("rotation", "translation", "scale") if sam3d else ("R", "t")))
                if k not in record]
     if missing:

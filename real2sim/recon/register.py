@@ -18,7 +18,7 @@ import itertools
 import numpy as np
 import trimesh
 
-from real2sim.geometry.sim3 import Sim3
+from real2sim.geometry.sim3 import Sim3, frame_on_axis
 from real2sim.recon.select import FreeSpace, trimmed_distance
 
 SCALES = (0.8, 0.9, 1.1, 1.25)
@@ -82,15 +82,18 @@ def _icp(points: np.ndarray, surface: np.ndarray, normals: np.ndarray, size: flo
     return np.linalg.inv(T)  # ICP moved the points onto the surface; move the surface instead
 
 
+def _surface(mesh: trimesh.Trimesh, samples: int) -> tuple[np.ndarray, np.ndarray]:
+    """(points (N, 3), normals (N, 3)) spread evenly over `mesh`; its vertices when it is too small."""
+    surface, faces = trimesh.sample.sample_surface_even(mesh, samples, seed=0)
+    if len(surface) < 10:
+        return np.asarray(mesh.vertices), np.asarray(mesh.vertex_normals)
+    return surface, mesh.face_normals[faces]
+
+
 def refine(mesh: trimesh.Trimesh, T_init: Sim3, scorer: Scorer, samples: int = 1500,
            rotations: np.ndarray | None = None) -> Registration:
     """Best registration of `mesh` (canonical frame) to the observations, starting from `T_init`."""
-    surface, faces = trimesh.sample.sample_surface_even(mesh, samples, seed=0)
-    if len(surface) < 10:
-        surface, faces = mesh.vertices, None
-        normals = mesh.vertex_normals
-    else:
-        normals = mesh.face_normals[faces]
+    surface, normals = _surface(mesh, samples)
     rng = np.random.default_rng(0)
     points = scorer.points
     if len(points) > 2000:
@@ -131,7 +134,8 @@ is below this: a face the centre of mass is barely over, which the smallest push
 
 
 def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(3, 3) the smallest rotation taking unit vector a onto unit vector b."""
+    """(3, 3) the smallest rotation taking unit vector a onto unit vector b (a half turn about an axis
+    perpendicular to both when they are opposite)."""
     from scipy.spatial.transform import Rotation
 
     axis = np.cross(a, b)
@@ -139,20 +143,34 @@ def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     if np.linalg.norm(axis) < 1e-12:
         if angle < 1e-6:
             return np.eye(3)
-        axis = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        axis = frame_on_axis(a)[:, 1]
     return Rotation.from_rotvec(axis / np.linalg.norm(axis) * angle).as_matrix()
+
+
+def _inside_centre(world_mesh: trimesh.Trimesh) -> np.ndarray:
+    """(3,) the mesh's centre of mass [m] when it is a volume strictly inside its convex hull, else the
+    hull's own (trimesh's stable poses redraw the centre until it lies inside: forever, otherwise)."""
+    hull = world_mesh.convex_hull
+    if world_mesh.is_volume:
+        centre = np.asarray(world_mesh.center_mass)
+        if np.all(np.einsum("ij,ij->i", centre - hull.triangles_center, hull.face_normals) < 0):
+            return centre
+    return np.asarray(hull.center_mass)
 
 
 def rest_rotation(world_mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, float]:
     """(Q (3, 3), centre of mass (3,) [m], tilt [deg]): the smallest turn about the centre of mass that
     puts `world_mesh` (z up) on a face of its convex hull it rests on (its centre of mass above the
     face: trimesh's stable poses, those with a basin of at least MIN_REST_BASIN), the nearest such
-    face to the way it points now."""
+    face to the way it points now; no turn for a flat or degenerate hull."""
     from trimesh.poses import compute_stable_poses
 
-    centre = world_mesh.center_mass if world_mesh.is_watertight else world_mesh.centroid
     down = np.array([0.0, 0.0, -1.0])
-    transforms, basins = compute_stable_poses(world_mesh, center_mass=centre, n_samples=1)
+    try:
+        centre = _inside_centre(world_mesh)
+        transforms, basins = compute_stable_poses(world_mesh, center_mass=centre, n_samples=1)
+    except (ValueError, IndexError, np.linalg.LinAlgError):  # a hull with no volume
+        return np.eye(3), np.asarray(world_mesh.centroid), 0.0
     if len(transforms) == 0:
         return np.eye(3), centre, 0.0
     if (np.asarray(basins) >= MIN_REST_BASIN).any():
@@ -163,33 +181,42 @@ def rest_rotation(world_mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, 
     return _rotation_between(nearest, down), centre, tilt
 
 
-def _slide_onto(T: Sim3, surface: np.ndarray, points: np.ndarray, trim: float, iterations: int = 5) -> Sim3:
-    """T moved horizontally so the posed `surface` (canonical samples) meets the observed `points`: the
-    trimmed mean horizontal offset of each point to its nearest surface sample, a few times over."""
+def _slide_onto(T: Sim3, surface: np.ndarray, normals: np.ndarray, points: np.ndarray, trim: float,
+                iterations: int = 10) -> Sim3:
+    """T moved horizontally so the posed `surface` ((N, 3) canonical samples, their `normals`) meets the
+    observed `points` ((M, 3) world [m]): point-to-plane least squares over the horizontal shift alone,
+    the `trim` fraction of largest distances dropped (as the alignment score), a few times over."""
     from scipy.spatial import cKDTree
 
     for _ in range(iterations):
-        world = T.apply(surface)
+        world, world_normals = T.apply(surface), normals @ T.R.T
         distance, nearest = cKDTree(world).query(points)
-        keep = distance <= np.quantile(distance, trim)
-        offset = (points[keep] - world[nearest[keep]]).mean(axis=0)
-        offset[2] = 0.0  # the height is the support's
-        T = Sim3(T.R, T.t + offset, T.s)
+        keep = distance <= np.quantile(distance, 1.0 - trim)
+        n = world_normals[nearest[keep]]
+        residual = np.einsum("ij,ij->i", points[keep] - world[nearest[keep]], n)
+        A = n[:, :2].T @ n[:, :2]
+        if np.linalg.cond(A) > 1e6:  # no wall faces sideways: nothing says where to slide
+            break
+        shift = np.linalg.solve(A, n[:, :2].T @ residual)
+        T = Sim3(T.R, T.t + np.array([shift[0], shift[1], 0.0]), T.s)  # the height is the support's
+        if np.linalg.norm(shift) < 1e-5:
+            break
     return T
 
 
 def rest(mesh: trimesh.Trimesh, registration: Registration, scorer: Scorer, samples: int = 1500) -> Registration:
-    """`registration` turned onto its nearest resting face (`rest_rotation`) and slid back onto the
-    observed points, rescored; the registration itself when it already rests. However far the turn:
-    a shape that would tip over in the twin does, and the score says how far that is from the views."""
+    """`registration` of `mesh` (canonical frame) turned onto its nearest resting face (`rest_rotation`),
+    slid horizontally back onto the observed points, and lowered or raised onto the support (its
+    lowest point at z = 0, where the build rests it), rescored with `samples` surface points. However
+    far the turn: a shape that would tip over in the twin does, and the score says how far that is
+    from the views."""
     T = registration.T_world_obj
+    surface, normals = _surface(mesh, samples)
     Q, centre, tilt = rest_rotation(mesh.copy().apply_transform(T.as_matrix()))
-    if tilt < 0.05:
-        return registration
-    surface, _ = trimesh.sample.sample_surface_even(mesh, samples, seed=0)
-    if len(surface) < 10:
-        surface = np.asarray(mesh.vertices)
-    turned = Sim3(Q @ T.R, Q @ (T.t - centre) + centre, T.s)
-    turned = _slide_onto(turned, surface, scorer.points, scorer.trim)
-    score, alignment, violation = scorer(turned.apply(surface))
-    return Registration(turned, score, alignment, violation)
+    if tilt >= 0.05:
+        T = Sim3(Q @ T.R, Q @ (T.t - centre) + centre, T.s)
+        T = _slide_onto(T, surface, normals, scorer.points, scorer.trim)
+    lowest = float(T.apply(np.asarray(mesh.vertices))[:, 2].min())
+    T = Sim3(T.R, T.t - np.array([0.0, 0.0, lowest]), T.s)
+    score, alignment, violation = scorer(T.apply(surface))
+    return Registration(T, score, alignment, violation)
