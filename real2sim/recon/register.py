@@ -127,7 +127,6 @@ def refine(mesh: trimesh.Trimesh, T_init: Sim3, scorer: Scorer, samples: int = 1
     return best
 
 
-
 MIN_REST_BASIN = 0.02
 """`rest` skips resting faces whose basin (trimesh's probability that a random drop ends on the face)
 is below this: a face the centre of mass is barely over, which the smallest push tips off."""
