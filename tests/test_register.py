@@ -29,25 +29,28 @@ def test_cube_rotations_are_the_24_proper_ones():
     assert len({tuple(np.round(r).astype(int).ravel()) for r in R}) == 24
 
 
-def test_refine_recovers_a_quarter_turn_and_scale():
-    # an L-shaped block (no symmetry), canonical: inside [-0.5, 0.5]^3
+def _l_block_scene():
+    """(canonical L-shaped block (no symmetry, inside [-0.5, 0.5]³), its true Sim(3), the posed mesh,
+    two rendered views of it, their Scorer)."""
+    from real2sim.geometry.pointmap import masked_points
+
     a = trimesh.creation.box((1.0, 0.4, 0.3))
     b = trimesh.creation.box((0.3, 0.6, 0.3))
     b.apply_translation((0.35, 0.4, 0.0))
     canonical = trimesh.boolean.union([a, b])
     canonical.apply_translation(-canonical.bounds.mean(axis=0))
     canonical.apply_scale(1.0 / canonical.extents.max())
-    yaw = Rotation.from_euler("z", 30, degrees=True).as_matrix()
-    truth = Sim3(yaw, np.array([0.0, 0.0, 0.3 * 0.15 / 2]), 0.15)
+    truth = Sim3(Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.array([0.0, 0.0, 0.3 * 0.15 / 2]), 0.15)
     world = canonical.copy().apply_transform(truth.as_matrix())
     observations = [_observe(world, (0.0, -0.45, 0.35)), _observe(world, (0.4, 0.25, 0.3))]
-    points = []
-    for obs in observations:
-        from real2sim.geometry.pointmap import masked_points
+    points = np.vstack([masked_points(o.depth, o.K, o.mask)[0] @ o.T_world_cam[:3, :3].T + o.T_world_cam[:3, 3]
+                        for o in observations])
+    scorer = Scorer(points, FreeSpace(observations, 0.008), trim=0.1, free_space_weight=0.1)
+    return canonical, truth, world, scorer
 
-        pts, _ = masked_points(obs.depth, obs.K, obs.mask)
-        points.append(pts @ obs.T_world_cam[:3, :3].T + obs.T_world_cam[:3, 3])
-    scorer = Scorer(np.vstack(points), FreeSpace(observations, 0.008), trim=0.1, free_space_weight=0.1)
+
+def test_refine_recovers_a_quarter_turn_and_scale():
+    canonical, truth, _, scorer = _l_block_scene()
     quarter = Rotation.from_euler("z", 90, degrees=True).as_matrix()
     start = Sim3(truth.R @ quarter, truth.t + np.array([0.01, -0.01, 0.0]), truth.s * 0.9)
     result = refine(canonical, start, scorer)
@@ -58,31 +61,14 @@ def test_refine_recovers_a_quarter_turn_and_scale():
     assert result.score <= scorer(start.apply(surface))[0]
 
 
-def _l_block() -> trimesh.Trimesh:
-    a = trimesh.creation.box((1.0, 0.4, 0.3))
-    b = trimesh.creation.box((0.3, 0.6, 0.3))
-    b.apply_translation((0.35, 0.4, 0.0))
-    canonical = trimesh.boolean.union([a, b])
-    canonical.apply_translation(-canonical.bounds.mean(axis=0))
-    canonical.apply_scale(1.0 / canonical.extents.max())
-    return canonical
-
-
 def test_rest_turns_a_registration_a_few_degrees_off_onto_the_face_it_stands_on():
     """The L-block lying flat, registered 8° tilted about its centre of mass, 1.5 cm off sideways and
     1 cm up: `rest` turns it back flat, slides it onto the observed points and sets it on the support
     (ADD within 1.5 mm of the truth). Resting already, it keeps its orientation; tilted 60°, it goes
     onto its side, the nearer face, with its lowest point on the support."""
-    from real2sim.geometry.pointmap import masked_points
     from real2sim.recon.register import Registration, rest, rest_rotation
 
-    canonical = _l_block()
-    truth = Sim3(Rotation.from_euler("z", 30, degrees=True).as_matrix(), np.array([0.0, 0.0, 0.3 * 0.15 / 2]), 0.15)
-    world = canonical.copy().apply_transform(truth.as_matrix())
-    observations = [_observe(world, (0.0, -0.45, 0.35)), _observe(world, (0.4, 0.25, 0.3))]
-    points = np.vstack([masked_points(o.depth, o.K, o.mask)[0] @ o.T_world_cam[:3, :3].T + o.T_world_cam[:3, 3]
-                        for o in observations])
-    scorer = Scorer(points, FreeSpace(observations, 0.008), trim=0.1, free_space_weight=0.1)
+    canonical, truth, world, scorer = _l_block_scene()
     surface = trimesh.sample.sample_surface_even(canonical, 2000, seed=1)[0]
 
     def tilted(deg: float, shift=(0.0, 0.0, 0.0)) -> Registration:
