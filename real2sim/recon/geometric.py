@@ -207,7 +207,7 @@ def rectangle_outline(points_2d: np.ndarray, tolerance: float = 0.004) -> np.nda
     hull = points_2d[hull_of_points.vertices]
     following = np.roll(np.arange(len(hull)), -1)
     lengths = np.linalg.norm(hull[following] - hull, axis=1)
-    best: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None
+    best: tuple[float, np.ndarray, float, np.ndarray] | None = None  # (corner coverage, R, area, corners)
     for edge in np.flatnonzero(lengths > 1e-9):
         u = (hull[following[edge]] - hull[edge]) / lengths[edge]
         R = np.array([u, [-u[1], u[0]]])  # rows: the rectangle's axes
@@ -221,13 +221,13 @@ def rectangle_outline(points_2d: np.ndarray, tolerance: float = 0.004) -> np.nda
         reached = [float(np.linalg.norm(local - c, axis=1).min()) < 2 * tol for c in shared]  # the corner seen
         corner = max(min(covered[k], covered[(k + 1) % 4]) if reached[k] else 0.0 for k in range(4))
         if best is None or corner > best[0] + 1e-9:
-            best = (corner, R, lo, hi)
+            best = (corner, R, float(np.prod(hi - lo)), shared)
     if best is None:
         return None
-    corner, R, lo, hi = best
-    if corner < SIDE_COVERAGE or hull_of_points.volume > 0.97 * float(np.prod(hi - lo)):
+    corner, R, area, corners = best
+    if corner < SIDE_COVERAGE or hull_of_points.volume > 0.97 * area:
         return None
-    return np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]]) @ R
+    return corners @ R
 
 
 def part_candidates(candidates: dict, points: np.ndarray, view_dir: np.ndarray) -> tuple[dict, dict]:
