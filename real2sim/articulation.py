@@ -1,12 +1,15 @@
 """Joints of parts: taken from capture.json or estimated from the parent's and the part's shapes, and
 the parent's collision volume opened where its parts move.
 
-Estimation (world frame, z up) looks at where the part sits on its parent's box (the parent's
-footprint rectangle, vertical sides):
-- on the top face: a lid, hinged about the edge of the lid that stays on the top face;
+Estimation (world frame, z up) looks at where the part sits on its parent's box (vertical sides
+turned as the parent's seen walls face, its extent from the parent's mesh, cut back to where the
+parent was seen on the sides the part stands out of):
+- on the top face (or wholly above the top): a lid, hinged about the edge of the lid that stays on
+  the top face;
 - on a side face, a standing slab (a plate, not a strip) that is very thin, turned away from the
-  face, or flush with it and not reaching into the parent: a door, hinged about its vertical edge
-  nearer the face (an opened part's pivot carried onto the face, as its hinged end is often unseen);
+  face, or flush with it and not reaching into the parent, and not square to the face while
+  standing clear of it: a door, hinged about its vertical edge nearer the face (an opened part's
+  pivot carried onto the face, as its hinged end is often unseen);
 - otherwise a drawer, sliding along the face's outward normal.
 A hinge's value is the angle between the part and the face, a slide's how far the part stands out
 of the face; ranges are [0, 120°] for hinges and [0, ¾ of the parent's depth] for slides (standard
@@ -36,6 +39,10 @@ SLAB_RATIO = 0.35
 """A part whose thinnest extent is below this fraction of its middle one is a slab (door, lid)."""
 TURNED_DEG = 12.0
 """A slab turned further than this from its face [deg] is an opened door."""
+STANDS_CLEAR = 0.02
+"""A plate square to its face whose nearest points stand further out than this [m] is a drawer's front."""
+ABOVE_TOP = 0.01
+"""A part whose lowest point lies at most this far [m] below its parent's top (or above it) is on the top."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -47,10 +54,11 @@ class ParentBox:
     half: np.ndarray
 
     @classmethod
-    def of(cls, points: np.ndarray, mesh: trimesh.Trimesh | None = None) -> ParentBox:
-        """The box of points; its yaw from the mesh's walls (the area-weighted mode of their
-        horizontal normals' direction, modulo 90°) when given, else the smallest footprint rectangle."""
-        yaw = _wall_yaw(mesh) if mesh is not None else None
+    def of(cls, points: np.ndarray, mesh: trimesh.Trimesh | None = None, yaw: float | None = None) -> ParentBox:
+        """The box of points; its yaw as given, else from the mesh's walls (the area-weighted mode of
+        their horizontal normals' direction, modulo 90°) when given, else the smallest footprint rectangle."""
+        if yaw is None and mesh is not None:
+            yaw = _wall_yaw(mesh)
         if yaw is None:
             T2, _ = trimesh.bounds.oriented_bounds_2D(points[:, :2])
             R2 = np.linalg.inv(T2)[:2, :2]
@@ -64,6 +72,38 @@ class ParentBox:
         centre_xy = R2 @ ((lo + hi) / 2)
         centre = np.array([centre_xy[0], centre_xy[1], (z_lo + z_hi) / 2])
         return cls(centre, axes, np.array([(hi[0] - lo[0]) / 2, (hi[1] - lo[1]) / 2, (z_hi - z_lo) / 2]))
+
+    @classmethod
+    def of_parent(cls, parent: SceneObject, part: SceneObject | None = None) -> ParentBox:
+        """The parent's box: its yaw from the walls of its seen points where they show walls (a
+        completion mirrored across the view can be 10–25° off them), its sides from its mesh, and on
+        each side the part stands out of, cut back to where the parent was seen (a completion grows
+        into the space a drawer pulled out of it hides)."""
+        seen = parent.observed if parent.observed is not None and len(parent.observed) >= 100 else None
+        mesh = world_mesh(parent)
+        box = cls.of(mesh.vertices, mesh, _seen_wall_yaw(seen) if seen is not None else None)
+        if seen is None or part is None:
+            return box
+        reach = part.observed if part.observed is not None and len(part.observed) >= 50 else world_vertices(part)
+        return box.cut_back(seen, reach)
+
+    def cut_back(self, seen: np.ndarray, part: np.ndarray, clear: float = 0.01) -> ParentBox:
+        """The box with each side the part's points (N, 3) stand out of by more than `clear` [m] beyond
+        the parent's seen points (M, 3) moved back onto those seen points (their 99.5th percentile)."""
+        u, v = self.local(seen), self.local(part)
+        lo, hi = -self.half.copy(), self.half.copy()
+        for i in (0, 1):
+            for sign in (1.0, -1.0):
+                top = float(np.percentile(sign * u[:, i], 99.5))
+                if float(np.percentile(sign * v[:, i], 90)) <= top + clear or top >= self.half[i]:
+                    continue
+                if sign > 0:
+                    hi[i] = top
+                else:
+                    lo[i] = -top
+        if np.any(hi - lo < 2 * clear):
+            return self
+        return ParentBox(self.centre + self.axes @ ((lo + hi) / 2), self.axes, (hi - lo) / 2)
 
     def local(self, points: np.ndarray) -> np.ndarray:
         return (points - self.centre) @ self.axes
@@ -84,15 +124,35 @@ def _wall_yaw(mesh: trimesh.Trimesh, bins: int = 90) -> float | None:
     walls = np.abs(normals[:, 2]) < 0.3
     if not walls.any() or areas[walls].sum() <= 0:
         return None
-    angle = np.mod(np.arctan2(normals[walls, 1], normals[walls, 0]), np.pi / 2)
-    histogram, edges = np.histogram(angle, bins=bins, range=(0, np.pi / 2), weights=areas[walls])
+    return _yaw_mode(normals[walls], areas[walls], bins)
+
+
+def _yaw_mode(normals: np.ndarray, weights: np.ndarray, bins: int) -> float:
+    """The weighted mode [rad, in [0, π/2)] of the directions of horizontal-ish normals (N, 3) modulo 90°."""
+    angle = np.mod(np.arctan2(normals[:, 1], normals[:, 0]), np.pi / 2)
+    histogram, edges = np.histogram(angle, bins=bins, range=(0, np.pi / 2), weights=weights)
     smooth = histogram + np.roll(histogram, 1) + np.roll(histogram, -1)  # circular: 0 and 90° are one
     k = int(np.argmax(smooth))
     mode = (edges[k] + edges[k + 1]) / 2
     # refined within the mode's three bins: the bin width (1°) would tilt a drawer's tray into its walls
     offset = np.mod(angle - mode + np.pi / 4, np.pi / 2) - np.pi / 4
     near = np.abs(offset) <= 1.5 * (np.pi / 2) / bins
-    return float(np.mod(mode + np.average(offset[near], weights=areas[walls][near]), np.pi / 2))
+    return float(np.mod(mode + np.average(offset[near], weights=weights[near]), np.pi / 2))
+
+
+def _seen_wall_yaw(points: np.ndarray, bins: int = 90, neighbours: int = 20, min_walls: int = 50) -> float | None:
+    """The yaw [rad, in [0, π/2)] most seen wall points face (their normals from their `neighbours`
+    nearest points; None: fewer than `min_walls` points on walls)."""
+    from scipy.spatial import cKDTree
+
+    _, index = cKDTree(points).query(points, k=min(neighbours, len(points)))
+    local = points[index] - points[index].mean(axis=1, keepdims=True)
+    _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
+    normals = vectors[:, :, 0]  # the smallest spread's direction
+    walls = np.abs(normals[:, 2]) < 0.3
+    if walls.sum() < min_walls:
+        return None
+    return _yaw_mode(normals[walls], np.ones(int(walls.sum())), bins)
 
 
 def world_mesh(obj: SceneObject) -> trimesh.Trimesh:
@@ -113,10 +173,13 @@ def _face(box: ParentBox, points: np.ndarray) -> tuple[int, np.ndarray, np.ndarr
     furthest beyond (the four sides and the top: nothing hangs under a parent standing on the
     support). Measured on the articulated synthetic set, this beats the face the part's points reach
     furthest (91.7 % against 85.4 % of types right), whose reconstructions stick out sideways; it
-    takes a closed drawer just under a tall cabinet's top for a lid."""
+    takes a closed drawer just under a tall cabinet's top for a lid. A part lying wholly above the
+    top (a lid over a box whose front alone was seen, completed as a thin slab) is on the top face."""
     u = box.local(points)
     faces = [(i, s) for i in (0, 1) for s in (1.0, -1.0)] + [(2, 1.0)]
     i, s = max(faces, key=lambda f: float((f[1] * u[:, f[0]]).mean()) - box.half[f[0]])
+    if float(u[:, 2].min()) >= box.half[2] - ABOVE_TOP:
+        i, s = 2, 1.0
     normal = s * box.axes[:, i]
     return i, normal, box.centre + normal * box.half[i]
 
@@ -124,8 +187,8 @@ def _face(box: ParentBox, points: np.ndarray) -> tuple[int, np.ndarray, np.ndarr
 def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | None = None) -> Joint:
     """The joint of `part` on `parent` from their reconstructed shapes and poses (parent body frame);
     of `joint_type` ("hinge", "slide") when given, else of the type the geometry suggests."""
-    P, Q = world_vertices(parent), world_vertices(part)
-    box = ParentBox.of(P, world_mesh(parent))
+    Q = world_vertices(part)
+    box = ParentBox.of_parent(parent, part)
     face_axis, normal, face_point = _face(box, Q)
     T_obb, extents = trimesh.bounds.oriented_bounds(Q)
     order = np.argsort(extents)
@@ -145,7 +208,10 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     upright = abs(float(axes[2, 0])) < 0.5  # a door is a standing slab; a drawer's tray is a lying one
     plate = extents[1] > 0.25 * extents[2]  # not a strip (a drawer's front edge seen through its gap)
     thin = extents[0] < 0.2 * extents[1]  # a plate no drawer's box could be
-    door = slab and plate and upright and (
+    # a plate square to the face standing clear of it is a drawer's front pulled out: a door as square
+    # to its face is closed, against it
+    clear = float(np.percentile((Q - face_point) @ normal, 1)) > STANDS_CLEAR and turned < TURNED_DEG
+    door = slab and plate and upright and not clear and (
         thin or turned > TURNED_DEG or behind < max(2 * extents[0], 0.15 * box.half[face_axis]))
     if joint_type == "slide" or (joint_type is None and face_axis != 2 and not door):
         return _slide(parent, box, face_axis, normal, face_point, Q, axes)
@@ -268,7 +334,7 @@ def _size(obj: SceneObject) -> float:
 def closed_state_value(joint: Joint, parent: SceneObject, part: SceneObject, samples: int = 121) -> float:
     """The value in the joint's range whose undoing tucks the part best into its parent's box: a
     drawer closed sticks out least; a door or lid closed lies against the box, neither out nor in."""
-    box = ParentBox.of(world_vertices(parent), world_mesh(parent))
+    box = ParentBox.of_parent(parent, part)
     T_world_parent = parent.T_world_body
     T_parent_world = np.linalg.inv(T_world_parent)
     Q = world_vertices(part)

@@ -151,6 +151,60 @@ def test_an_open_door_whose_hinged_end_was_not_seen_still_hinges_on_the_face(see
     assert abs(joint.value - part.joint["value"]) < np.radians(5)
 
 
+def test_a_lid_over_a_box_seen_only_from_the_front_is_still_a_lid():
+    """A box seen head-on is completed as a thin slab (its front wall): the lid above it stands further
+    beyond the slab's front than above its top, yet it is the lid, hinged about an edge of the top."""
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    scene, parts = _assembly_scene("lidded_box", 3, yaw=0.6)
+    parent = scene.objects[0]
+    lid, part, _ = parts[0]
+    T_world_parent = parent.T_world_body
+    whole = world_mesh(parent)
+    front = -T_world_parent[:3, 1]  # the box's front: −y of its model frame
+    outer = float((whole.vertices @ front).max())
+    wall = from_manifold(to_manifold(whole).trim_by_plane(front.tolist(), outer - 0.015))
+    assert np.ptp(wall.vertices @ front) < 0.016
+    parent.visual, parent.T_world_body = _scene_object("p", wall, np.eye(4), None).visual, np.eye(4)
+    joint = estimate_joint(parent, lid)
+    assert joint.type == "hinge" and joint.kind == "lid"
+    axis_truth = T_world_parent[:3, :3] @ np.array(part.joint["axis"])
+    assert np.degrees(np.arccos(min(1.0, abs(float(joint.axis @ axis_truth))))) < 5.0
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_drawer_under_a_completion_turned_and_grown_over_it_still_slides_out(seed):
+    """The cabinet's completion turned 12° off its walls and grown 4 cm forward over a drawer pulled
+    out 6 cm, the drawer seen as its front alone: the box follows the walls and the front the views
+    saw, and the drawer slides along the true axis (within 2°) by its value (within 1.5 cm)."""
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    scene, parts = _assembly_scene("cabinet", seed, yaw=0.4)
+    parent = scene.objects[0]
+    drawer, part = next((o, p) for o, p, _ in parts if p.joint["type"] == "slide")
+    outward = parent.T_world_body[:3, :3] @ np.array(part.joint["axis"])
+    side = np.cross([0.0, 0.0, 1.0], outward)
+    truth = world_mesh(parent)
+    points, faces = trimesh.sample.sample_surface_even(truth, 20000, seed=0)
+    facing = truth.face_normals[faces] @ (outward + 0.6 * side + 0.5 * np.array([0.0, 0.0, 1.0]))
+    seen_parent = points[facing > 0.3]  # the front, one side and the top, as one camera sees them
+    centre = truth.bounds.mean(axis=0)
+    turn = trimesh.transformations.rotation_matrix(np.radians(12), [0, 0, 1], centre)
+    turned = truth.convex_hull.apply_transform(turn)
+    grown = from_manifold(to_manifold(turned) + to_manifold(turned.copy().apply_translation(0.04 * outward)))
+    parent.visual, parent.T_world_body = _scene_object("p", grown, np.eye(4), None).visual, np.eye(4)
+    parent.observed = seen_parent
+    pulled = world_mesh(drawer).apply_translation(outward * (0.06 - part.joint["value"]))
+    front = _front_of(pulled, outward, 0.01)
+    drawer.visual, drawer.T_world_body = _scene_object("d", front, np.eye(4), None).visual, np.eye(4)
+    points, faces = trimesh.sample.sample_surface_even(front, 3000, seed=0)
+    drawer.observed = points[front.face_normals[faces] @ outward > 0.9]
+    joint = estimate_joint(parent, drawer)
+    assert joint.type == "slide"
+    assert np.degrees(np.arccos(min(1.0, float(joint.axis @ outward)))) < 2.0
+    assert joint.value == pytest.approx(0.06, abs=0.015)
+
+
 def test_a_hinge_carried_onto_the_face_stops_at_its_edge():
     """Carried back along a part seen at 30° to the face, a pivot 10 cm out would land 22 cm beyond the
     parent's side: it stops FACE_MARGIN past the face's edge; one landing on the face is not clamped."""
