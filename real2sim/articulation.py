@@ -76,26 +76,42 @@ class ParentBox:
     @classmethod
     def of_parent(cls, parent: SceneObject, part: SceneObject | None = None) -> ParentBox:
         """The parent's box: its yaw from the walls of its seen points where they show walls (a
-        completion mirrored across the view can be 10–25° off them), its sides from its mesh, and on
-        each side the part stands out of, cut back to where the parent was seen (a completion grows
-        into the space a drawer pulled out of it hides)."""
+        completion mirrored across the view can be 10–25° off them: its box is turned onto them about
+        its centre, as the box of a turned completion in the seen yaw is too large), and on
+        each seen side the part stands out of, cut back to where the parent was seen (a completion
+        grows into the space a drawer pulled out of it hides)."""
         seen = parent.observed if parent.observed is not None and len(parent.observed) >= 100 else None
         mesh = world_mesh(parent)
-        box = cls.of(mesh.vertices, mesh, _seen_wall_yaw(seen) if seen is not None else None)
+        box = cls.of(mesh.vertices, mesh)
+        yaw = _seen_wall_yaw(seen) if seen is not None else None
+        if yaw is not None:  # the completion's box turned onto the seen walls about its centre
+            mesh_yaw = float(np.arctan2(box.axes[1, 0], box.axes[0, 0]))
+            turn = np.mod(yaw - mesh_yaw + np.pi / 4, np.pi / 2) - np.pi / 4
+            T = trimesh.transformations.rotation_matrix(turn, [0.0, 0.0, 1.0], box.centre)
+            box = cls.of(transform_points(T, mesh.vertices), yaw=yaw)
         if seen is None or part is None:
             return box
         reach = part.observed if part.observed is not None and len(part.observed) >= 50 else world_vertices(part)
         return box.cut_back(seen, reach)
 
-    def cut_back(self, seen: np.ndarray, part: np.ndarray, clear: float = 0.01) -> ParentBox:
+    def cut_back(self, seen: np.ndarray, part: np.ndarray, clear: float = 0.01, level: float = 0.01,
+                 cover: float = 0.5) -> ParentBox:
         """The box with each side the part's points (N, 3) stand out of by more than `clear` [m] beyond
-        the parent's seen points (M, 3) moved back onto those seen points (their 99.5th percentile)."""
+        the parent's seen points (M, 3) moved back onto those (their 99.5th percentile), where that
+        face of the parent was seen: its seen points within `level` [m] of that level span at least
+        `cover` of the face's width and height (a side wall seen edge-on spans its depth only; an
+        unseen back says nothing of where the box ends)."""
         u, v = self.local(seen), self.local(part)
         lo, hi = -self.half.copy(), self.half.copy()
         for i in (0, 1):
+            other = 1 - i
             for sign in (1.0, -1.0):
                 top = float(np.percentile(sign * u[:, i], 99.5))
-                if float(np.percentile(sign * v[:, i], 90)) <= top + clear or top >= self.half[i]:
+                if not 0.0 < top < self.half[i] or float(np.percentile(sign * v[:, i], 90)) <= top + clear:
+                    continue
+                face = u[sign * u[:, i] >= top - level]
+                if len(face) < 20 or (np.ptp(face[:, other]) < cover * 2 * self.half[other]
+                                      or np.ptp(face[:, 2]) < cover * 2 * self.half[2]):
                     continue
                 if sign > 0:
                     hi[i] = top
