@@ -3,7 +3,7 @@ the parent's collision volume opened where its parts move.
 
 Estimation (world frame, z up) looks at where the part sits on its parent's box (vertical sides
 turned as the parent's seen walls face, its extent from the parent's mesh, cut back to where the
-parent was seen on the sides the part stands out of):
+parent was seen on the sides the part stands out of, where that face of it was seen):
 - on the top face (or wholly above the top): a lid, hinged about the edge of the lid that stays on
   the top face;
 - on a side face, a standing slab (a plate, not a strip) that is very thin, turned away from the
@@ -80,27 +80,33 @@ class ParentBox:
         its centre, as the box of a turned completion in the seen yaw is too large), and on
         each seen side the part stands out of, cut back to where the parent was seen (a completion
         grows into the space a drawer pulled out of it hides)."""
-        seen = parent.observed if parent.observed is not None and len(parent.observed) >= 100 else None
+        seen = parent.observed
+        if seen is not None:
+            seen = seen[np.isfinite(seen).all(axis=1)]
+        if seen is None or len(seen) < 100:
+            return cls.of(world_vertices(parent), world_mesh(parent))
         mesh = world_mesh(parent)
         box = cls.of(mesh.vertices, mesh)
-        yaw = _seen_wall_yaw(seen) if seen is not None else None
+        yaw = _seen_wall_yaw(_seen_normals(seen))
         if yaw is not None:  # the completion's box turned onto the seen walls about its centre
             mesh_yaw = float(np.arctan2(box.axes[1, 0], box.axes[0, 0]))
             turn = np.mod(yaw - mesh_yaw + np.pi / 4, np.pi / 2) - np.pi / 4
             T = trimesh.transformations.rotation_matrix(turn, [0.0, 0.0, 1.0], box.centre)
             box = cls.of(transform_points(T, mesh.vertices), yaw=yaw)
-        if seen is None or part is None:
+        if part is None:
             return box
         reach = part.observed if part.observed is not None and len(part.observed) >= 50 else world_vertices(part)
-        return box.cut_back(seen, reach)
+        reach = reach[np.isfinite(reach).all(axis=1)]
+        return box.cut_back(seen, reach) if len(reach) else box
 
     def cut_back(self, seen: np.ndarray, part: np.ndarray, clear: float = 0.01, level: float = 0.01,
                  cover: float = 0.5) -> ParentBox:
-        """The box with each side the part's points (N, 3) stand out of by more than `clear` [m] beyond
-        the parent's seen points (M, 3) moved back onto those (their 99.5th percentile), where that
+        """The box with each side the part's points (K, 3) stand out of by more than `clear` [m] beyond
+        the parent's seen points (N, 3) moved back onto those (their 99.5th percentile), where that
         face of the parent was seen: its seen points within `level` [m] of that level span at least
-        `cover` of the face's width and height (a side wall seen edge-on spans its depth only; an
-        unseen back says nothing of where the box ends)."""
+        `cover` of the face's width and height (an unseen back says nothing of where the box ends).
+        The edges of the neighbouring faces, if seen, count too (counting only points whose normal
+        faces the face, within 30°, dropped a cabinet's thin front frame and moved hinges)."""
         u, v = self.local(seen), self.local(part)
         lo, hi = -self.half.copy(), self.half.copy()
         for i in (0, 1):
@@ -119,7 +125,7 @@ class ParentBox:
                     lo[i] = -top
         if np.any(hi - lo < 2 * clear):
             return self
-        return ParentBox(self.centre + self.axes @ ((lo + hi) / 2), self.axes, (hi - lo) / 2)
+        return type(self)(self.centre + self.axes @ ((lo + hi) / 2), self.axes, (hi - lo) / 2)
 
     def local(self, points: np.ndarray) -> np.ndarray:
         return (points - self.centre) @ self.axes
@@ -156,19 +162,27 @@ def _yaw_mode(normals: np.ndarray, weights: np.ndarray, bins: int) -> float:
     return float(np.mod(mode + np.average(offset[near], weights=weights[near]), np.pi / 2))
 
 
-def _seen_wall_yaw(points: np.ndarray, bins: int = 90, neighbours: int = 20, min_walls: int = 50) -> float | None:
-    """The yaw [rad, in [0, π/2)] most seen wall points face (their normals from their `neighbours`
-    nearest points; None: fewer than `min_walls` points on walls)."""
+def _seen_normals(points: np.ndarray, neighbours: int = 20) -> np.ndarray:
+    """(N, 3) unit normals (sign arbitrary) of seen points (N, 3): the plane of each one's
+    `neighbours` nearest points."""
     from scipy.spatial import cKDTree
 
     _, index = cKDTree(points).query(points, k=min(neighbours, len(points)))
     local = points[index] - points[index].mean(axis=1, keepdims=True)
     _, vectors = np.linalg.eigh(np.einsum("nki,nkj->nij", local, local))
-    normals = vectors[:, :, 0]  # the smallest spread's direction
+    return vectors[:, :, 0]  # the smallest spread's direction
+
+
+def _seen_wall_yaw(normals: np.ndarray, bins: int = 90, min_walls: int = 50, min_share: float = 0.1) -> float | None:
+    """The yaw [rad, in [0, π/2)] most seen wall points face, from their normals (N, 3); None with
+    fewer than `min_walls` on walls or no clear mode (under `min_share` of them within 1.5° of it:
+    a round or irregular parent has no walls to go by)."""
     walls = np.abs(normals[:, 2]) < 0.3
     if walls.sum() < min_walls:
         return None
-    return _yaw_mode(normals[walls], np.ones(int(walls.sum())), bins)
+    yaw = _yaw_mode(normals[walls], np.ones(int(walls.sum())), bins)
+    offset = np.mod(np.arctan2(normals[walls, 1], normals[walls, 0]) - yaw + np.pi / 4, np.pi / 2) - np.pi / 4
+    return yaw if float(np.mean(np.abs(offset) <= np.radians(1.5))) >= min_share else None
 
 
 def world_mesh(obj: SceneObject) -> trimesh.Trimesh:
@@ -190,7 +204,8 @@ def _face(box: ParentBox, points: np.ndarray) -> tuple[int, np.ndarray, np.ndarr
     support). Measured on the articulated synthetic set, this beats the face the part's points reach
     furthest (91.7 % against 85.4 % of types right), whose reconstructions stick out sideways; it
     takes a closed drawer just under a tall cabinet's top for a lid. A part lying wholly above the
-    top (a lid over a box whose front alone was seen, completed as a thin slab) is on the top face."""
+    top (to within ABOVE_TOP; a lid over a box whose front alone was seen, completed as a thin slab)
+    is on the top face."""
     u = box.local(points)
     faces = [(i, s) for i in (0, 1) for s in (1.0, -1.0)] + [(2, 1.0)]
     i, s = max(faces, key=lambda f: float((f[1] * u[:, f[0]]).mean()) - box.half[f[0]])
@@ -225,8 +240,12 @@ def estimate_joint(parent: SceneObject, part: SceneObject, joint_type: str | Non
     plate = extents[1] > 0.25 * extents[2]  # not a strip (a drawer's front edge seen through its gap)
     thin = extents[0] < 0.2 * extents[1]  # a plate no drawer's box could be
     # a plate square to the face standing clear of it is a drawer's front pulled out: a door as square
-    # to its face is closed, against it
-    clear = float(np.percentile((Q - face_point) @ normal, 1)) > STANDS_CLEAR and turned < TURNED_DEG
+    # to its face is closed, against it (measured from the parent's face as seen where that lies
+    # further out than its box's)
+    front = float(face_point @ normal)
+    if parent.observed is not None and len(parent.observed):
+        front = max(front, float(np.percentile(parent.observed @ normal, 99.5)))
+    clear = float(np.percentile(Q @ normal, 1)) - front > STANDS_CLEAR and turned < TURNED_DEG
     door = slab and plate and upright and not clear and (
         thin or turned > TURNED_DEG or behind < max(2 * extents[0], 0.15 * box.half[face_axis]))
     if joint_type == "slide" or (joint_type is None and face_axis != 2 and not door):

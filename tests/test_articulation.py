@@ -152,8 +152,8 @@ def test_an_open_door_whose_hinged_end_was_not_seen_still_hinges_on_the_face(see
 
 
 def test_a_lid_over_a_box_seen_only_from_the_front_is_still_a_lid():
-    """A box seen head-on is completed as a thin slab (its front wall): the lid above it stands further
-    beyond the slab's front than above its top, yet it is the lid, hinged about an edge of the top."""
+    """A box seen head-on is completed as a thin slab (its front wall): the lid's centre lies further
+    beyond the slab's back than above its top, yet it is the lid, hinged about an edge of the top."""
     from real2sim.assets.watertight import from_manifold, to_manifold
 
     scene, parts = _assembly_scene("lidded_box", 3, yaw=0.6)
@@ -183,11 +183,8 @@ def test_a_drawer_under_a_completion_turned_and_grown_over_it_still_slides_out(s
     parent = scene.objects[0]
     drawer, part = next((o, p) for o, p, _ in parts if p.joint["type"] == "slide")
     outward = parent.T_world_body[:3, :3] @ np.array(part.joint["axis"])
-    side = np.cross([0.0, 0.0, 1.0], outward)
     truth = world_mesh(parent)
-    points, faces = trimesh.sample.sample_surface_even(truth, 20000, seed=0)
-    facing = truth.face_normals[faces] @ (outward + 0.6 * side + 0.5 * np.array([0.0, 0.0, 1.0]))
-    seen_parent = points[facing > 0.3]  # the front, one side and the top, as one camera sees them
+    seen_parent = _seen_from_front(truth, outward)
     centre = truth.bounds.mean(axis=0)
     turn = trimesh.transformations.rotation_matrix(np.radians(12), [0, 0, 1], centre)
     turned = truth.convex_hull.apply_transform(turn)
@@ -203,6 +200,38 @@ def test_a_drawer_under_a_completion_turned_and_grown_over_it_still_slides_out(s
     assert joint.type == "slide"
     assert np.degrees(np.arccos(min(1.0, float(joint.axis @ outward)))) < 2.0
     assert joint.value == pytest.approx(0.06, abs=0.015)
+
+
+def _seen_from_front(mesh: trimesh.Trimesh, outward: np.ndarray, count: int = 20000) -> np.ndarray:
+    """The surface points of `mesh` one camera in front, to the side and above sees (front, one side, top)."""
+    side = np.cross([0.0, 0.0, 1.0], outward)
+    points, faces = trimesh.sample.sample_surface_even(mesh, count, seed=0)
+    return points[mesh.face_normals[faces] @ (outward + 0.6 * side + 0.5 * np.array([0.0, 0.0, 1.0])) > 0.3]
+
+
+@pytest.mark.parametrize("turn_deg", [-12.0, 12.0, 24.0])
+def test_the_parent_box_keeps_the_seen_walls_and_the_size_of_a_turned_completion(turn_deg):
+    """A cabinet's completion turned off its walls: its box is turned back onto the walls the views
+    saw (within 1°) and keeps the cabinet's size (within 1 cm), not the larger box of the turned
+    completion in that yaw; a round parent has no walls to go by."""
+    from real2sim.articulation import ParentBox, _seen_normals, _seen_wall_yaw
+
+    scene, parts = _assembly_scene("cabinet", 1, yaw=0.4)
+    parent = scene.objects[0]
+    part = parts[0][1]
+    outward = parent.T_world_body[:3, :3] @ np.array(part.joint["axis"])
+    truth = world_mesh(parent)
+    true_box = ParentBox.of(truth.vertices, truth)
+    turn = trimesh.transformations.rotation_matrix(np.radians(turn_deg), [0, 0, 1], truth.bounds.mean(axis=0))
+    turned = _scene_object("p", truth.copy().apply_transform(turn), np.eye(4), None)
+    parent.visual, parent.T_world_body = turned.visual, np.eye(4)
+    parent.observed = _seen_from_front(truth, outward)
+    box = ParentBox.of_parent(parent)
+    cosines = np.abs(box.axes[:2, :2].T @ true_box.axes[:2, :2])
+    assert np.degrees(np.arccos(min(1.0, float(cosines.max(axis=1).min())))) < 1.0
+    assert np.allclose(np.sort(box.half), np.sort(true_box.half), atol=0.01)
+    cylinder = trimesh.creation.cylinder(radius=0.1, height=0.2, sections=256)
+    assert _seen_wall_yaw(_seen_normals(_seen_from_front(cylinder, outward))) is None
 
 
 def test_a_hinge_carried_onto_the_face_stops_at_its_edge():
