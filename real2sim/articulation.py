@@ -664,22 +664,32 @@ def open_hulls(hulls: list[trimesh.Trimesh], regions: list[KeepOut], max_pieces:
 
 def _merge(pieces: list, boxes: list, slack: float = 0.05) -> list:
     """Greedily replace two pieces by the hull of both where that hull stays out of every box and adds
-    at most `slack` of their volume (the cuts split hulls more than the opening needs)."""
+    at most `slack` of their volume (the cuts split hulls more than the opening needs). Pairs are tried
+    in order, the first that merges first; a pair refused once is not tried again (neither piece has
+    changed), so each pass tries only the pairs of the piece it made."""
     import manifold3d
 
     pieces = list(pieces)
+    volumes = [p.volume() for p in pieces]
+    refused: set[tuple[int, int]] = set()
+    ids = list(range(len(pieces)))  # a piece's identity, new for each merged piece
+    next_id = len(pieces)
     merged = True
     while merged and len(pieces) > 1:
         merged = False
         for i in range(len(pieces)):
             for j in range(i + 1, len(pieces)):
+                if (ids[i], ids[j]) in refused:
+                    continue
                 both = manifold3d.Manifold.batch_hull([pieces[i], pieces[j]])
-                if both.volume() > (1 + slack) * (pieces[i].volume() + pieces[j].volume()):
+                volume = both.volume()
+                if volume > (1 + slack) * (volumes[i] + volumes[j]) or any(
+                        (both ^ box).volume() > TOUCH_VOLUME for box in boxes):
+                    refused.add((ids[i], ids[j]))
                     continue
-                if any((both ^ box).volume() > TOUCH_VOLUME for box in boxes):
-                    continue
-                pieces[i] = both
-                del pieces[j]
+                pieces[i], volumes[i], ids[i] = both, volume, next_id
+                next_id += 1
+                del pieces[j], volumes[j], ids[j]
                 merged = True
                 break
             if merged:
