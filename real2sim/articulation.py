@@ -12,11 +12,12 @@ parent was seen on the sides the part stands out of, where that face of it was s
   pivot carried onto the face, as its hinged end is often unseen);
 - otherwise a drawer, sliding along the face's outward normal.
 A hinge's value is the angle between the part and the face, a slide's how far the part stands out
-of the face; ranges are [0, 120°] for hinges and [0, ¾ of the parent's depth] for slides (standard
-3/4-extension runners), widened to the observed value when it lies beyond.
+of the face; ranges are [0, 120°] for hinges and [0, ¾ of the drawer's depth] for slides (standard
+3/4-extension runners; the parent's depth, its back where the views saw its back wall inside it,
+less that wall and the drawer's front), widened to the observed value when it lies beyond.
 
 A drawer's body is modelled, not completed (drawer_body): its seen front and an open tray behind it
-reaching back to the parent's back wall.
+reaching back to the parent's back wall (seen_back).
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ from real2sim.scene import Scene, SceneObject
 HINGE_LIMIT = float(np.radians(120.0))
 """Upper limit of an estimated hinge [rad]: doors and lids open at most about this far."""
 SLIDE_EXTENSION = 0.75
-"""An estimated slide's travel as a fraction of the parent's depth along it."""
+"""An estimated slide's travel as a fraction of its drawer's depth (the parent's along it, less the
+back wall and the drawer's front)."""
 SLAB_RATIO = 0.35
 """A part whose thinnest extent is below this fraction of its middle one is a slab (door, lid)."""
 TURNED_DEG = 12.0
@@ -43,6 +45,9 @@ STANDS_CLEAR = 0.02
 """A plate square to its face whose nearest points stand further out than this [m] is a drawer's front."""
 ABOVE_TOP = 0.01
 """A part whose lowest point lies at most this far [m] below its parent's top (or above it) is on the top."""
+INNER_WALL = (0.05, 30, 15.0)
+"""An inner back wall seen through an opening: at least this far [m] behind the parent's seen front,
+at least this many seen points on one 5 mm level, their normals within this angle [deg] of the slide's."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -267,10 +272,39 @@ def _with_thin_axis(axes: np.ndarray, thin: np.ndarray) -> np.ndarray:
 def _slide(parent: SceneObject, box: ParentBox, face_axis: int, normal: np.ndarray, face_point: np.ndarray,
            Q: np.ndarray, axes: np.ndarray) -> Joint:
     value = max(0.0, float(((Q - face_point) @ normal).max()))  # a closed drawer's front is flush
-    travel = max(value, SLIDE_EXTENSION * 2 * box.half[face_axis])
+    front = float(face_point @ normal)
+    wall = float(np.clip(PLATE_THICKNESS[0] * np.ptp(Q @ axes, axis=0).max(), *PLATE_THICKNESS[1:]))
+    back = seen_back(parent, normal, front - 2 * box.half[face_axis], wall)
+    tray = max(front - back - 2 * wall, 0.5 * (front - back))  # less the back wall and the drawer's front
+    travel = max(value, SLIDE_EXTENSION * tray)
     aligned = float(np.abs(axes.T @ normal).max())  # 1: the part's box is square to the face
     axis, pos = _to_body(parent.T_world_body, normal, Q.mean(axis=0))
     return Joint("slide", axis, pos, (0.0, travel), value, "estimated", round(aligned, 3), "drawer")
+
+
+def seen_back(parent: SceneObject, normal: np.ndarray, back: float, wall: float) -> float:
+    """The level along `normal` (world, the outward normal of the face a drawer slides out of) of the
+    parent's back [m]: `back` (its completion's), unless an inner back wall was seen through an opening
+    (an open door's bay, a drawer's) well in front of it: that wall's level less a wall's thickness
+    `wall` [m]. A cabinet seen from the front, completed by mirroring what was seen across the view,
+    can end far behind the back wall seen inside it (60 cm behind its front, not 20, in one scene)."""
+    seen = parent.observed
+    seen = None if seen is None else seen[np.isfinite(seen).all(axis=1)]
+    if seen is None or len(seen) < 100:
+        return back
+    min_depth, min_points, max_deg = INNER_WALL
+    along = seen @ normal
+    square = np.abs(_seen_normals(seen) @ normal) > np.cos(np.radians(max_deg))
+    inner = along[square & (along < float(np.percentile(along, 99.5)) - min_depth)]
+    if len(inner) < min_points:
+        return back
+    counts, edges = np.histogram(inner, bins=np.arange(inner.min(), inner.max() + 0.01, 0.005))
+    if counts.max() < min_points:
+        return back
+    k = int(np.argmax(counts >= min_points))  # the deepest level that is a wall, not a stray point
+    level = float(np.median(inner[(inner >= edges[k]) & (inner <= edges[k + 1])]))
+    # the outer back itself seen (from behind) agrees with the completion: nothing to correct
+    return level - wall if level - wall > back + 2 * wall else back
 
 
 def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: np.ndarray, Q: np.ndarray,
@@ -512,7 +546,7 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
                                                                              float(parent_across.max()) - front)
     z0, z1 = max(float(near[:, 2].min()), float(P[:, 2].min()) + front), min(float(near[:, 2].max()),
                                                                              float(P[:, 2].max()) - front)
-    end = float((P @ n).min()) + front + joint.value
+    end = seen_back(parent, n, float((P @ n).min()), front) + front + joint.value
     span = (end, outer - 0.5 * wall)  # into the front panel, however thin it is reconstructed
     if min(u1 - u0, z1 - z0) < 4.0 * wall or span[1] - span[0] < 4.0 * wall:
         return None

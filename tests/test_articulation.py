@@ -362,3 +362,35 @@ def test_a_drawer_is_its_front_and_the_tray_behind_it(seed):
         assert held is not None and float((held.front.vertices @ outward).max()) > outer + 0.03
         for piece, same in zip(held.walls, body.walls):
             np.testing.assert_allclose(piece.bounds, same.bounds, atol=0.002)
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_drawer_ends_at_the_back_wall_seen_inside_a_completion_twice_as_deep(seed):
+    """A cabinet seen from the front, its inside seen through its open bays, and completed twice as
+    deep as it is (as a mirror across the view can): each drawer's tray and travel end at the back
+    wall seen inside, as deep as the true drawer and ¾ of it within 1.5 cm; with nothing seen inside,
+    the completion's back stands."""
+    from real2sim.assets.watertight import from_manifold, to_manifold
+
+    scene, parts = _assembly_scene("cabinet", seed, yaw=0.4)
+    parent = scene.objects[0]
+    drawers = [(o, p) for o, p, _ in parts if p.joint["type"] == "slide"]
+    outward = parent.T_world_body[:3, :3] @ np.array(drawers[0][1].joint["axis"])
+    truth = world_mesh(parent)
+    hull = truth.convex_hull
+    deep = from_manifold(to_manifold(hull) + to_manifold(hull.copy().apply_translation(
+        -np.ptp(truth.vertices @ outward) * outward)))
+    parent.visual, parent.T_world_body = _scene_object("p", deep, np.eye(4), None).visual, np.eye(4)
+    for observed, deep_as_seen in ((_seen_from_front(truth, outward), False), (None, True)):
+        parent.observed = observed
+        resolve_joints(scene)
+        for obj, part in drawers:
+            depth = np.ptp(world_mesh(obj).vertices @ outward)
+            body = drawer_body(parent, obj)
+            assert obj.joint.type == "slide" and body is not None, part.name
+            tray = max(body.front.vertices @ outward) - min(min(w.vertices @ outward) for w in body.walls)
+            if deep_as_seen:
+                assert tray > depth + 0.1, part.name
+            else:
+                assert tray == pytest.approx(depth, abs=0.015), part.name
+                assert obj.joint.range[1] == pytest.approx(part.joint["range"][1], abs=0.015), part.name
