@@ -279,8 +279,8 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
             continue
         children = [c for c in scene.children(parent) if c.key in swept]
         try:
-            opened = open_hulls(parent.hulls, [r for c in children for r in keep_outs(c, swept[c.key], margin)],
-                                max_hulls)
+            regions = [r for c in children for r in keep_outs(c, swept[c.key], margin)]
+            opened, dropped = open_hulls(parent.hulls, regions, max_hulls)
         except Exception as exc:  # a failed boolean keeps the closed hulls; the sweep check reports overlaps
             failures[f"{parent.key} joint"] = f"opening the collision hulls for its parts failed: {exc}"
             continue
@@ -289,6 +289,8 @@ def _articulate(scene: Scene, capture: Capture, config: BuildConfig, failures: d
         parent.hulls = opened
         parent.collision = {**parent.collision, "primitive": None, "hulls": len(opened), "opened_for_parts": True,
                             "max_vertices": max(len(h.vertices) for h in opened)}
+        if dropped > 0:  # the smallest pieces of the cut, beyond the profile's hull budget
+            parent.collision["dropped_for_budget"] = round(dropped, 4)
         body_mesh = trimesh.Trimesh(parent.visual.vertices, parent.visual.faces, process=False)
         try:
             solid = carve(body_mesh, [p for pieces in swept.values() for p in pieces])

@@ -291,7 +291,8 @@ def test_opened_hulls_leave_the_swept_space_free_and_keep_the_rest(assembly, see
     assert len(parent.hulls) == 1  # the closed carcass / box: its bays and inside filled
     resolve_joints(scene)
     regions = [r for o, _, _ in parts for r in keep_outs(o, swept_pieces(parent, o), 0.0)]
-    opened = open_hulls(parent.hulls, regions)
+    opened, dropped = open_hulls(parent.hulls, regions)
+    assert dropped == 0.0  # no budget
     assert opened and len(opened) <= 32
     closed = manifold3d.Manifold.hull_points(np.asarray(parent.hulls[0].vertices, np.float64))
     swept = manifold3d.Manifold.batch_boolean([r.solid() for r in regions], manifold3d.OpType.Add)
@@ -305,6 +306,13 @@ def test_opened_hulls_leave_the_swept_space_free_and_keep_the_rest(assembly, see
         assert kept > 0.97 * closed.volume()
     else:
         assert kept < 0.95 * closed.volume()  # the drawers' bays are open
+    # a profile's hull budget holds: pieces the regions keep apart are dropped, the smallest first
+    for budget in (4, 2):
+        within, dropped = open_hulls(parent.hulls, regions, budget)
+        assert 0 < len(within) <= budget
+        assert all((manifold3d.Manifold.hull_points(np.asarray(h.vertices, np.float64)) ^ swept).volume() < 1e-6
+                   for h in within)
+        assert sum(h.volume for h in within) == pytest.approx((1 - dropped) * kept, rel=0.1)
 
 
 def _front_of(mesh: trimesh.Trimesh, outward: np.ndarray, thickness: float) -> trimesh.Trimesh:
