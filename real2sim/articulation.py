@@ -273,8 +273,10 @@ def _slide(parent: SceneObject, box: ParentBox, face_axis: int, normal: np.ndarr
            Q: np.ndarray, axes: np.ndarray) -> Joint:
     value = max(0.0, float(((Q - face_point) @ normal).max()))  # a closed drawer's front is flush
     front = float(face_point @ normal)
-    wall = float(np.clip(PLATE_THICKNESS[0] * np.ptp(Q @ axes, axis=0).max(), *PLATE_THICKNESS[1:]))
-    back = seen_back(parent, normal, front - 2 * box.half[face_axis], wall)
+    across = np.cross([0.0, 0.0, 1.0], normal)  # the wall's thickness as the drawer's front's (drawer_body)
+    size = max(float(np.ptp(Q @ across)), float(np.ptp(Q[:, 2])))
+    wall = float(np.clip(PLATE_THICKNESS[0] * size, *PLATE_THICKNESS[1:]))
+    back = seen_back(parent, Q, normal, front - 2 * box.half[face_axis], front, wall)
     tray = max(front - back - 2 * wall, 0.5 * (front - back))  # less the back wall and the drawer's front
     travel = max(value, SLIDE_EXTENSION * tray)
     aligned = float(np.abs(axes.T @ normal).max())  # 1: the part's box is square to the face
@@ -282,29 +284,57 @@ def _slide(parent: SceneObject, box: ParentBox, face_axis: int, normal: np.ndarr
     return Joint("slide", axis, pos, (0.0, travel), value, "estimated", round(aligned, 3), "drawer")
 
 
-def seen_back(parent: SceneObject, normal: np.ndarray, back: float, wall: float) -> float:
+def seen_back(parent: SceneObject, part_seen: np.ndarray, normal: np.ndarray, back: float, front: float,
+              wall: float) -> float:
     """The level along `normal` (world, the outward normal of the face a drawer slides out of) of the
     parent's back [m]: `back` (its completion's), unless an inner back wall was seen through an opening
-    (an open door's bay, a drawer's) well in front of it: that wall's level less a wall's thickness
-    `wall` [m]. A cabinet seen from the front, completed by mirroring what was seen across the view,
-    can end far behind the back wall seen inside it (60 cm behind its front, not 20, in one scene)."""
+    in the front (an open door's bay, a drawer's): the deepest wall square to the slide, well behind
+    the seen front, with the front (the parent's or the drawer's, `part_seen` (K, 3)) seen above it
+    across its width, and below it unless it stops short of the parent's bottom (a plinth's or a
+    knee hole's recess, open to the floor, or a set-back upper part is not one; a knee hole's panel
+    that stops short of the floor would be), less a wall's thickness `wall` [m]; only where that
+    leaves the drawer (its face at `front` [m]) at least two walls deep and the completion's back
+    more than two walls further (an outer back seen from behind agrees with the completion). A
+    cabinet seen from the front, completed by mirroring what was seen across the view, can end far
+    behind the back wall seen inside it (60 cm behind its front, not 20, in one scene)."""
     seen = parent.observed
     seen = None if seen is None else seen[np.isfinite(seen).all(axis=1)]
-    if seen is None or len(seen) < 100:
+    if seen is None or len(seen) < 100 or abs(float(normal[2])) > 0.5:  # a side's back, not a top's
         return back
     min_depth, min_points, max_deg = INNER_WALL
     along = seen @ normal
+    seen_front = float(np.percentile(along, 99.5))
     square = np.abs(_seen_normals(seen) @ normal) > np.cos(np.radians(max_deg))
-    inner = along[square & (along < float(np.percentile(along, 99.5)) - min_depth)]
-    if len(inner) < min_points:
+    candidates = square & (along < seen_front - min_depth)
+    if candidates.sum() < min_points:
         return back
+    inner = along[candidates]
     counts, edges = np.histogram(inner, bins=np.arange(inner.min(), inner.max() + 0.01, 0.005))
-    if counts.max() < min_points:
-        return back
-    k = int(np.argmax(counts >= min_points))  # the deepest level that is a wall, not a stray point
-    level = float(np.median(inner[(inner >= edges[k]) & (inner <= edges[k + 1])]))
-    # the outer back itself seen (from behind) agrees with the completion: nothing to correct
-    return level - wall if level - wall > back + 2 * wall else back
+    for k in np.flatnonzero(counts >= min_points):  # the deepest wall first, not a stray point
+        level_points = seen[candidates & (along >= edges[k]) & (along <= edges[k + 1])]
+        if _in_opening(np.concatenate([seen, part_seen]), seen_front, normal, level_points,
+                       float(world_vertices(parent)[:, 2].min())):
+            level = float(np.median(level_points @ normal))
+            if back + 2 * wall < level - wall <= front - 3 * wall:
+                return level - wall
+            return back
+    return back
+
+
+def _in_opening(front_points: np.ndarray, seen_front: float, normal: np.ndarray, wall_points: np.ndarray,
+                bottom: float, reach: float = 0.02, min_points: int = 10) -> bool:
+    """Whether a wall's seen points (K, 3) lie in an opening of the parent's front: at least
+    `min_points` of the seen points (N, 3) no more than `reach` [m] behind the seen front level, across
+    the wall's width, lie above it, and as many below it or it stays more than `reach` above the
+    parent's `bottom` [m] (a recess open to the floor has neither)."""
+    across = np.cross([0.0, 0.0, 1.0], normal)
+    across /= np.linalg.norm(across)
+    lo, hi = np.percentile(wall_points @ across, [10, 90])
+    u = front_points @ across
+    rim = front_points[(front_points @ normal > seen_front - reach) & (u >= lo) & (u <= hi)]
+    z0, z1 = float(wall_points[:, 2].min()), float(wall_points[:, 2].max())
+    below = int((rim[:, 2] < z0).sum()) >= min_points or z0 > bottom + reach  # (the rail under it can be hidden)
+    return int((rim[:, 2] > z1).sum()) >= min_points and below
 
 
 def _hinge(parent: SceneObject, box: ParentBox, normal: np.ndarray, face_point: np.ndarray, Q: np.ndarray,
@@ -546,7 +576,7 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
                                                                              float(parent_across.max()) - front)
     z0, z1 = max(float(near[:, 2].min()), float(P[:, 2].min()) + front), min(float(near[:, 2].max()),
                                                                              float(P[:, 2].max()) - front)
-    end = seen_back(parent, n, float((P @ n).min()), front) + front + joint.value
+    end = seen_back(parent, seen, n, float((P @ n).min()), outer - joint.value, front) + front + joint.value
     span = (end, outer - 0.5 * wall)  # into the front panel, however thin it is reconstructed
     if min(u1 - u0, z1 - z0) < 4.0 * wall or span[1] - span[0] < 4.0 * wall:
         return None

@@ -376,8 +376,9 @@ def test_a_drawer_is_its_front_and_the_tray_behind_it(seed):
 def test_a_drawer_ends_at_the_back_wall_seen_inside_a_completion_twice_as_deep(seed):
     """A cabinet seen from the front, its inside seen through its open bays, and completed twice as
     deep as it is (as a mirror across the view can): each drawer's tray and travel end at the back
-    wall seen inside, as deep as the true drawer and ¾ of it within 1.5 cm; with nothing seen inside,
-    the completion's back stands."""
+    wall seen inside, as deep as the true drawer and ¾ of it within 1.5 cm. Seen from outside only,
+    or with a plinth's recess 6 cm deep seen under it (a wall square to the slide, open to the
+    floor), the completion's back stands."""
     from real2sim.assets.watertight import from_manifold, to_manifold
 
     scene, parts = _assembly_scene("cabinet", seed, yaw=0.4)
@@ -389,7 +390,13 @@ def test_a_drawer_ends_at_the_back_wall_seen_inside_a_completion_twice_as_deep(s
     deep = from_manifold(to_manifold(hull) + to_manifold(hull.copy().apply_translation(
         -np.ptp(truth.vertices @ outward) * outward)))
     parent.visual, parent.T_world_body = _scene_object("p", deep, np.eye(4), None).visual, np.eye(4)
-    for observed, deep_as_seen in ((_seen_from_front(truth, outward), False), (None, True)):
+    outside = _seen_from_front(hull, outward)
+    across = np.cross([0.0, 0.0, 1.0], outward)
+    u, z = np.meshgrid(np.arange(*np.percentile(outside @ across, [1, 99]), 0.005), np.arange(0.0, 0.05, 0.005))
+    recess = (float((outside @ outward).max()) - 0.06) * outward + u.reshape(-1, 1) * across
+    recess[:, 2] = z.ravel()
+    for observed, inside_seen in ((_seen_from_front(truth, outward), True), (outside, False),
+                                  (np.concatenate([outside[outside[:, 2] > 0.05], recess]), False)):
         parent.observed = observed
         resolve_joints(scene)
         for obj, part in drawers:
@@ -397,8 +404,8 @@ def test_a_drawer_ends_at_the_back_wall_seen_inside_a_completion_twice_as_deep(s
             body = drawer_body(parent, obj)
             assert obj.joint.type == "slide" and body is not None, part.name
             tray = max(body.front.vertices @ outward) - min(min(w.vertices @ outward) for w in body.walls)
-            if deep_as_seen:
-                assert tray > depth + 0.1, part.name
-            else:
+            if inside_seen:
                 assert tray == pytest.approx(depth, abs=0.015), part.name
                 assert obj.joint.range[1] == pytest.approx(part.joint["range"][1], abs=0.015), part.name
+            else:
+                assert tray > depth + 0.1, part.name
