@@ -312,13 +312,27 @@ def seen_back(parent: SceneObject, part_seen: np.ndarray, normal: np.ndarray, ba
     counts, edges = np.histogram(inner, bins=np.arange(inner.min(), inner.max() + 0.01, 0.005))
     for k in np.flatnonzero(counts >= min_points):  # the deepest wall first, not a stray point
         level_points = seen[candidates & (along >= edges[k]) & (along <= edges[k + 1])]
+        level = float(np.median(level_points @ normal))
         if _in_opening(np.concatenate([seen, part_seen]), seen_front, normal, level_points,
                        float(world_vertices(parent)[:, 2].min())):
-            level = float(np.median(level_points @ normal))
-            if back + 2 * wall < level - wall <= front - 3 * wall:
-                return level - wall
-            return back
+            return level - wall if back + 2 * wall < level - wall <= front - 3 * wall else back
+        if _outer_back(seen, along, normal, level_points, wall):
+            return level if back < level <= front - 3 * wall else back
     return back
+
+
+def _outer_back(seen: np.ndarray, along: np.ndarray, normal: np.ndarray, wall_points: np.ndarray, wall: float,
+                cover: float = 0.5) -> bool:
+    """Whether a wall's seen points (K, 3) are the parent's outer back, seen from behind: no more than
+    0.5 % of the parent's seen points (N, 3; `along` normal (N,)) lie over a wall's thickness `wall`
+    [m] beyond it, and it spans at least `cover` of their width and height."""
+    level = float(np.median(wall_points @ normal))
+    if float(np.percentile(along, 0.5)) < level - wall:
+        return False
+    across = np.cross([0.0, 0.0, 1.0], normal)
+    across /= np.linalg.norm(across)
+    return bool(np.ptp(wall_points @ across) >= cover * np.ptp(seen @ across)
+                and np.ptp(wall_points[:, 2]) >= cover * np.ptp(seen[:, 2]))
 
 
 def _in_opening(front_points: np.ndarray, seen_front: float, normal: np.ndarray, wall_points: np.ndarray,

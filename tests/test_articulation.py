@@ -376,9 +376,9 @@ def test_a_drawer_is_its_front_and_the_tray_behind_it(seed):
 def test_a_drawer_ends_at_the_back_wall_seen_inside_a_completion_twice_as_deep(seed):
     """A cabinet seen from the front, its inside seen through its open bays, and completed twice as
     deep as it is (as a mirror across the view can): each drawer's tray and travel end at the back
-    wall seen inside, as deep as the true drawer and ¾ of it within 1.5 cm. Seen from outside only,
-    or with a plinth's recess 6 cm deep seen under it (a wall square to the slide, open to the
-    floor), the completion's back stands."""
+    wall seen inside, as deep as the true drawer and ¾ of it within 1.5 cm, and so do they at its
+    outer back seen from behind. Seen from the front outside only, or with a plinth's recess 6 cm
+    deep seen under it (a wall square to the slide, open to the floor), the completion's back stands."""
     from real2sim.assets.watertight import from_manifold, to_manifold
 
     scene, parts = _assembly_scene("cabinet", seed, yaw=0.4)
@@ -395,8 +395,10 @@ def test_a_drawer_ends_at_the_back_wall_seen_inside_a_completion_twice_as_deep(s
     u, z = np.meshgrid(np.arange(*np.percentile(outside @ across, [1, 99]), 0.005), np.arange(0.0, 0.05, 0.005))
     recess = (float((outside @ outward).max()) - 0.06) * outward + u.reshape(-1, 1) * across
     recess[:, 2] = z.ravel()
+    behind = _seen_from_front(hull, -outward)  # its back, a side and the top: the back is where it was seen
     for observed, inside_seen in ((_seen_from_front(truth, outward), True), (outside, False),
-                                  (np.concatenate([outside[outside[:, 2] > 0.05], recess]), False)):
+                                  (np.concatenate([outside[outside[:, 2] > 0.05], recess]), False),
+                                  (behind, True)):
         parent.observed = observed
         resolve_joints(scene)
         for obj, part in drawers:
