@@ -294,9 +294,10 @@ def seen_back(parent: SceneObject, part_seen: np.ndarray, normal: np.ndarray, ba
     knee hole's recess, open to the floor, or a set-back upper part is not one; a knee hole's panel
     that stops short of the floor would be), less a wall's thickness `wall` [m]; only where that
     leaves the drawer (its face at `front` [m]) at least two walls deep and the completion's back
-    more than two walls further (an outer back seen from behind agrees with the completion). A
-    cabinet seen from the front, completed by mirroring what was seen across the view, can end far
-    behind the back wall seen inside it (60 cm behind its front, not 20, in one scene)."""
+    more than two walls further; or, where the deepest wall seen is the parent's outer back seen from
+    behind (_outer_back), that wall. A cabinet seen from the front, completed by mirroring what was
+    seen across the view, can end far behind the back wall seen inside it (60 cm behind its front,
+    not 20, in one scene)."""
     seen = parent.observed
     seen = None if seen is None else seen[np.isfinite(seen).all(axis=1)]
     if seen is None or len(seen) < 100 or abs(float(normal[2])) > 0.5:  # a side's back, not a top's
@@ -709,8 +710,8 @@ def open_hulls(hulls: list[trimesh.Trimesh], regions: list[KeepOut], max_pieces:
     then pieces are merged back where their joint hull stays out of every region, at most 5 % more
     volume, or more where needed to stay within max_pieces. Pieces the regions keep apart can stay
     over that budget: then only the max_pieces largest are kept (the rest are slivers along the cuts:
-    on the articulated sets they held at most 1.4 % of the volume). Returns the pieces and the
-    fraction of the opened volume dropped for the budget."""
+    on the articulated sets at most 1.3 % of the opened volume within 16 pieces, 5–7 % within 8).
+    Returns the pieces and the fraction of the opened volume dropped for the budget."""
     import manifold3d
 
     pieces = [manifold3d.Manifold.hull_points(np.asarray(h.vertices, np.float64)) for h in hulls]
