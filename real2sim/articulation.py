@@ -27,7 +27,7 @@ import dataclasses
 import numpy as np
 import trimesh
 
-from real2sim.geometry.pointmap import FLATNESS, PLATE_THICKNESS, principal_axes
+from real2sim.geometry.pointmap import FLATNESS, PLATE_THICKNESS, plate_thickness, principal_axes
 from real2sim.geometry.sim3 import frame_on_axis, transform_points
 from real2sim.manifest import Joint
 from real2sim.scene import Scene, SceneObject
@@ -85,9 +85,7 @@ class ParentBox:
         its centre, as the box of a turned completion in the seen yaw is too large), and on
         each seen side the part stands out of, cut back to where the parent was seen (a completion
         grows into the space a drawer pulled out of it hides)."""
-        seen = parent.observed
-        if seen is not None:
-            seen = seen[np.isfinite(seen).all(axis=1)]
+        seen = _finite_seen(parent)
         if seen is None or len(seen) < 100:
             return cls.of(world_vertices(parent), world_mesh(parent))
         mesh = world_mesh(parent)
@@ -273,9 +271,8 @@ def _slide(parent: SceneObject, box: ParentBox, face_axis: int, normal: np.ndarr
            Q: np.ndarray, axes: np.ndarray) -> Joint:
     value = max(0.0, float(((Q - face_point) @ normal).max()))  # a closed drawer's front is flush
     front = float(face_point @ normal)
-    across = np.cross([0.0, 0.0, 1.0], normal)  # the wall's thickness as the drawer's front's (drawer_body)
-    size = max(float(np.ptp(Q @ across)), float(np.ptp(Q[:, 2])))
-    wall = float(np.clip(PLATE_THICKNESS[0] * size, *PLATE_THICKNESS[1:]))
+    # the wall's thickness as the drawer's front's (drawer_body)
+    wall = plate_thickness(max(float(np.ptp(Q @ _across(normal))), float(np.ptp(Q[:, 2]))))
     back = seen_back(parent, Q, normal, front - 2 * box.half[face_axis], front, wall)
     tray = max(front - back - 2 * wall, 0.5 * (front - back))  # less the back wall and the drawer's front
     travel = max(value, SLIDE_EXTENSION * tray)
@@ -298,8 +295,7 @@ def seen_back(parent: SceneObject, part_seen: np.ndarray, normal: np.ndarray, ba
     behind (_outer_back), that wall. A cabinet seen from the front, completed by mirroring what was
     seen across the view, can end far behind the back wall seen inside it (60 cm behind its front,
     not 20, in one scene)."""
-    seen = parent.observed
-    seen = None if seen is None else seen[np.isfinite(seen).all(axis=1)]
+    seen = _finite_seen(parent)
     if seen is None or len(seen) < 100 or abs(float(normal[2])) > 0.5:  # a side's back, not a top's
         return back
     min_depth, min_points, max_deg = INNER_WALL
@@ -311,27 +307,36 @@ def seen_back(parent: SceneObject, part_seen: np.ndarray, normal: np.ndarray, ba
         return back
     inner = along[candidates]
     counts, edges = np.histogram(inner, bins=np.arange(inner.min(), inner.max() + 0.01, 0.005))
+    front_points, bottom = np.concatenate([seen, part_seen]), float(world_vertices(parent)[:, 2].min())
     for k in np.flatnonzero(counts >= min_points):  # the deepest wall first, not a stray point
         level_points = seen[candidates & (along >= edges[k]) & (along <= edges[k + 1])]
         level = float(np.median(level_points @ normal))
-        if _in_opening(np.concatenate([seen, part_seen]), seen_front, normal, level_points,
-                       float(world_vertices(parent)[:, 2].min())):
+        if _in_opening(front_points, seen_front, normal, level_points, bottom):
             return level - wall if back + 2 * wall < level - wall <= front - 3 * wall else back
-        if _outer_back(seen, along, normal, level_points, wall):
+        if _outer_back(seen, along, normal, level_points, level, wall):
             return level if back < level <= front - 3 * wall else back
     return back
 
 
-def _outer_back(seen: np.ndarray, along: np.ndarray, normal: np.ndarray, wall_points: np.ndarray, wall: float,
-                cover: float = 0.5) -> bool:
-    """Whether a wall's seen points (K, 3) are the parent's outer back, seen from behind: no more than
-    0.5 % of the parent's seen points (N, 3; `along` normal (N,)) lie over a wall's thickness `wall`
-    [m] beyond it, and it spans at least `cover` of their width and height."""
-    level = float(np.median(wall_points @ normal))
+def _across(normal: np.ndarray) -> np.ndarray:
+    """(3,) the horizontal unit direction across a side face of outward `normal` (3,)."""
+    across = np.cross([0.0, 0.0, 1.0], normal)
+    return across / np.linalg.norm(across)
+
+
+def _finite_seen(obj: SceneObject) -> np.ndarray | None:
+    """The object's seen points (N, 3) [m, world] without non-finite rows; None if it has none."""
+    return None if obj.observed is None else obj.observed[np.isfinite(obj.observed).all(axis=1)]
+
+
+def _outer_back(seen: np.ndarray, along: np.ndarray, normal: np.ndarray, wall_points: np.ndarray, level: float,
+                wall: float, cover: float = 0.5) -> bool:
+    """Whether a wall's seen points (K, 3), at `level` along `normal` [m], are the parent's outer back,
+    seen from behind: no more than 0.5 % of the parent's seen points (N, 3; `along` normal (N,)) lie
+    over a wall's thickness `wall` [m] beyond it, and it spans at least `cover` of their width and height."""
     if float(np.percentile(along, 0.5)) < level - wall:
         return False
-    across = np.cross([0.0, 0.0, 1.0], normal)
-    across /= np.linalg.norm(across)
+    across = _across(normal)
     return bool(np.ptp(wall_points @ across) >= cover * np.ptp(seen @ across)
                 and np.ptp(wall_points[:, 2]) >= cover * np.ptp(seen[:, 2]))
 
@@ -342,8 +347,7 @@ def _in_opening(front_points: np.ndarray, seen_front: float, normal: np.ndarray,
     `min_points` of the seen points (N, 3) no more than `reach` [m] behind the seen front level, across
     the wall's width, lie above it, and as many below it or it stays more than `reach` above the
     parent's `bottom` [m] (a recess open to the floor has neither)."""
-    across = np.cross([0.0, 0.0, 1.0], normal)
-    across /= np.linalg.norm(across)
+    across = _across(normal)
     lo, hi = np.percentile(wall_points @ across, [10, 90])
     u = front_points @ across
     rim = front_points[(front_points @ normal > seen_front - reach) & (u >= lo) & (u <= hi)]
@@ -579,11 +583,10 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     u = np.cross([0.0, 0.0, 1.0], n)
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else Q
     outer = _front_level(seen @ n)
-    fraction, low, high = PLATE_THICKNESS  # the front's, and the parent's walls'
-    near = Q[np.abs(Q @ n - outer) <= low]  # the part's front panel, completed
+    near = Q[np.abs(Q @ n - outer) <= PLATE_THICKNESS[1]]  # the part's front panel, completed
     if len(near) < 4:
         return None
-    front = float(np.clip(fraction * max(np.ptp(near @ u), np.ptp(near[:, 2])), low, high))
+    front = plate_thickness(max(float(np.ptp(near @ u)), float(np.ptp(near[:, 2]))))  # and the parent's walls'
     wall = max(DRAWER_WALL[0] * front, DRAWER_WALL[1])
     # within the parent's walls (its extent less a wall's thickness), its back at the back wall when closed
     across, parent_across = near @ u, P @ u

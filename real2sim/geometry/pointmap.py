@@ -11,6 +11,12 @@ PLATE_THICKNESS = (0.05, 0.008, 0.03)
 longest side, within [0.008, 0.03] m (the reconstructor's plates and the joint stage's drawers)."""
 
 
+def plate_thickness(longest_side: float) -> float:
+    """A plate's thickness [m] (PLATE_THICKNESS) from its longest side [m]."""
+    fraction, low, high = PLATE_THICKNESS
+    return float(np.clip(fraction * longest_side, low, high))
+
+
 def principal_axes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(spread (3,): standard deviations along the principal axes, ascending [m], axes (3, 3): those
     axes as columns) of (N, 3) points."""

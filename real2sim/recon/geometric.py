@@ -23,9 +23,9 @@ from real2sim.config import ReconConfig
 from real2sim.errors import ReconstructionError
 from real2sim.geometry.pointmap import (
     FLATNESS,
-    PLATE_THICKNESS,
     fill_missing_depth,
     masked_points,
+    plate_thickness,
     principal_axes,
     remove_outliers,
     silhouette_points,
@@ -168,7 +168,7 @@ def camera_poses(observations: list[Observation], T_world_obj: Sim3) -> dict[int
 def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
     """A part seen as one flat face, completed as a plate: the face (the points' fitted plane, as the
     depth noise would otherwise thicken it; its outline completed to a rectangle where it is one's,
-    `rectangle_outline`) pushed back, away from the camera, by PLATE_THICKNESS; None when the points
+    `rectangle_outline`) pushed back, away from the camera, by `plate_thickness`; None when the points
     are not flat (geometry.pointmap.FLATNESS)."""
     spread, vectors = principal_axes(points)
     if not spread[0] < FLATNESS * spread[1]:
@@ -178,8 +178,7 @@ def plate_sdf(points: np.ndarray, view_dir: np.ndarray):
         normal = normal if normal[2] < 0 else -normal
     elif normal[:2] @ view_dir < 0:  # a door seen from the front: its thickness goes away from the camera
         normal = -normal
-    fraction, low, high = PLATE_THICKNESS
-    thickness = float(np.clip(fraction * np.ptp(points @ vectors[:, 2]), low, high))
+    thickness = plate_thickness(float(np.ptp(points @ vectors[:, 2])))
     centre = points.mean(axis=0)
     face = points - np.outer((points - centre) @ normal, normal)
     in_plane = vectors[:, 1:]
