@@ -308,9 +308,9 @@ def test_segmentation_finds_each_object_on_the_table_and_nothing_else():
     assert seg.plane[:3] @ view["T_world_cam"][:3, :3].T @ [0, 0, 1] == pytest.approx(1.0, abs=1e-3)  # table up
 
 
-def test_what_an_object_in_front_hides_without_depth_joins_the_object_behind_it():
-    """A post in front of a red box splits it; the box's part beyond the post has no depth (a
-    RealSense occlusion shadow, as behind DexYCB's marker): its colour joins it to the box."""
+def _red_box_behind_a_post():
+    """A red box on the table split by a blue post in front of it; the box's part beyond the post
+    without depth (a RealSense occlusion shadow). Returns (view, depth, red, blue, hidden)."""
     from real2sim.synth.render import PosedObject
 
     def standing(mesh, x, y, colour, i):
@@ -323,13 +323,57 @@ def test_what_an_object_in_front_hides_without_depth_joins_the_object_behind_it(
     view = _view([box, post], 0.0, distance=0.5, elevation_deg=20.0)
     red, blue = (inst["mask_visib"] for inst in view["instances"])
     hidden = red & (np.arange(W) < np.nonzero(blue.any(axis=0))[0].min())  # left of the post
-    assert hidden.sum() > 200 and (red & ~hidden).sum() > 200
     depth = view["depth"].copy()
     depth[hidden] = 0.0
+    return view, depth, red, blue, hidden
+
+
+def test_what_an_object_in_front_hides_without_depth_joins_the_object_behind_it():
+    """The box's part beyond the post (as behind DexYCB's marker): its colour joins it to the box."""
+    view, depth, red, blue, hidden = _red_box_behind_a_post()
+    assert hidden.sum() > 200 and (red & ~hidden).sum() > 200
     seg = segment_view(view["rgb"], depth, K, SegmentConfig())
     box_mask = max(seg.masks, key=lambda m: (m & red).sum())
     assert (box_mask & hidden).sum() > 0.8 * hidden.sum()
     assert _best_iou(red, seg.masks) > 0.9 and _best_iou(blue, seg.masks) > 0.9
+
+
+def test_a_pixel_two_masks_grow_over_goes_to_the_one_whose_colour_it_has_not_to_the_nearest_one():
+    """DexYCB's bowl shows beside the mustard's red logo: a strip both masks grow over lies next to
+    the bottle's pixels, but its colour is the bowl's; without colours, the nearer seed takes it."""
+    from real2sim.ingest.segment import _one_owner
+
+    bottle, bowl, strip = (np.zeros((20, 40), bool) for _ in range(3))
+    strip[:, 10:20] = True
+    bottle[:, :10] = True
+    bowl[:, 30:] = True
+    grown = [bottle | strip, bowl | strip]
+    likeness = [np.where(bottle, 0.0, np.where(strip, 0.8, np.inf)), np.where(bowl, 0.0, np.where(strip, 0.3, np.inf))]
+    by_colour = _one_owner(grown, [bottle, bowl], likeness)
+    assert by_colour[1][strip].all() and (by_colour[0] == bottle).all()
+    nearest = _one_owner(grown, [bottle, bowl])
+    assert nearest[0][strip].all() and (nearest[1] == bowl).all()
+
+
+def test_a_strip_of_undecided_pixels_along_an_objects_edge_joins_it_by_its_colour():
+    """Two rows of the object's colour along its lower edge, which the depth cannot tell from the
+    support (below min_height, as an object's base): thinner than the speckle filter, they join it."""
+    from real2sim.ingest.segment import _refine
+
+    h, w = 60, 80
+    rgb = np.full((h, w, 3), (140, 128, 115), np.uint8)  # the table
+    depth = np.full((h, w), 0.5, np.float32)
+    own = np.zeros((h, w), bool)
+    own[20:40, 25:55] = True
+    strip = np.zeros((h, w), bool)
+    strip[40:42, 25:55] = True
+    rgb[own | strip] = (150, 20, 20)
+    undecided = strip | (np.arange(h)[:, None] >= 40)  # all that is this low is undecided
+    support = ~own & ~strip
+    grown, likeness = _refine(rgb, depth, undecided, support, [own])
+    assert grown[0][strip].mean() > 0.85 and not grown[0][42:].any()  # the corners may go
+    assert (likeness[0][own] == 0).all() and (likeness[0][strip] < 1).all()
+
 
 
 def test_a_view_without_a_support_or_without_objects_says_so(tmp_path):

@@ -15,7 +15,7 @@ One view at a time (camera frame, OpenCV axes, metres):
    two objects) leaves two or more clusters;
 4. masks: each object's pixels, grown by colour over the pixels the depth could not decide (no
    depth, too near the support), also behind an object in front of it; a pixel two masks grow
-   over goes to the one whose own pixels are nearer.
+   over goes to the one whose colour it matches best.
 
 Where it fails: objects that touch in 3D and share a colour stay one object; flat objects (a plate,
 a book) lower than about 2·min_height are missed or lose their base; stereo speckle that stands
@@ -111,7 +111,8 @@ def segment_view(rgb: np.ndarray, depth: np.ndarray, K: np.ndarray, config: Segm
     if config.refine:
         height = standing.height
         undecided = (depth <= 0) | ((height > -config.plane_threshold) & (height < config.base_height))
-        masks = _one_owner(_refine(rgb, depth, undecided, standing.support_pixels, masks), masks)
+        grown, likeness = _refine(rgb, depth, undecided, standing.support_pixels, masks)
+        masks = _one_owner(grown, masks, likeness)
     masks.sort(key=lambda m: -int(m.sum()))
     return Segmentation(masks, standing.plane, standing.support_pixels, dropped)
 
@@ -308,8 +309,11 @@ def _support_coloured(rgb: np.ndarray, support: np.ndarray, candidates: np.ndarr
     return out
 
 
-def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray]) -> list[np.ndarray]:
-    """The grown masks with each pixel that several grew over given to the one whose seed is nearest."""
+def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray],
+               likeness: list[np.ndarray] | None = None) -> list[np.ndarray]:
+    """The grown masks with each pixel that several grew over given to the one it is most like
+    (`likeness`: (H, W) per mask, lower is more alike, as `_refine` returns), else to the one whose
+    seed is nearest (a bowl half hidden behind a bottle is nearer the bottle's pixels than its own)."""
     import cv2
 
     if len(grown) < 2:
@@ -319,6 +323,8 @@ def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray]) -> list[np.ndar
     if not contested.any():
         return grown
     distance = np.stack([cv2.distanceTransform((~seed).astype(np.uint8), cv2.DIST_L2, 3) for seed in seeds])
+    if likeness is not None:  # the seed's distance breaks ties
+        distance = np.stack(likeness) + 1e-6 * distance
     distance[~np.stack(grown)] = np.inf
     owner = np.argmin(distance, axis=0)
     return [mask & (~contested | (owner == i)) for i, mask in enumerate(grown)]
@@ -342,13 +348,17 @@ def _touching_in_front(mask: np.ndarray, others: np.ndarray, depth: np.ndarray) 
 
 
 def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: np.ndarray,
-            masks: list[np.ndarray]) -> list[np.ndarray]:
+            masks: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Each mask grown by colour over the pixels the depth could not decide (no depth, too near the
     support, cut off as a bridge) around it.
 
     An undecided pixel joins the object when its colour (CIELAB) is nearer to the object's own pixels
     than to the decided background around it (the support, points behind the object), and it is
     connected to the object, directly or across another object in front (an occluder splits a mask).
+
+    Returns:
+        the grown masks, and per mask its likeness (H, W): a candidate pixel's mean colour distance
+        to the object over that to the background (below 1 where it joined), 0 on the mask, inf elsewhere.
     """
     import cv2
     from scipy.spatial import cKDTree
@@ -358,8 +368,11 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
     others_all = np.zeros(depth.shape, bool)
     for m in masks:
         others_all |= m
-    refined = []
+    refined, likeness = [], []
     for mask in masks:
+        like = np.full(mask.shape, np.inf, np.float32)
+        like[mask] = 0.0
+        likeness.append(like)
         ys, xs = np.nonzero(mask)
         pad = max(20, int(0.5 * max(np.ptp(ys), np.ptp(xs))))
         # what an object in front hides lies beyond it: the box spans the occluders the mask touches
@@ -386,11 +399,12 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         d_bg, _ = cKDTree(bg).query(sample[candidates], k=3)
         joins = np.zeros(own.shape, bool)
         joins[candidates] = d_fg.mean(axis=1) < d_bg.mean(axis=1)
-        joins = cv2.medianBlur(joins.astype(np.uint8), 5).astype(bool) & candidates
+        like[box][candidates] = (d_fg.mean(axis=1) + 1e-3) / (d_bg.mean(axis=1) + 1e-3)
+        joins = cv2.medianBlur((joins | own).astype(np.uint8), 5).astype(bool) & candidates  # no speckle; edges kept
         grown = own | joins
         count, labels = cv2.connectedComponents((grown | others).astype(np.uint8), connectivity=8)
         keep = np.isin(labels, np.unique(labels[own]))
         out = mask.copy()
         out[box] = grown & keep
         refined.append(out)
-    return refined
+    return refined, likeness
