@@ -1,14 +1,15 @@
 """Joint benchmark: estimated joints of the articulated synthetic set against its ground truth.
 
     python benchmarks/bench_joints.py [--scenes 20] [--seed 1000] [--out bench_out/joints]
-        [--reconstructor geometric] [--cache-dir DIR]
+        [--reconstructor geometric] [--cache-dir DIR] [--all-views]
 
 Generates `real2sim synth scenes/articulated.yaml --scenes N --seed S` (reused when present), builds
 every image with `--joints estimate` (the reconstructions cached in DIR/cache, so a rerun after a
 change to the joint estimator takes seconds per scene) and prints the joint table of `real2sim eval`
 (type accuracy, axis / pivot / range / value errors, sweep checks) from the same rows
 (`real2sim.eval.harness.joint_rows`), plus the build time per scene. Seed 1000 is the held-out set:
-the estimator was tuned on seed 0.
+the estimator was tuned on seed 0. With --all-views, each scene is built once from all its views
+(two where it has two, fused, as `real2sim build` does with the capture), not each image alone.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=REPO / "bench_out" / "joints")
     parser.add_argument("--reconstructor", default="geometric", choices=("geometric", "naive", "recgen"))
     parser.add_argument("--cache-dir", type=Path, default=None, help="reconstruction cache (default: OUT/cache)")
+    parser.add_argument("--all-views", action="store_true", help="one build per scene from all its views")
     args = parser.parse_args(argv)
 
     from real2sim.capture import find_split, list_scenes
@@ -50,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     builds = args.out / f"seed{args.seed}" / f"builds_{args.reconstructor}"
     rows, seconds = [], []
     for scene in list_scenes(find_split(data, None), (), args.scenes):
-        for vs in view_sets(scene, 1, None):
+        for vs in (args.all_views and view_sets(scene, 2, None)) or view_sets(scene, 1, None):
             t = time.perf_counter()
             shutil.rmtree(builds / scene.name / vs.tag, ignore_errors=True)  # joints made afresh
             built = ensure_build(vs, builds / scene.name / vs.tag, args.reconstructor, True,
