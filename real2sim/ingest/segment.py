@@ -358,7 +358,8 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
 
     Returns:
         the grown masks, and per mask its likeness (H, W): a candidate pixel's mean colour distance
-        to the object over that to the background (below 1 where it joined), 0 on the mask, inf elsewhere.
+        to the object over that to the background (below 1 where its colour is the object's), 0 on
+        the mask, inf elsewhere.
     """
     import cv2
     from scipy.spatial import cKDTree
