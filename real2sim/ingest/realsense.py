@@ -7,6 +7,7 @@ cameras record close to none).
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import queue
 import threading
@@ -27,6 +28,10 @@ PLAYBACK_PATIENCE = 10.0
 """Seconds to wait for the next frame before taking the recording as ended."""
 MAX_KEPT = 240
 """Framesets held in memory while a recording plays (every other one is let go when full)."""
+STOPPED_SILENCE = 1.0
+"""Seconds without a frame after the playback has stopped before the recording is taken as read."""
+HELD_FRAMES = 32
+"""Frames of one stream held while they wait for the other stream's frame of their time."""
 
 
 def read_recording(path: Path, frames: tuple[int, ...], max_views: int, max_depth: float) -> RawCapture:
@@ -95,7 +100,8 @@ class _Playback:
     the pipeline's syncer lets framesets go when the reader is not there to take them, even with
     real-time playback off (librealsense#1180, realsense-ros#2669), so a short recording could read
     as having no frames at all. Each sensor's frames come to a callback here, all of them and in
-    order; a colour frame and a depth frame are paired by timestamp.
+    order; a colour frame and a depth frame are paired by timestamp (the two sensors' threads can run
+    several frames apart: each stream's frames wait for their partner, up to HELD_FRAMES of them).
 
     Attributes (once entered): depth_unit [m per unit]; K_colour, K_depth (3, 3) [px];
     T_colour_depth (4, 4) depth camera → colour camera [m].
@@ -150,8 +156,12 @@ class _Playback:
         for sensor, sensor_profiles in by_sensor.values():
             sensor.open(sensor_profiles)
             self.sensors.append(sensor)
+        # paused while the sensors start: the first sensor started sets the file playing, and the
+        # other's first frame came before its callback did (lost one time in ten on a busy machine)
+        self.playback.pause()
         for sensor in self.sensors:
             sensor.start(self._arrive)
+        self.playback.resume()
 
     def _arrive(self, frame) -> None:
         """On the playback's thread: a copy of the frame's pixels, handed to the reader."""
@@ -166,7 +176,8 @@ class _Playback:
 
     def framesets(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
         """(colour image (H, W, 3) uint8 RGB, depth (h, w) uint16 units) of each pair, in order."""
-        held: dict[bool, tuple[float, np.ndarray]] = {}
+        held: dict[bool, collections.deque] = {True: collections.deque(maxlen=HELD_FRAMES),
+                                               False: collections.deque(maxlen=HELD_FRAMES)}
         waited, seen, paired = 0.0, {True: 0, False: 0}, 0
         while True:
             try:
@@ -174,19 +185,23 @@ class _Playback:
             except queue.Empty:
                 waited += 0.1
                 stopped = self.playback.current_status() == self.rs.playback_status.stopped
-                if (stopped and (any(seen.values()) or waited >= 1.0)) or waited >= PLAYBACK_PATIENCE:
-                    break  # (a playback not yet begun reads as stopped too)
+                # the file read to its end, the sensors' threads may still be handing frames over
+                # (seconds late on a busy machine); a playback not yet begun reads as stopped too
+                if (stopped and waited >= STOPPED_SILENCE) or waited >= PLAYBACK_PATIENCE:
+                    break
                 continue
             waited = 0.0
             seen[is_depth] += 1
-            other = held.get(not is_depth)
-            if other is not None and abs(other[0] - stamp) <= self.pairing_ms:
-                del held[not is_depth]
-                depth, colour = (pixels, other[1]) if is_depth else (other[1], pixels)
+            others = held[not is_depth]
+            while others and others[0][0] < stamp - self.pairing_ms:  # too old for this or any later frame
+                others.popleft()
+            if others and others[0][0] <= stamp + self.pairing_ms:
+                other = others.popleft()[1]
+                depth, colour = (pixels, other) if is_depth else (other, pixels)
                 paired += 1
                 yield self._rgb(colour), depth
             else:
-                held[is_depth] = (stamp, pixels)  # a frame without its partner is let go by the next one
+                held[is_depth].append((stamp, pixels))  # its partner has not come yet
         if not paired and seen[True] and seen[False]:
             raise CaptureError(f"{self.path}: {seen[False]} colour and {seen[True]} depth frames, but no two within "
                                f"{self.pairing_ms:.0f} ms of each other (streams recorded in different time domains?)")

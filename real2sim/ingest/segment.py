@@ -362,7 +362,6 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         the mask, inf elsewhere.
     """
     import cv2
-    from scipy.spatial import cKDTree
 
     lab = cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2LAB).astype(np.float32)
     rng = np.random.default_rng(0)
@@ -392,15 +391,10 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         if not background.any() or not candidates.any():
             refined.append(mask)
             continue
-        sample = lab[box]
-        fg, bg = sample[own], sample[background]
-        fg = fg[rng.permutation(len(fg))[:3000]]
-        bg = bg[rng.permutation(len(bg))[:3000]]
-        d_fg, _ = cKDTree(fg).query(sample[candidates], k=3)
-        d_bg, _ = cKDTree(bg).query(sample[candidates], k=3)
+        to_object, to_background = _colour_distances(lab[box], own, background, candidates, rng)
+        like[box][candidates] = (to_object + 1e-3) / (to_background + 1e-3)
         joins = np.zeros(own.shape, bool)
-        joins[candidates] = d_fg.mean(axis=1) < d_bg.mean(axis=1)
-        like[box][candidates] = (d_fg.mean(axis=1) + 1e-3) / (d_bg.mean(axis=1) + 1e-3)
+        joins[candidates] = to_object < to_background
         joins = cv2.medianBlur((joins | own).astype(np.uint8), 5).astype(bool) & candidates  # no speckle; edges kept
         grown = own | joins
         count, labels = cv2.connectedComponents((grown | others).astype(np.uint8), connectivity=8)
@@ -409,3 +403,18 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         out[box] = grown & keep
         refined.append(out)
     return refined, likeness
+
+
+def _colour_distances(lab: np.ndarray, own: np.ndarray, background: np.ndarray, candidates: np.ndarray,
+                      rng: np.random.Generator, samples: int = 3000) -> tuple[np.ndarray, np.ndarray]:
+    """Two (K,) arrays for the K candidate pixels of an (h, w, 3) CIELAB image: the mean distance to
+    their 3 nearest colours among (up to `samples` of) the object's own pixels, and among the
+    background's."""
+    from scipy.spatial import cKDTree
+
+    fg, bg = lab[own], lab[background]
+    fg = fg[rng.permutation(len(fg))[:samples]]
+    bg = bg[rng.permutation(len(bg))[:samples]]
+    d_fg, _ = cKDTree(fg).query(lab[candidates], k=3)
+    d_bg, _ = cKDTree(bg).query(lab[candidates], k=3)
+    return d_fg.mean(axis=1), d_bg.mean(axis=1)
