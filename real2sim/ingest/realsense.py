@@ -157,7 +157,7 @@ class _Playback:
             sensor.open(sensor_profiles)
             self.sensors.append(sensor)
         # paused while the sensors start: the first sensor started sets the file playing, and the
-        # other's first frame came before its callback did (lost one time in ten on a busy machine)
+        # other's first frame came before its callback did (lost 1 time in 30 on a busy machine)
         self.playback.pause()
         for sensor in self.sensors:
             sensor.start(self._arrive)
@@ -186,7 +186,7 @@ class _Playback:
                 waited += 0.1
                 stopped = self.playback.current_status() == self.rs.playback_status.stopped
                 # the file read to its end, the sensors' threads may still be handing frames over
-                # (seconds late on a busy machine); a playback not yet begun reads as stopped too
+                # (late on a busy machine); a playback not yet begun reads as stopped too
                 if (stopped and waited >= STOPPED_SILENCE) or waited >= PLAYBACK_PATIENCE:
                     break
                 continue
