@@ -580,7 +580,7 @@ def drawer_body(parent: SceneObject, part: SceneObject) -> DrawerBody | None:
     if abs(float(n[2])) > np.sin(np.radians(DRAWER_AXIS_DEG)) or float((Q.mean(axis=0) - P.mean(axis=0)) @ n) <= 0:
         return None  # a drawer slides out of a side, away from its parent's middle
     n = np.array([n[0], n[1], 0.0]) / np.linalg.norm(n[:2])
-    u = np.cross([0.0, 0.0, 1.0], n)
+    u = _across(n)
     seen = part.observed if part.observed is not None and len(part.observed) >= 50 else Q
     outer = _front_level(seen @ n)
     near = Q[np.abs(Q @ n - outer) <= PLATE_THICKNESS[1]]  # the part's front panel, completed

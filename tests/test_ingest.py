@@ -340,7 +340,7 @@ def test_what_an_object_in_front_hides_without_depth_joins_the_object_behind_it(
 
 def test_a_pixel_two_masks_grow_over_goes_to_the_one_whose_colour_it_has_not_to_the_nearest_one():
     """DexYCB's bowl shows beside the mustard's red logo: a strip both masks grow over lies next to
-    the bottle's pixels, but its colour is the bowl's; without colours, the nearer seed takes it."""
+    the bottle's pixels, but its colour is the bowl's; where the colours tie, the nearer seed takes it."""
     from real2sim.ingest.segment import _one_owner
 
     bottle, bowl, strip = (np.zeros((20, 40), bool) for _ in range(3))
@@ -351,7 +351,8 @@ def test_a_pixel_two_masks_grow_over_goes_to_the_one_whose_colour_it_has_not_to_
     likeness = [np.where(bottle, 0.0, np.where(strip, 0.8, np.inf)), np.where(bowl, 0.0, np.where(strip, 0.3, np.inf))]
     by_colour = _one_owner(grown, [bottle, bowl], likeness)
     assert by_colour[1][strip].all() and (by_colour[0] == bottle).all()
-    nearest = _one_owner(grown, [bottle, bowl])
+    tie = [np.where(bottle, 0.0, np.where(strip, 0.5, np.inf)), np.where(bowl, 0.0, np.where(strip, 0.5, np.inf))]
+    nearest = _one_owner(grown, [bottle, bowl], tie)
     assert nearest[0][strip].all() and (nearest[1] == bowl).all()
 
 

@@ -309,11 +309,11 @@ def _support_coloured(rgb: np.ndarray, support: np.ndarray, candidates: np.ndarr
     return out
 
 
-def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray],
-               likeness: list[np.ndarray] | None = None) -> list[np.ndarray]:
+def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray], likeness: list[np.ndarray]) -> list[np.ndarray]:
     """The grown masks with each pixel that several grew over given to the one it is most like
-    (`likeness`: (H, W) per mask, lower is more alike, as `_refine` returns), else to the one whose
-    seed is nearest (a bowl half hidden behind a bottle is nearer the bottle's pixels than its own)."""
+    (`likeness`: (H, W) per mask, lower is more alike, as `_refine` returns), not to the one whose
+    seed is nearest (a bowl half hidden behind a bottle is nearer the bottle's pixels than its own):
+    the nearest seed breaks ties."""
     import cv2
 
     if len(grown) < 2:
@@ -323,8 +323,7 @@ def _one_owner(grown: list[np.ndarray], seeds: list[np.ndarray],
     if not contested.any():
         return grown
     distance = np.stack([cv2.distanceTransform((~seed).astype(np.uint8), cv2.DIST_L2, 3) for seed in seeds])
-    if likeness is not None:  # the seed's distance breaks ties
-        distance = np.stack(likeness) + 1e-6 * distance
+    distance = np.stack(likeness) + 1e-6 * distance
     distance[~np.stack(grown)] = np.inf
     owner = np.argmin(distance, axis=0)
     return [mask & (~contested | (owner == i)) for i, mask in enumerate(grown)]
