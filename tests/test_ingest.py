@@ -376,6 +376,29 @@ def test_a_strip_of_undecided_pixels_along_an_objects_edge_joins_it_by_its_colou
     assert (likeness[0][own] == 0).all() and (likeness[0][strip] < 1).all()
 
 
+def test_the_objects_colour_on_an_occluder_in_front_does_not_join_it_but_what_the_occluder_hides_does():
+    """A red box behind a blue board with a red stripe low on it (undecided: near the support): the
+    stripe's colour is the box's and it is reached across the board, but its depth puts it in front
+    of the box (the orbit set's can took a stripe of the bowl in front of it); the box's part beyond
+    the board, without depth, still joins."""
+    from real2sim.ingest.segment import _refine
+
+    h, w = 100, 160
+    rgb = np.full((h, w, 3), (140, 128, 115), np.uint8)  # the table
+    depth = np.full((h, w), 0.8, np.float32)
+    box, board, stripe, beyond = (np.zeros((h, w), bool) for _ in range(4))
+    box[30:60, 20:60] = True
+    board[20:80, 60:110] = True
+    stripe[65:72, 75:95] = True
+    beyond[30:60, 110:118] = True
+    rgb[box | stripe | beyond], rgb[board & ~stripe] = (150, 20, 20), (20, 40, 160)
+    depth[box], depth[board], depth[beyond] = 0.6, 0.5, 0.0
+    undecided = stripe | beyond | (np.arange(h)[:, None] >= 80)
+    support = ~box & ~board & ~beyond
+    grown, _ = _refine(rgb, depth, undecided, support, [box, board & ~stripe])
+    assert grown[0][beyond].mean() > 0.9
+    assert not grown[0][stripe].any()
+
 
 def test_a_view_without_a_support_or_without_objects_says_so(tmp_path):
     rng = np.random.default_rng(0)

@@ -346,6 +346,27 @@ def _touching_in_front(mask: np.ndarray, others: np.ndarray, depth: np.ndarray) 
     return np.isin(labels, touching[touching > 0])
 
 
+def _islands_in_front(grown: np.ndarray, own: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pieces of `grown` apart from `own` (reached across an object in front) whose
+    depth is mostly measured and nearer the camera than all of own's: what an object in front hides
+    lies behind it, so these are not hidden parts of this object but its colour on something in
+    front (a bowl's green stripe beyond the can it hides)."""
+    import cv2
+
+    count, labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
+    measured = depth > 0
+    if count < 3 or not (own & measured).any():  # background and own's piece: nothing apart
+        return np.zeros(grown.shape, bool)
+    nearest = np.percentile(depth[own & measured], 1)
+    size = np.bincount(labels.ravel(), minlength=count)
+    seen = np.bincount(labels[measured], minlength=count)
+    nearer = np.bincount(labels[measured & (depth < nearest)], minlength=count)
+    in_front = (seen > 0.5 * size) & (nearer > 0.5 * seen)
+    in_front[0] = False
+    in_front[np.unique(labels[own])] = False
+    return in_front[labels]
+
+
 def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: np.ndarray,
             masks: list[np.ndarray]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """Each mask grown by colour over the pixels the depth could not decide (no depth, too near the
@@ -353,7 +374,8 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
 
     An undecided pixel joins the object when its colour (CIELAB) is nearer to the object's own pixels
     than to the decided background around it (the support, points behind the object), and it is
-    connected to the object, directly or across another object in front (an occluder splits a mask).
+    connected to the object, directly or across another object in front (an occluder splits a mask),
+    and a piece reached across one does not lie in front of the object (`_islands_in_front`).
 
     Returns:
         the grown masks, and per mask its likeness (H, W): a candidate pixel's mean colour distance
@@ -397,7 +419,7 @@ def _refine(rgb: np.ndarray, depth: np.ndarray, undecided: np.ndarray, support: 
         joins = cv2.medianBlur((joins | own).astype(np.uint8), 5).astype(bool) & candidates  # no speckle; edges kept
         grown = own | joins
         count, labels = cv2.connectedComponents((grown | others).astype(np.uint8), connectivity=8)
-        keep = np.isin(labels, np.unique(labels[own]))
+        keep = np.isin(labels, np.unique(labels[own])) & ~_islands_in_front(grown, own, depth[box])
         out = mask.copy()
         out[box] = grown & keep
         refined.append(out)
