@@ -10,7 +10,9 @@
    masks removed: registration error (rotation, and translation at the scene's centre), mask IoU over
    all instances, and `real2sim eval --views 2` of the imported captures (auto masks, registered
    views) beside the same scenes with true masks and extrinsics.
-3. The same on scenes/two_view.yaml (views from anywhere around the table, up to opposite sides):
+3. The same scenes with only their extrinsics removed (their masks given, as the issue's goal has it):
+   registration and the fused builds beside those with true extrinsics, on every instance.
+4. The same as 2 on scenes/two_view.yaml (views from anywhere around the table, up to opposite sides):
    how many register, how many are refused, how many are wrong.
 """
 
@@ -39,11 +41,16 @@ DEXYCB = REPO.parent / "shared" / "fixtures" / "dexycb_tabletop" / "test" / "000
 MARK = ".bench_ingest"
 
 
-def strip(scene: Path, dest: Path, extrinsics: bool = True) -> Path:
-    """A copy of a BOP scene with only rgb/, depth/ and scene_camera.json (intrinsics; extrinsics when asked)."""
+def strip(scene: Path, dest: Path, extrinsics: bool = True, masks: bool = False) -> Path:
+    """A copy of a BOP scene with only rgb/, depth/ and scene_camera.json (intrinsics; extrinsics when
+    asked), and with masks: mask_visib/ and scene_gt.json reduced to the object ids (no poses)."""
     dest.mkdir(parents=True)
-    for sub in ("rgb", "depth"):
+    for sub in ("rgb", "depth") + (("mask_visib",) if masks else ()):
         shutil.copytree(scene / sub, dest / sub)
+    if masks:
+        gt = json.loads((scene / "scene_gt.json").read_text())
+        ids = {im: [{"obj_id": e["obj_id"]} for e in entries] for im, entries in gt.items()}
+        (dest / "scene_gt.json").write_text(json.dumps(ids))
     cameras = json.loads((scene / "scene_camera.json").read_text())
     if not extrinsics:
         cameras = {k: {f: v for f, v in c.items() if f not in ("cam_R_w2c", "cam_t_w2c")} for k, c in cameras.items()}
@@ -151,7 +158,8 @@ def scoring_scene(scene: Path, imported: Path, dest: Path) -> list[float]:
     return ious
 
 
-def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -> None:
+def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int, masks: bool = False) -> None:
+    """Part 2 or 3: `spec`'s scenes with their extrinsics removed, and their masks too unless `masks`."""
     dataset = work / "dataset"
     subprocess.run([sys.executable, "-m", "real2sim.cli", "synth", str(REPO / "scenes" / spec), "--out", str(dataset),
                     "--scenes", str(scenes), "--seed", str(seed)], check=True, capture_output=True)
@@ -160,7 +168,7 @@ def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -
     shutil.copytree(dataset / "models", scored / "models")
     rows, ious, refused = [], [], []
     for scene in sorted((dataset / "test").iterdir()):
-        raw = strip(scene, work / "raw" / scene.name, extrinsics=False)
+        raw = strip(scene, work / "raw" / scene.name, extrinsics=False, masks=masks)
         imported = work / "imported" / scene.name
         try:
             result = import_capture(ImportConfig(source=raw, out=imported))
@@ -178,7 +186,8 @@ def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -
         ious += scoring_scene(scene, imported, scored / "test" / scene.name)
     angles = np.array([r[1] for r in rows])
     offsets = np.array([r[2] for r in rows])
-    print(f"## {spec}: {scenes} scenes (seed {seed}), extrinsics and masks removed")
+    removed = "extrinsics removed, masks given" if masks else "extrinsics and masks removed"
+    print(f"## {spec}: {scenes} scenes (seed {seed}), {removed}")
     print("| scene | rotation err [°] | translation err at scene centre [mm] | fitness |")
     print("|---|---|---|---|")
     for name, angle, offset, fitness in rows:
@@ -192,16 +201,16 @@ def synthetic(spec: str, scenes: int, seed: int, work: Path, eval_scenes: int) -
     print(f"mask IoU over {len(iou)} instance-views: median {np.median(iou):.3f}, ≥ 0.8 {np.mean(iou >= 0.8):.1%}, "
           f"≥ 0.5 {np.mean(iou >= 0.5):.1%}\n")
     if eval_scenes:
-        evaluate(dataset, scored, work, eval_scenes)
+        evaluate(dataset, scored, work, eval_scenes, "imported (given masks)" if masks else "imported (auto masks)")
 
 
-def evaluate(dataset: Path, scored: Path, work: Path, eval_scenes: int) -> None:
+def evaluate(dataset: Path, scored: Path, work: Path, eval_scenes: int, imported: str) -> None:
     """`real2sim eval --views 2` of the true and the imported captures, then the fused builds of both
     on the instances both have (the imported set lacks the objects segmentation missed)."""
     import csv
 
     tables = {}
-    for label, data in (("true masks + extrinsics", dataset), ("imported", scored)):
+    for label, data in (("true masks + extrinsics", dataset), (imported, scored)):
         results = work / f"eval_{label[:4]}"
         subprocess.run([sys.executable, "-m", "real2sim.cli", "eval", str(data), "--out", str(results),
                         "--views", "2", "--baselines", "--no-diagnosis", "--max-scenes", str(eval_scenes)],
@@ -211,7 +220,7 @@ def evaluate(dataset: Path, scored: Path, work: Path, eval_scenes: int) -> None:
         with open(results / "results.csv") as f:
             tables[label] = {(r["scene"], r["key"]): r for r in csv.DictReader(f)
                              if r["views"] == "2" and r["method"] == "geometric · 2 views · fused"}
-    common = sorted(set(tables["true masks + extrinsics"]) & set(tables["imported"]))
+    common = sorted(set(tables["true masks + extrinsics"]) & set(tables[imported]))
     print(f"### fused 2-view builds on the {len(common)} instances both have")
     print("| capture | CD_norm mean / median | ADD-SB mean / median | @0.1 | @0.05 | DRE@0.05 |")
     print("|---|---|---|---|---|---|")
@@ -221,7 +230,7 @@ def evaluate(dataset: Path, scored: Path, work: Path, eval_scenes: int) -> None:
         dre = np.array([float(rows[k]["dre"]) for k in common])
         print(f"| {label} | {cd.mean():.3f} / {np.median(cd):.3f} | {add.mean():.3f} / {np.median(add):.3f} | "
               f"{np.mean(add < 0.1):.1%} | {np.mean(add < 0.05):.1%} | {np.mean(dre < 0.05):.1%} |")
-    missed = sorted(set(tables["true masks + extrinsics"]) - set(tables["imported"]))
+    missed = sorted(set(tables["true masks + extrinsics"]) - set(tables[imported]))
     print(f"\nnot found by segmentation: {len(missed)} ("
           + ", ".join(tables["true masks + extrinsics"][k]["object"] for k in missed) + ")\n")
 
@@ -247,6 +256,8 @@ def main() -> None:
         else:
             print(f"{args.dexycb}: not found, DexYCB part skipped\n")
         synthetic("two_view_orbit.yaml", args.scenes, args.seed, work / "orbit", args.eval_scenes)
+        synthetic("two_view_orbit.yaml", args.scenes, args.seed, work / "orbit_given_masks", args.eval_scenes,
+                  masks=True)
         synthetic("two_view.yaml", args.scenes, args.seed, work / "anywhere", 0)
 
 

@@ -429,6 +429,19 @@ def test_two_views_without_extrinsics_register_within_a_centimetre_and_a_degree(
     assert reg.fitness[1] > 0.5 and reg.conflict[1] < 0.05
 
 
+def test_registration_is_held_by_the_objects_not_pulled_by_the_support_around_them():
+    """The support's points outnumber the objects' and pulled the turn 0.3° off on these views (up to
+    1.6° on the orbit set); the last, level ICP on the objects alone takes it to a few hundredths."""
+    views = [_view(_objects(), 30), _view(_objects(), 80, distance=0.6)]
+    reg = register_views([_cloud(v) for v in views], RegisterConfig())
+    T_true = np.linalg.inv(views[0]["T_world_cam"]) @ views[1]["T_world_cam"]
+    delta = np.linalg.inv(T_true) @ reg.T_world_cam[1]
+    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
+    centre = np.array([0.0, 0.0, 0.55])
+    offset = np.linalg.norm(transform_points(reg.T_world_cam[1], centre[None]) - transform_points(T_true, centre[None]))
+    assert angle < 0.1 and offset < 0.0005
+
+
 def test_views_of_two_different_scenes_are_refused_not_forced_together():
     views = [_view(_objects(0), 10), _view(_objects(1), 40)]
     with pytest.raises(CaptureError, match="view 1: could not be registered to view 0"):

@@ -4,8 +4,9 @@ Each view's support plane (segment.support_plane) fixes its up axis and height, 
 by a turn about the vertical and a horizontal shift. Open3D's global registration (FPFH features,
 RANSAC) on the points standing on the support finds that turn, snapped to a vertical axis; a sweep
 of turns is the fallback when the features do not agree. Point-to-plane ICP and then coloured ICP
-(Park et al. 2017) refine it on the objects and the support near them. Every view is registered to
-the first; the first camera's frame is the capture frame.
+(Park et al. 2017) refine it on the objects and the support near them, and a last point-to-plane
+ICP on the objects alone, held level (a turn about the vertical and a shift along the support),
+finishes it. Every view is registered to the first; the first camera's frame is the capture frame.
 """
 
 from __future__ import annotations
@@ -61,6 +62,14 @@ class ViewCloud:
     depth: np.ndarray
     K: np.ndarray
 
+
+CONFLICT_WINDOW = 5
+"""A point contradicts the other view when it lies in front of all it measured in this many pixels
+square around the point's projection. At one pixel, the objects' silhouettes seen from another side
+(where a pixel of projection error lands a point on the background) put 10–22 % of a large object's
+points in conflict at the true alignment of views 60–150° apart (`scenes/two_view.yaml`), and such
+views were refused. An alignment that puts a whole surface in front of the other view's is still
+caught."""
 
 SUPPORT_MARGIN = 0.1
 """Registration also aligns the support this far around the objects [m] (it holds the views' tilt)."""
@@ -217,7 +226,9 @@ def _align(source: ViewCloud, target: ViewCloud, config: RegisterConfig) -> _Fit
         # coloured ICP only where it agrees better with both views (shading differs between views)
         for candidate in (T, _coloured_icp(src_all, tgt_all, T, config)):
             refined.append(_score(candidate, fit.method, src_fine, tgt_fine, source, target, config))
-    return max(refined, key=lambda f: f.score)
+    best = max(refined, key=lambda f: f.score)
+    return _score(_level_icp(src_fine, tgt_fine, best.T, config), best.method, src_fine, tgt_fine, source, target,
+                  config)
 
 
 def _icp(src, tgt, T: np.ndarray, scales: tuple[float, ...], config: RegisterConfig) -> np.ndarray:
@@ -230,6 +241,46 @@ def _icp(src, tgt, T: np.ndarray, scales: tuple[float, ...], config: RegisterCon
                                             reg.TransformationEstimationPointToPlane(),
                                             reg.ICPConvergenceCriteria(max_iteration=30)).transformation)
     return T
+
+
+def _level_icp(src, tgt, T: np.ndarray, config: RegisterConfig, scales: tuple[float, ...] = (2, 1, 0.5),
+               iterations: int = 30) -> np.ndarray:
+    """Point-to-plane ICP of the object points from T, turning only about the vertical and shifting
+    only along the support (the views' support planes fix the rest), at correspondence distances
+    `scales` × inlier_distance in turn; T itself when it runs off (over 5° or 3 cm).
+
+    The full ICP before it aligns the support too, whose points outnumber the objects' and pull the
+    turn up to a degree off the truth (on the orbit set); the objects alone, held level, come to
+    within 0.3°.
+    """
+    from scipy.spatial import cKDTree
+
+    source, target = np.asarray(src.points), np.asarray(tgt.points)
+    normals = np.asarray(tgt.normals)
+    tree = cKDTree(target)
+    start = _yaw_only(T)
+    out = start.copy()
+    for scale in scales:
+        for _ in range(iterations):
+            moved = source @ out[:3, :3].T + out[:3, 3]
+            distance, index = tree.query(moved, distance_upper_bound=scale * config.inlier_distance)
+            near = np.isfinite(distance)
+            if near.sum() < 10:
+                return T
+            p, q, n = moved[near], target[index[near]], normals[index[near]]
+            # residual (p - q)·n, linear in (turn about z, x shift, y shift)
+            jacobian = np.column_stack([p[:, 0] * n[:, 1] - p[:, 1] * n[:, 0], n[:, 0], n[:, 1]])
+            step = np.linalg.lstsq(jacobian, -((p - q) * n).sum(axis=1), rcond=None)[0]
+            turn = np.eye(4)
+            turn[:2, :2] = [[np.cos(step[0]), -np.sin(step[0])], [np.sin(step[0]), np.cos(step[0])]]
+            turn[:2, 3] = step[1:]
+            out = turn @ out
+            if np.abs(step).max() < 1e-7:
+                break
+    change = np.linalg.inv(start) @ out
+    if abs(np.arctan2(change[1, 0], change[0, 0])) > np.radians(5) or np.linalg.norm(change[:2, 3]) > 0.03:
+        return T
+    return out
 
 
 def _coloured_icp(src, tgt, T: np.ndarray, config: RegisterConfig) -> np.ndarray:
@@ -254,8 +305,10 @@ def _score(T: np.ndarray, method: str, src, tgt, source: ViewCloud, target: View
 
 def _seen_through(T: np.ndarray, own: ViewCloud, other: ViewCloud, config: RegisterConfig, stride: int = 4) -> float:
     """The objects' median (weighted by size) fraction of points that, moved by T from their own
-    support frame into the other's, land in front of what the other camera measured: where it saw
-    through to something behind."""
+    support frame into the other's, land in front of everything the other camera measured around
+    where they land (CONFLICT_WINDOW): where it saw through to something behind."""
+    import cv2
+
     from real2sim.geometry.pointmap import project
     from real2sim.geometry.sim3 import transform_points
 
@@ -265,8 +318,10 @@ def _seen_through(T: np.ndarray, own: ViewCloud, other: ViewCloud, config: Regis
     h, w = other.depth.shape
     u, v = np.round(uv[:, 0]).astype(int), np.round(uv[:, 1]).astype(int)
     inside = (z > 0) & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    holes_far = np.where(other.depth > 0, other.depth, np.inf).astype(np.float32)
+    nearest = cv2.erode(holes_far, np.ones((CONFLICT_WINDOW, CONFLICT_WINDOW), np.uint8))
     measured = np.zeros(len(points))
-    measured[inside] = other.depth[v[inside], u[inside]]
+    measured[inside] = np.where(np.isfinite(nearest), nearest, 0.0)[v[inside], u[inside]]
     seen = measured > 0
     if not seen.any():
         return 1.0  # moved out of what the other view measured altogether
