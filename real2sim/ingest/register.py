@@ -250,8 +250,8 @@ def _level_icp(src, tgt, T: np.ndarray, config: RegisterConfig, scales: tuple[fl
     `scales` × inlier_distance in turn; T itself when it runs off (over 5° or 3 cm).
 
     The full ICP before it aligns the support too, whose points outnumber the objects' and pull the
-    turn up to a degree off the truth (on the orbit set); the objects alone, held level, come to
-    within 0.3°.
+    turn up to 1.6° off the truth (on the orbit set); the objects alone, held level, come to within
+    a third of a degree.
     """
     from scipy.spatial import cKDTree
 

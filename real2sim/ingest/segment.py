@@ -350,7 +350,7 @@ def _islands_in_front(grown: np.ndarray, own: np.ndarray, depth: np.ndarray) -> 
     """(H, W) bool: the pieces of `grown` apart from `own` (reached across an object in front) whose
     depth is mostly measured and nearer the camera than all of own's: what an object in front hides
     lies behind it, so these are not hidden parts of this object but its colour on something in
-    front (a bowl's green stripe beyond the can it hides)."""
+    front (the green stripes inside a bowl that half hides a green can)."""
     import cv2
 
     count, labels = cv2.connectedComponents(grown.astype(np.uint8), connectivity=8)
