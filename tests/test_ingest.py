@@ -417,14 +417,20 @@ def _cloud(view: dict):
     return view_cloud(view["rgb"], view["depth"], K, segment_view(view["rgb"], view["depth"], K, SegmentConfig()), "v")
 
 
+def _registration_error(views: list[dict], reg) -> tuple[float, float]:
+    """(rotation error [deg], error [m] at about where the objects are in the second camera) of the
+    second view's registration."""
+    T_true = np.linalg.inv(views[0]["T_world_cam"]) @ views[1]["T_world_cam"]
+    delta = np.linalg.inv(T_true) @ reg.T_world_cam[1]
+    angle = float(np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1))))
+    centre = np.array([[0.0, 0.0, 0.55]])
+    return angle, float(np.linalg.norm(transform_points(reg.T_world_cam[1], centre) - transform_points(T_true, centre)))
+
+
 def test_two_views_without_extrinsics_register_within_a_centimetre_and_a_degree():
     views = [_view(_objects(), 10), _view(_objects(), 60, distance=0.6)]
     reg = register_views([_cloud(v) for v in views], RegisterConfig())
-    T_true = np.linalg.inv(views[0]["T_world_cam"]) @ views[1]["T_world_cam"]
-    delta = np.linalg.inv(T_true) @ reg.T_world_cam[1]
-    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
-    centre = np.array([0.0, 0.0, 0.55])  # about where the objects are in the second camera
-    offset = np.linalg.norm(transform_points(reg.T_world_cam[1], centre[None]) - transform_points(T_true, centre[None]))
+    angle, offset = _registration_error(views, reg)
     assert angle < 1.0 and offset < 0.01
     assert reg.fitness[1] > 0.5 and reg.conflict[1] < 0.05
 
@@ -434,11 +440,7 @@ def test_registration_is_held_by_the_objects_not_pulled_by_the_support_around_th
     1.6° on the orbit set); the last, level ICP on the objects alone takes it to a few hundredths."""
     views = [_view(_objects(), 30), _view(_objects(), 80, distance=0.6)]
     reg = register_views([_cloud(v) for v in views], RegisterConfig())
-    T_true = np.linalg.inv(views[0]["T_world_cam"]) @ views[1]["T_world_cam"]
-    delta = np.linalg.inv(T_true) @ reg.T_world_cam[1]
-    angle = np.degrees(np.arccos(np.clip((np.trace(delta[:3, :3]) - 1) / 2, -1, 1)))
-    centre = np.array([0.0, 0.0, 0.55])
-    offset = np.linalg.norm(transform_points(reg.T_world_cam[1], centre[None]) - transform_points(T_true, centre[None]))
+    angle, offset = _registration_error(views, reg)
     assert angle < 0.1 and offset < 0.0005
 
 
